@@ -1,0 +1,108 @@
+"""PyBullet models of the OpenManipulator-X arm and the T valve (no task logic here)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bc2rl.envs.bullet import p
+from bc2rl.envs.kinematics import ARM_JOINTS, URDF_PATH, arm_geometry
+
+VALVE_URDF_PATH = Path(__file__).parent / "assets" / "valve.urdf"
+
+#: Gripper finger joint value when closed (URDF stroke -0.010 .. 0.019 m).
+GRIPPER_CLOSED = -0.010
+#: Position-control gain: with it the arm settles a 0.03 rad step to ~1e-4 rad within 8 substeps.
+POSITION_GAIN = 0.5
+#: Links of the arm allowed to touch the valve: the gripper and its fingers.
+TOOL_LINKS = ("link5", "gripper_link", "gripper_link_sub", "end_effector_link")
+
+
+class OpenManipulatorX:
+    """The arm in a PyBullet client: joint commands under position control and state read-out."""
+
+    def __init__(self, client) -> None:
+        self.client = client
+        self.geometry = arm_geometry()
+        self.body = client.loadURDF(
+            str(URDF_PATH), basePosition=[0, 0, 0], useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE
+        )
+        joints = {}
+        for j in range(client.getNumJoints(self.body)):
+            info = client.getJointInfo(self.body, j)
+            joints[info[1].decode()] = j
+            joints["link:" + info[12].decode()] = j  # a link's index equals its parent joint's
+        self.arm_ids = [joints[name] for name in ARM_JOINTS]
+        self.finger_ids = [joints["gripper"], joints["gripper_sub"]]
+        self.tool_link = joints["link:end_effector_link"]
+        self.tool_link_ids = {joints["link:" + name] for name in TOOL_LINKS}
+        self.targets = np.zeros(4)
+        self._commanded = False  # whether the motors hold ``targets`` (false after a reset)
+
+    def reset(self, q: np.ndarray) -> None:
+        """Put the four arm joints at ``q`` (at rest) with the gripper closed, and hold them there."""
+        self.targets = np.clip(np.asarray(q, dtype=float), self.geometry.lower, self.geometry.upper)
+        for j, qj in zip(self.arm_ids, self.targets):
+            self.client.resetJointState(self.body, j, qj, 0.0)
+        for j in self.finger_ids:
+            self.client.resetJointState(self.body, j, GRIPPER_CLOSED, 0.0)
+        self.client.setJointMotorControlArray(
+            self.body, self.finger_ids, p.POSITION_CONTROL,
+            targetPositions=[GRIPPER_CLOSED] * 2, forces=[10.0, 10.0],
+        )
+        self._commanded = False
+        self.command(self.targets)
+
+    def command(self, targets: np.ndarray) -> np.ndarray:
+        """Set position targets (clamped to the joint limits) for the four arm joints; returns them."""
+        g = self.geometry
+        new = np.clip(np.asarray(targets, dtype=float), g.lower, g.upper)
+        changed = np.flatnonzero(new != self.targets) if self._commanded else range(4)
+        self.targets, self._commanded = new, True
+        for i in changed:  # a motor keeps its target: re-command only the joints that moved
+            j, qj, vmax, force = self.arm_ids[i], new[i], g.max_velocity[i], g.max_effort[i]
+            self.client.setJointMotorControl2(
+                self.body, j, p.POSITION_CONTROL, targetPosition=qj, force=force, maxVelocity=vmax,
+                positionGain=POSITION_GAIN,
+            )
+        return self.targets
+
+    def joint_positions(self) -> np.ndarray:
+        """Measured positions of joint1..joint4, rad."""
+        return np.array([s[0] for s in self.client.getJointStates(self.body, self.arm_ids)])
+
+    def tool_position(self) -> np.ndarray:
+        """World position of the tool point (end_effector_link), m."""
+        return np.array(self.client.getLinkState(self.body, self.tool_link, computeForwardKinematics=1)[4])
+
+
+class Valve:
+    """The T valve: a fixed stand and a handle turning about the world Y axis through the axle centre."""
+
+    def __init__(self, client, centre_xz: tuple[float, float]) -> None:
+        self.client = client
+        self.body = client.loadURDF(
+            str(VALVE_URDF_PATH), basePosition=[centre_xz[0], 0.0, centre_xz[1]], useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+        )
+        self.joint = 0
+        client.changeDynamics(self.body, self.joint, linearDamping=0.0, angularDamping=0.0)
+
+    def reset(self, centre_xz: tuple[float, float], angle: float, friction: float, damping: float,
+              locked: bool) -> None:
+        """Place the axle at ``centre_xz``, set the handle angle, and set how freely it turns.
+
+        ``friction`` is a Coulomb torque (N·m) applied by a zero-velocity motor; a locked valve gets a
+        motor strong enough that the arm cannot turn it.
+        """
+        self.client.resetBasePositionAndOrientation(self.body, [centre_xz[0], 0.0, centre_xz[1]], [0, 0, 0, 1])
+        self.client.resetJointState(self.body, self.joint, angle, 0.0)
+        self.client.changeDynamics(self.body, self.joint, jointDamping=damping)
+        self.client.setJointMotorControl2(
+            self.body, self.joint, p.VELOCITY_CONTROL, targetVelocity=0.0, force=100.0 if locked else friction
+        )
+
+    def angle(self) -> float:
+        """Handle angle about +y, rad: 0 is upright, positive turns it away from the robot."""
+        return float(self.client.getJointState(self.body, self.joint)[0])

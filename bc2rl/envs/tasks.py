@@ -1,0 +1,177 @@
+"""The two valve tasks of the thesis: their geometry, goals, observations and rewards.
+
+A task knows nothing of PyBullet: the env hands it measured quantities and it returns the
+environment state, the reward and whether the episode ended. Task names used across bc2rl are
+``reach-valve`` and ``push-valve``; :data:`TASKS` is their one home.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: The thesis's three grip points on the handle (X, Z, m, in the arm's plane, relative to the base).
+GRIP_POINTS: tuple[tuple[float, float], ...] = ((0.270, 0.135), (0.233, 0.169), (0.270, 0.204))
+
+
+def _circumcentre(a, b, c) -> np.ndarray:
+    (ax, az), (bx, bz), (cx, cz) = a, b, c
+    d = 2 * (ax * (bz - cz) + bx * (cz - az) + cx * (az - bz))
+    ux = ((ax**2 + az**2) * (bz - cz) + (bx**2 + bz**2) * (cz - az) + (cx**2 + cz**2) * (az - bz)) / d
+    uz = ((ax**2 + az**2) * (cx - bx) + (bx**2 + bz**2) * (ax - cx) + (cx**2 + cz**2) * (bx - ax)) / d
+    return np.array([ux, uz])
+
+
+#: The valve's axle centre (X, Z): the one point from which all three grip points are equidistant,
+#: so that a single point on the handle's axis passes through each of them as the handle turns.
+VALVE_CENTRE: np.ndarray = _circumcentre(*GRIP_POINTS)
+#: Distance of the grip point from the axle along the handle, m.
+GRIP_RADIUS: float = float(np.hypot(*(np.array(GRIP_POINTS[0]) - VALVE_CENTRE)))
+#: Handle angles (rad, 0 = upright, + away from the robot) that put the grip point on each goal.
+HANDLE_ANGLES: tuple[float, ...] = tuple(
+    math.atan2(x - VALVE_CENTRE[0], z - VALVE_CENTRE[1]) for x, z in GRIP_POINTS
+)
+
+#: The work area: the tool point must stay inside this box (world frame, m); the plate is z = 0.
+WORK_AREA = {"x": (-0.05, 0.42), "y": (-0.30, 0.30), "z": (0.01, 0.42)}
+
+
+def grip_point(centre_xz: np.ndarray, angle: float, radius: float = GRIP_RADIUS) -> np.ndarray:
+    """(X, Z) of the point ``radius`` along the handle's axis for a handle at ``angle``."""
+    return np.asarray(centre_xz, dtype=float) + radius * np.array([math.sin(angle), math.cos(angle)])
+
+
+def in_work_area(tool_xyz: np.ndarray) -> bool:
+    """Whether the tool point lies inside :data:`WORK_AREA`."""
+    return all(lo <= v <= hi for v, (lo, hi) in zip(tool_xyz, WORK_AREA.values()))
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What identifies a task across bc2rl: names, gymnasium id, episode limit and defaults."""
+
+    name: str  # "reach-valve" / "push-valve": the CLI's and the datasets' name
+    kind: str  # "reach" / "push"
+    env_id: str
+    max_episode_steps: int
+    description: str  # the LeRobot task string
+    #: env kwargs of the randomised variant (valve position and handle angle within ranges,
+    #: initial joint noise): the thesis configuration alone is too easy to separate methods on.
+    random_kwargs: dict = field(default_factory=dict)
+
+    def env_kwargs(self, variant: str = "thesis") -> dict:
+        """gymnasium.make kwargs of a variant: ``thesis`` (the defaults) or ``random``."""
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}: choose one of {', '.join(VARIANTS)}")
+        return dict(self.random_kwargs) if variant == "random" else {}
+
+
+VARIANTS: tuple[str, ...] = ("thesis", "random")
+
+TASKS: dict[str, TaskSpec] = {
+    "reach-valve": TaskSpec(
+        "reach-valve", "reach", "bc2rl/ReachValve-v0", 50,
+        "Bring the gripper to the valve handle's grip point.",
+        random_kwargs={"handle_angle_range": (-3.14, 0.1), "valve_x_range": (-0.02, 0.02),
+                       "valve_z_range": (-0.02, 0.02), "joint_noise": 0.05},
+    ),
+    "push-valve": TaskSpec(
+        "push-valve", "push", "bc2rl/PushValve-v0", 100,
+        "Push the T valve's handle to the goal angle with the closed gripper.",
+        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
+                       "valve_z_range": (-0.015, 0.015), "joint_noise": 0.03,
+                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002)},
+    ),
+}
+
+
+def get_task(name: str) -> TaskSpec:
+    """The :class:`TaskSpec` called ``name``, or a ValueError naming the valid choices."""
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}: choose one of {', '.join(TASKS)}") from None
+
+
+class ReachTask:
+    """Reach-valve (thesis appendix A.1): bring the tool point to the grip point on the handle."""
+
+    kind = "reach"
+
+    def __init__(self, goal_tolerance: float = 0.01, success_bonus: float = 10.0,
+                 out_of_area_penalty: float = -50.0, planar: bool = True) -> None:
+        self.goal_tolerance = goal_tolerance
+        self.success_bonus = success_bonus
+        self.out_of_area_penalty = out_of_area_penalty
+        self.planar = planar  # goal vector (X, Z), or (X, Y, Z) when joint1 moves the arm out of plane
+        self.goal = np.zeros(3)
+        self.prev_distance = 0.0
+
+    @property
+    def env_state_dim(self) -> int:
+        return 2 if self.planar else 3
+
+    def reset(self, goal_xz: np.ndarray, tool_xyz: np.ndarray) -> None:
+        self.goal = np.array([goal_xz[0], 0.0, goal_xz[1]])
+        self.prev_distance = float(np.linalg.norm(self.goal - tool_xyz))
+
+    def env_state(self, tool_xyz: np.ndarray) -> np.ndarray:
+        """The vector from the tool point to the goal: (X, Z), or (X, Y, Z) off the plane."""
+        v = self.goal - np.asarray(tool_xyz)
+        return v[[0, 2]] if self.planar else v
+
+    def reward(self, distance: float, prev_distance: float, success: bool, out_of_area: bool) -> float:
+        """+1 - 10 d if the distance decreased, else -(1 + 10 d); +10 at the goal; -50 outside."""
+        if out_of_area:
+            return self.out_of_area_penalty
+        r = 1.0 - 10.0 * distance if distance < prev_distance else -(1.0 + 10.0 * distance)
+        return r + (self.success_bonus if success else 0.0)
+
+    def step(self, tool_xyz: np.ndarray, out_of_area: bool) -> tuple[float, bool, dict]:
+        d = float(np.linalg.norm(self.goal - tool_xyz))
+        success = d <= self.goal_tolerance and not out_of_area
+        r = self.reward(d, self.prev_distance, success, out_of_area)
+        self.prev_distance = d
+        return r, success, {"distance": d}
+
+
+class PushTask:
+    """Push-valve (thesis appendix A.2, "turn valve simplified"): push the handle to the goal angle."""
+
+    kind = "push"
+    env_state_dim = 1
+
+    def __init__(self, goal_angle: float = math.radians(60.0), success_bonus: float = 10.0,
+                 out_of_area_penalty: float = -10.0) -> None:
+        self.goal_angle = goal_angle
+        self.success_bonus = success_bonus
+        self.out_of_area_penalty = out_of_area_penalty
+        self.start_angle = 0.0
+        self.best = 0.0
+
+    def reset(self, start_angle: float) -> None:
+        self.start_angle = start_angle
+        self.best = 0.0
+
+    def progress(self, angle: float) -> float:
+        """Valve position normalised so that the start is 0 and the goal is 1."""
+        return (angle - self.start_angle) / self.goal_angle
+
+    def env_state(self, angle: float) -> np.ndarray:
+        return np.array([self.progress(angle)])
+
+    def reward(self, progress: float, best: float, success: bool, out_of_area: bool) -> float:
+        """+1 + 10 (improvement) on a new best position, else 0; +10 at the goal; a penalty outside."""
+        if out_of_area:
+            return self.out_of_area_penalty
+        r = 1.0 + 10.0 * (progress - best) if progress > best else 0.0
+        return r + (self.success_bonus if success else 0.0)
+
+    def step(self, angle: float, out_of_area: bool) -> tuple[float, bool, dict]:
+        v = self.progress(angle)
+        success = v >= 1.0 and not out_of_area
+        r = self.reward(v, self.best, success, out_of_area)
+        self.best = max(self.best, v)
+        return r, success, {"progress": v}

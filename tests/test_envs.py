@@ -1,0 +1,166 @@
+"""The valve environments: API conformance, determinism, rewards, limits, experts, rendering."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import bc2rl  # noqa: F401
+from bc2rl.envs import TASKS, get_task
+from bc2rl.envs.experts import make_expert
+from bc2rl.envs.rollout import run_episode
+from bc2rl.envs.tasks import GRIP_POINTS, GRIP_RADIUS, HANDLE_ANGLES, VALVE_CENTRE, WORK_AREA, PushTask, ReachTask, grip_point
+
+VARIANTS = [
+    {},
+    {"continuous": True},
+    {"active_joints": (2, 3, 4)},
+    {"active_joints": (1, 2, 3, 4), "continuous": True},
+    {"joint_noise": 0.05, "obs_noise": 0.01, "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0, 0.002)},
+    {"valve_x_range": (-0.02, 0.02), "valve_z_range": (-0.02, 0.02), "handle_angle_range": (-1.0, 0.1)},
+]
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("kwargs", VARIANTS, ids=lambda k: ",".join(k) or "thesis")
+def test_check_env(task, kwargs, make):
+    env = make(task, **kwargs)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+
+
+def test_registered_with_time_limits():
+    for spec in TASKS.values():
+        assert gym.spec(spec.env_id).max_episode_steps == spec.max_episode_steps
+
+
+def test_grip_points_lie_on_the_handle():
+    for (x, z), angle in zip(GRIP_POINTS, HANDLE_ANGLES):
+        np.testing.assert_allclose(grip_point(VALVE_CENTRE, angle), (x, z), atol=1e-12)
+    assert 0.012 < GRIP_RADIUS < 0.04  # beyond the axle's radius, within the 0.04 m handle
+    assert VALVE_CENTRE[0] == pytest.approx(0.27, abs=0.035) and VALVE_CENTRE[1] == pytest.approx(0.18, abs=0.015)
+
+
+def _trajectory(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, term, trunc, _ = env.step(a)
+        out.append(np.append(obs, r))
+        if term or trunc:
+            break
+    return out
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_same_seed_same_trajectory(task, make):
+    kwargs = get_task(task).env_kwargs("random")
+    a, b = make(task, **kwargs), make(task, **kwargs)
+    actions = np.random.default_rng(1).integers(0, 4, size=40)
+    first = _trajectory(a, 7, actions)
+    _trajectory(a, 3, actions[::-1])  # another episode in between must not leak into the next
+    again = _trajectory(a, 7, actions)
+    other = _trajectory(b, 7, actions)
+    for x, y, z in zip(first, again, other):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
+    assert not np.array_equal(_trajectory(a, 8, actions)[0], first[0]) or task == "push-valve"
+
+
+def test_reach_reward_formula():
+    t = ReachTask()
+    assert t.reward(0.05, 0.06, False, False) == pytest.approx(1 - 0.5)
+    assert t.reward(0.06, 0.05, False, False) == pytest.approx(-(1 + 0.6))
+    assert t.reward(0.05, 0.05, False, False) == pytest.approx(-(1 + 0.5))  # no improvement
+    assert t.reward(0.008, 0.02, True, False) == pytest.approx(1 - 0.08 + 10)
+    assert t.reward(0.01, 0.02, False, True) == -50.0
+
+
+def test_push_reward_formula():
+    t = PushTask()
+    assert t.reward(0.3, 0.1, False, False) == pytest.approx(1 + 10 * 0.2)
+    assert t.reward(0.1, 0.3, False, False) == 0.0
+    assert t.reward(1.02, 0.9, True, False) == pytest.approx(1 + 10 * 0.12 + 10)
+    assert t.reward(0.5, 0.1, False, True) == t.out_of_area_penalty < 0
+    t.reset(0.0)
+    r, success, extra = t.step(math.radians(30), False)
+    assert extra["progress"] == pytest.approx(0.5) and not success and r == pytest.approx(6.0)
+
+
+def test_reach_goal_terminates_with_bonus(make):
+    env = make("reach-valve")
+    expert = make_expert(env)
+    obs, info = env.reset(seed=0)
+    done = False
+    while not done:
+        obs, r, term, trunc, info = env.step(expert(obs, info))
+        done = term or trunc
+    assert term and info["is_success"] and info["distance"] <= 0.01 and r > 9.0
+
+
+@pytest.mark.parametrize("task,action", [("reach-valve", 0), ("reach-valve", 3), ("push-valve", 2), ("push-valve", 3)])
+def test_leaving_work_area_terminates_with_penalty(task, action, make):
+    env = make(task)
+    env.reset(seed=0)
+    for _ in range(200):
+        obs, r, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+    assert term and info["out_of_work_area"] and not info["is_success"]
+    assert r == env.unwrapped.task.out_of_area_penalty
+    tool = info["tool_position"]
+    inside = all(lo <= v <= hi for v, (lo, hi) in zip(tool, WORK_AREA.values()))
+    assert (not inside) or env.unwrapped._forbidden_contact()
+
+
+def test_joint_limits_hold(make):
+    env = make("reach-valve", active_joints=(1, 2, 3, 4), valve_x_range=(0.3, 0.3))  # valve out of the way
+    u = env.unwrapped
+    g = u.robot.geometry
+    env.reset(seed=0)
+    for action in (0, 6, 7):  # joint1 up, joint4 up, joint4 down: far past their limits
+        for _ in range(150):
+            env.step(action)
+            q = u.robot.joint_positions()
+            assert np.all(q >= g.lower - 1e-3) and np.all(q <= g.upper + 1e-3)
+            assert np.all(u.robot.targets >= g.lower) and np.all(u.robot.targets <= g.upper)
+    assert u.robot.targets[3] == pytest.approx(g.lower[3])
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_expert_success_rate(task, make):
+    env = make(task)
+    expert = make_expert(env)
+    results = [run_episode(env, expert, seed) for seed in range(200)]
+    assert sum(r.success for r in results) / len(results) >= 0.98
+
+
+def test_push_valve_turns_only_by_contact(make):
+    env = make("push-valve")
+    env.reset(seed=0)
+    for _ in range(20):  # move the arm away from the handle: the valve must not follow
+        _, _, term, _, info = env.step(3)  # joint3 down (folds the arm back)
+        assert abs(info["valve_angle"]) < 1e-6
+        if term:
+            break
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_rgb_array_frame(task, make):
+    env = make(task, render_mode="rgb_array", render_width=96, render_height=64)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (64, 96, 3) and frame.dtype == np.uint8
+    assert frame.std() > 5.0 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 20
+
+
+def test_bad_options_are_refused():
+    from bc2rl.envs.valve_env import ValveEnv
+
+    with pytest.raises(ValueError, match="active_joints"):
+        ValveEnv(active_joints=(3, 4))
+    with pytest.raises(ValueError, match="render_mode"):
+        ValveEnv(render_mode="video")
