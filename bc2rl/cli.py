@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -74,12 +75,127 @@ def experts(
     console.print(table)
 
 
+@app.command()
+def record(
+    task: str = typer.Option(..., help=TASK_HELP),
+    dataset: Path = typer.Option(..., help="Dataset folder (LeRobot v3.0)."),
+    episodes: int = typer.Option(20, min=1, help="Episodes to record in this session."),
+    source: str = typer.Option("keys", help="keys (a person, or --keys-file) | expert (the scripted expert)."),
+    keys_file: Path | None = typer.Option(None, help="Scripted key sequence (whitespace-separated key names)."),
+    keyboard: str = typer.Option("auto", help="Key source: auto | pynput | terminal | gui."),
+    keymap: str | None = typer.Option(None, help="Remap joints, e.g. '2=w/s,3=e/d' (raise/lower keys)."),
+    noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
+    camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
+    camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
+    gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window [default: when a display exists]."),
+    display: bool = typer.Option(True, help="Show the live operator panel."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    seed: int = typer.Option(0, help="Episode k of the dataset starts from seed + k."),
+    resume: bool = typer.Option(False, help="Append to an existing dataset (same task and features)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing dataset."),
+) -> None:
+    """Record demonstrations (keyboard, scripted keys or the scripted expert) into a LeRobot dataset."""
+    from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter
+    from bc2rl.envs import make_env
+    from bc2rl.teleop.display import OperatorDisplay
+    from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
+    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands
+    from bc2rl.teleop.recorder import record as record_loop
+
+    env_kwargs = _check_task(task, variant)
+    if source not in ("keys", "expert"):
+        raise UserError(f"unknown --source {source!r}: choose keys or expert")
+    if keys_file is not None and source != "keys":
+        raise UserError("--keys-file goes with --source keys")
+    show_gui = has_display() if gui is None else gui
+    if show_gui and not has_display():
+        raise UserError("--gui needs a display (none found): drop --gui")
+    env = make_env(task, render_mode="human" if show_gui else None, **env_kwargs)
+    cam = (camera_size, camera_size) if camera else None
+    keys = None
+    try:
+        try:
+            writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite)
+            keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap)
+            if source == "expert":
+                commands = ExpertCommands(env, noise=noise, seed=seed)
+            else:
+                keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
+                commands = KeyboardCommands(keys, keymap_obj, env.unwrapped.delta)
+        except (DatasetError, KeySourceError, ValueError) as e:
+            raise UserError(str(e)) from None
+        panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert (noise {noise})",
+                                console) if display else None
+        try:
+            if panel:
+                with panel:
+                    stats = record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel)
+            else:
+                stats = record_loop(env, commands, writer, episodes, seed=seed, camera=cam)
+        except KeyboardInterrupt:
+            console.print(f"[yellow]interrupted:[/] the current episode was discarded; {writer.num_episodes} "
+                          f"episodes are in {dataset}")
+            raise typer.Exit(130) from None
+    finally:
+        if keys is not None:
+            keys.close()
+        env.close()
+    console.print(f"saved {len(stats.saved)} episodes ({stats.frames} frames, {stats.successes} successful) to "
+                  f"{dataset}; it now holds {writer.num_episodes} episodes")
+
+
+datasets_app = typer.Typer(help="Inspect and convert datasets.", no_args_is_help=True)
+app.add_typer(datasets_app, name="datasets")
+
+
+@datasets_app.command("info")
+def datasets_info(dataset: Path = typer.Argument(..., help="Dataset folder.")) -> None:
+    """Episodes, frames, tasks, success rate, episode lengths and per-feature stats."""
+    import numpy as np
+
+    from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
+
+    try:
+        ds = open_dataset(dataset)
+    except DatasetError as e:
+        raise UserError(str(e)) from None
+    arrays = load_arrays(ds)
+    ep = arrays["episode_index"]
+    ends = np.flatnonzero(np.r_[ep[1:] != ep[:-1], True])
+    lengths = np.diff(np.r_[-1, ends])
+    success = arrays["next.success"][ends] if "next.success" in arrays else np.zeros(len(ends), bool)
+    sidecar = read_sidecar(dataset) or {}
+    summary = Table(title=f"{dataset}", show_header=False)
+    summary.add_row("repo id", ds.repo_id)
+    summary.add_row("task", str(sidecar.get("task", "?")))
+    summary.add_row("task strings", "; ".join(ds.meta.tasks.index.tolist()))
+    summary.add_row("fps", str(ds.fps))
+    summary.add_row("episodes", str(ds.num_episodes))
+    summary.add_row("frames", str(ds.num_frames))
+    summary.add_row("success rate", f"{success.mean():.1%}" if len(success) else "–")
+    summary.add_row("episode length", f"mean {lengths.mean():.1f}, min {lengths.min()}, max {lengths.max()}"
+                    if len(lengths) else "–")
+    summary.add_row("env options", str(sidecar.get("env_kwargs", {})))
+    console.print(summary)
+    stats = Table(title="per-feature stats (LeRobot meta/stats.json)")
+    for col in ("feature", "dtype", "shape", "mean", "std", "min", "max"):
+        stats.add_column(col)
+    fmt = lambda v: np.array2string(np.asarray(v).reshape(-1)[:6], precision=3)  # noqa: E731
+    for key, feat in ds.features.items():
+        st = (ds.meta.stats or {}).get(key)
+        if st is None or key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
+            continue
+        stats.add_row(key, feat["dtype"], str(tuple(feat["shape"])), fmt(st["mean"]), fmt(st["std"]),
+                      fmt(st["min"]), fmt(st["max"]))
+    console.print(stats)
+
+
 def main() -> None:
     """Console-script entry point: user errors become one line on stderr and exit code 2."""
     try:
         app()
     except UserError as e:
-        err_console.print(f"[bold red]error:[/] {e}")
+        err_console.print(f"[bold red]error:[/] {e}", soft_wrap=True, highlight=False)
         sys.exit(2)
 
 

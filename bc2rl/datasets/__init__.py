@@ -1,0 +1,1 @@
+"""Writing and reading LeRobot datasets, HDF5 import/export, dataset info and replay."""

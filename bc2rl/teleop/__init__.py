@@ -1,0 +1,1 @@
+"""Keyboard teleoperation: key sources, the recording loop and the operator's display."""

@@ -1,0 +1,39 @@
+"""The operator's display: a rich live panel showing what the agent sees."""
+
+from __future__ import annotations
+
+import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.panel import Panel
+from rich.table import Table
+
+
+class OperatorDisplay:
+    """Live panel: observation (scaled and raw), reward, step, success, episode count, key help."""
+
+    def __init__(self, task: str, help_text: str, console: Console | None = None) -> None:
+        self.task, self.help_text = task, help_text
+        self.console = console or Console()
+        self.live = Live(console=self.console, auto_refresh=False, transient=False)
+
+    def __enter__(self):
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.live.__exit__(*exc)
+
+    def update(self, obs, info, reward: float, step: int, saved: int, episodes: int, ret: float) -> None:
+        t = Table.grid(padding=(0, 2))
+        t.add_column(style="bold cyan")
+        t.add_column()
+        t.add_row("observation", np.array2string(np.asarray(obs), precision=3, suppress_small=True))
+        t.add_row("joints (rad)", np.array2string(info["joint_positions"], precision=3))
+        t.add_row("task state", np.array2string(info["environment_state"], precision=4))
+        t.add_row("reward / return", f"{reward:+.3f} / {ret:+.2f}")
+        t.add_row("step", str(step))
+        t.add_row("success", "[green]yes[/]" if info.get("is_success") else "no")
+        t.add_row("episodes saved", f"{saved} / {episodes}")
+        t.add_row("keys", self.help_text)
+        self.live.update(Panel(t, title=f"bc2rl record — {self.task}"), refresh=True)

@@ -1,0 +1,122 @@
+"""The recording loop: one source of commands drives the env, and every step becomes a frame.
+
+A command is a joint-increment vector (rad, one per active joint), or an episode control:
+``end`` (save the episode), ``rerecord`` (discard it and start it again), ``stop`` (save what is
+done and stop). Keyboard, scripted keys and the scripted expert all go through this same loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bc2rl.datasets.lerobot_io import DatasetWriter
+from bc2rl.envs.actions import from_increments, to_increments
+from bc2rl.envs.experts import make_expert
+from bc2rl.teleop.keys import KeyMap, KeySource
+
+Command = np.ndarray | str | None
+
+
+class CommandSource:
+    """Interface: ``next(obs, info)`` returns a command, or None while waiting for input."""
+
+    def next(self, obs: np.ndarray, info: dict) -> Command:
+        raise NotImplementedError
+
+
+class KeyboardCommands(CommandSource):
+    """Key presses through a :class:`KeyMap`: one joint increment per key press."""
+
+    def __init__(self, keys: KeySource, keymap: KeyMap, delta: float, poll: float = 0.1) -> None:
+        self.keys, self.keymap, self.delta, self.poll = keys, keymap, delta, poll
+
+    def next(self, obs, info) -> Command:
+        key = self.keys.read(self.poll)
+        hit = None if key is None else self.keymap.lookup(key)
+        if hit is None:
+            return None
+        if hit[0] != "move":
+            return hit[0]
+        inc = np.zeros(len(self.keymap.active_joints), dtype=np.float32)
+        inc[hit[1]] = hit[2] * self.delta
+        return inc
+
+
+class ExpertCommands(CommandSource):
+    """The scripted expert, with probability ``noise`` of a random action instead."""
+
+    def __init__(self, env, noise: float = 0.0, seed: int | None = None) -> None:
+        self.env = env.unwrapped
+        self.expert = make_expert(env, epsilon=noise, seed=seed)
+
+    def next(self, obs, info) -> Command:
+        u = self.env
+        return to_increments(self.expert(obs, info), len(u.active_idx), u.continuous, u.delta)
+
+
+@dataclass
+class RecordingStats:
+    saved: list[int] = field(default_factory=list)  # episode indices saved in this session
+    discarded: int = 0
+    frames: int = 0
+    successes: int = 0
+    stopped: bool = False
+
+
+def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, seed: int = 0,
+           camera: tuple[int, int] | None = None, display=None) -> RecordingStats:
+    """Record ``episodes`` episodes into ``writer``; returns what was saved.
+
+    Episode k of the dataset starts from ``env.reset(seed=seed + k)``. On Ctrl-C or any exception
+    the current episode is discarded and the saved ones stay on disk; the exception propagates.
+    """
+    u = env.unwrapped
+    stats = RecordingStats()
+    try:
+        while len(stats.saved) < episodes and not stats.stopped:
+            ep_seed = seed + writer.num_episodes
+            obs, info = env.reset(seed=ep_seed)
+            configuration = info["configuration"]
+            frames = 0
+            ret = 0.0
+            if display:
+                display.update(obs, info, 0.0, frames, len(stats.saved), episodes, ret)
+            while True:
+                cmd = source.next(obs, info)
+                if cmd is None:
+                    continue
+                if isinstance(cmd, str):
+                    if cmd == "rerecord":
+                        writer.discard_episode()
+                        stats.discarded += 1
+                        obs, info = env.reset(seed=ep_seed)
+                        frames, ret = 0, 0.0
+                        if display:
+                            display.update(obs, info, 0.0, frames, len(stats.saved), episodes, ret)
+                        continue
+                    stats.stopped = cmd == "stop"
+                    if frames:
+                        stats.saved.append(writer.save_episode(ep_seed, configuration))
+                        stats.successes += bool(info.get("is_success"))
+                    break
+                image = u.camera_image(camera[1], camera[0]) if camera else None
+                action = from_increments(cmd, u.continuous, u.delta)
+                applied = to_increments(action, len(u.active_idx), u.continuous, u.delta)
+                next_obs, reward, terminated, truncated, next_info = env.step(action)
+                writer.add_frame(info["joint_positions"], info["environment_state"], applied, reward,
+                                 terminated or truncated, next_info["is_success"], image)
+                frames += 1
+                stats.frames += 1
+                ret += reward
+                obs, info = next_obs, next_info
+                if display:
+                    display.update(obs, info, reward, frames, len(stats.saved), episodes, ret)
+                if terminated or truncated:
+                    stats.saved.append(writer.save_episode(ep_seed, configuration))
+                    stats.successes += bool(info.get("is_success"))
+                    break
+    finally:
+        writer.close()
+    return stats

@@ -1,0 +1,190 @@
+"""Recording into LeRobot datasets through every command source, and what survives failures."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
+from bc2rl.envs import get_task
+from bc2rl.teleop.keys import FileKeySource, KeyMap, PynputKeySource, TerminalKeySource
+from bc2rl.teleop.recorder import CommandSource, ExpertCommands, KeyboardCommands, record
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _writer(tmp_path, env, task="reach-valve", **kw):
+    return DatasetWriter(tmp_path / "ds", task, env, {}, **kw)
+
+
+def test_expert_recording_reopens_with_exact_frames(tmp_path, make):
+    env = make("reach-valve")
+    stats = record(env, ExpertCommands(env), _writer(tmp_path, env), episodes=3, seed=0)
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.num_episodes == 3 and ds.num_frames == stats.frames
+    arrays = load_arrays(ds)
+    # frame 0 is the reset observation of seed 0; its action is the expert's first increment
+    _, info = env.reset(seed=0)
+    np.testing.assert_allclose(arrays["observation.state"][0], info["joint_positions"], atol=1e-6)
+    np.testing.assert_allclose(arrays["observation.environment_state"][0], info["environment_state"], atol=1e-6)
+    assert np.count_nonzero(arrays["action"][0]) == 1 and abs(arrays["action"][0]).max() == pytest.approx(0.03)
+    ends = np.flatnonzero(np.r_[arrays["episode_index"][1:] != arrays["episode_index"][:-1], True])
+    assert arrays["next.done"][ends].all() and arrays["next.success"][ends].all()
+    assert ds.fps == env.metadata["render_fps"]
+    side = read_sidecar(tmp_path / "ds")
+    assert [e["seed"] for e in side["episodes"]] == [0, 1, 2]
+    assert ds[0]["task"] == get_task("reach-valve").description
+
+
+def _record_keys(tmp_path, env, keys: str):
+    f = tmp_path / "keys.txt"
+    f.write_text(keys)
+    src = KeyboardCommands(FileKeySource(f), KeyMap.parse((2, 3), None), 0.03)
+    return record(env, src, _writer(tmp_path, env), episodes=5)
+
+
+def test_keys_file_controls(tmp_path, make):
+    env = make("reach-valve")
+    # episode 0: u u i, then n (save); episode 1: j k, r (re-record), k, then Esc saves it and stops
+    stats = _record_keys(tmp_path, env, "u u i n  j k r k  esc")
+    assert stats.stopped and stats.discarded == 1 and stats.saved == [0, 1]
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    np.testing.assert_allclose(arrays["action"], [[0.03, 0], [0.03, 0], [0, 0.03], [0, -0.03]], atol=1e-7)
+    assert arrays["episode_index"].tolist() == [0, 0, 0, 1]
+
+
+def test_inactive_joint_keys_do_nothing(tmp_path, make):
+    env = make("reach-valve")
+    stats = _record_keys(tmp_path, env, "y h o l u esc")  # joint1/joint4 keys with joints (2, 3) active
+    assert stats.frames == 1
+
+
+def test_pynput_handler_with_keycodes(tmp_path, make, monkeypatch):
+    monkeypatch.setenv("PYNPUT_BACKEND", "dummy")
+    from pynput.keyboard import Key, KeyCode
+
+    keys = PynputKeySource(start=False)
+    # (the dummy backend aliases every special Key to one value, so controls go by their letters here)
+    for k in (KeyCode.from_char("i"), KeyCode.from_char("I"), Key.shift, KeyCode.from_char("j"),
+              KeyCode.from_char("n"), KeyCode.from_char("q")):
+        keys.on_press(k)
+    env = make("reach-valve")
+    stats = record(env, KeyboardCommands(keys, KeyMap.parse((2, 3), None), 0.03, poll=0.01), _writer(tmp_path, env), 5)
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    np.testing.assert_allclose(arrays["action"], [[0, 0.03], [0, 0.03], [-0.03, 0]], atol=1e-7)
+    assert stats.saved == [0] and stats.stopped
+
+
+def test_terminal_source_through_a_pty(tmp_path, make):
+    master, slave = os.openpty()
+    keys = TerminalKeySource(fd=slave)
+    try:
+        os.write(master, b"u\x1b[Ck\x1bq")  # u, right arrow, k, lone Esc, q
+        assert [keys.read(1.0) for _ in range(5)] == ["u", "right", "k", "esc", "q"]
+        assert keys.read(0.05) is None
+        os.write(master, b"uu\x1b[C")
+        env = make("reach-valve")
+        src = KeyboardCommands(keys, KeyMap.parse((2, 3), None), 0.03, poll=0.05)
+        os.write(master, b"q")
+        stats = record(env, src, _writer(tmp_path, env), episodes=1)
+        assert stats.saved == [0] and stats.frames == 2
+    finally:
+        keys.close()
+        os.close(master)
+        os.close(slave)
+
+
+class _InterruptAfter(CommandSource):
+    def __init__(self, env, n):
+        self.expert, self.n = ExpertCommands(env), n
+
+    def next(self, obs, info):
+        self.n -= 1
+        if self.n < 0:
+            raise KeyboardInterrupt
+        return self.expert.next(obs, info)
+
+
+def test_interrupt_keeps_finished_episodes(tmp_path, make):
+    env = make("push-valve")  # expert episodes last 13 steps: interrupt in the middle of the second
+    with pytest.raises(KeyboardInterrupt):
+        record(env, _InterruptAfter(env, 20), _writer(tmp_path, env, task="push-valve"), episodes=5)
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.num_episodes == 1 and ds.num_frames == 13
+    # and recording resumes where it stopped
+    w = DatasetWriter(tmp_path / "ds", "push-valve", env, {}, resume=True)
+    record(env, ExpertCommands(env), w, episodes=1, seed=0)
+    assert open_dataset(tmp_path / "ds").num_episodes == 2 and read_sidecar(tmp_path / "ds")["episodes"][1]["seed"] == 1
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO, **kw)
+
+
+def test_sigkill_leaves_a_readable_dataset(tmp_path):
+    ds_dir = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve", "--dataset",
+                             str(ds_dir), "--episodes", "100000", "--source", "expert", "--no-display"],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            side = read_sidecar(ds_dir) if (ds_dir / "meta" / "bc2rl.json").exists() else None
+            if side and len(side["episodes"]) >= 3:
+                break
+            time.sleep(0.2)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    ds = open_dataset(ds_dir)
+    assert ds.num_episodes >= 3
+    assert len(load_arrays(ds)["action"]) == ds.num_frames
+
+
+def test_overwrite_and_resume_refusals(tmp_path, make):
+    env = make("reach-valve")
+    record(env, ExpertCommands(env), _writer(tmp_path, env), episodes=1)
+    with pytest.raises(DatasetError, match="already exists: pass --resume .* or --overwrite"):
+        _writer(tmp_path, env)
+    push = make("push-valve")
+    with pytest.raises(DatasetError, match="task reach-valve vs push-valve"):
+        DatasetWriter(tmp_path / "ds", "push-valve", push, {}, resume=True)
+    with pytest.raises(DatasetError, match="features differ in observation.images.front"):
+        _writer(tmp_path, env, camera=(32, 32), resume=True)
+    with pytest.raises(DatasetError, match="env options"):
+        DatasetWriter(tmp_path / "ds", "reach-valve", env, {"joint_noise": 0.1}, resume=True)
+    assert open_dataset(tmp_path / "ds").num_episodes == 1  # nothing was touched
+    w = _writer(tmp_path, env, overwrite=True)
+    record(env, ExpertCommands(env), w, episodes=2)
+    assert open_dataset(tmp_path / "ds").num_episodes == 2
+
+
+def test_cli_record_errors_are_one_line(tmp_path):
+    ds_dir = tmp_path / "d"
+    ok = _cli("record", "--task", "push-valve", "--dataset", str(ds_dir), "--episodes", "1", "--source", "expert",
+              "--no-display")
+    assert ok.returncode == 0, ok.stderr
+    again = _cli("record", "--task", "push-valve", "--dataset", str(ds_dir), "--episodes", "1", "--source", "expert",
+                 "--no-display")
+    assert again.returncode == 2
+    assert again.stderr.strip().count("\n") == 0 and "already exists" in again.stderr
+    bad = _cli("record", "--task", "open-door", "--dataset", str(tmp_path / "x"), "--source", "expert")
+    assert bad.returncode == 2 and "unknown task 'open-door'" in bad.stderr
+    info = _cli("datasets", "info", str(ds_dir))
+    assert info.returncode == 0 and "success rate" in info.stdout and "100.0%" in info.stdout
+    missing = _cli("datasets", "info", str(tmp_path / "nope"))
+    assert missing.returncode == 2 and "no dataset at" in missing.stderr
+
+
+def test_camera_frames_decode(tmp_path, make):
+    env = make("push-valve")
+    record(env, ExpertCommands(env), _writer(tmp_path, env, task="push-valve", camera=(32, 32)), episodes=1, camera=(32, 32))
+    ds = open_dataset(tmp_path / "ds")
+    frame = ds[5]["observation.images.front"]
+    assert tuple(frame.shape) == (3, 32, 32) and float(frame.std()) > 0.01
