@@ -221,15 +221,15 @@ class DatasetWriter:
 
 
 def load_arrays(ds) -> dict[str, np.ndarray]:
-    """All non-video columns of an open LeRobotDataset as numpy arrays (one row per frame)."""
-    ds._ensure_hf_dataset_loaded() if hasattr(ds, "_ensure_hf_dataset_loaded") else None
-    table = ds.hf_dataset.with_format(None).data.table if hasattr(ds.hf_dataset, "data") else None
-    keys = [k for k, v in ds.features.items() if v["dtype"] not in ("video", "image")]
+    """All non-video columns of an open LeRobotDataset as numpy arrays (one row per frame).
+
+    Shape-(1,) ``next.*`` features come back as 1-d arrays (one value per frame).
+    """
+    table = ds.hf_dataset.data.table  # the Arrow table LeRobot loaded: no per-item transforms
     out = {}
-    for k in keys:
-        col = table.column(k).to_pylist() if table is not None else ds.hf_dataset[k]
-        arr = np.asarray(col)
-        if arr.ndim == 2 and arr.shape[1] == 1 and k.startswith("next."):
-            arr = arr[:, 0]
-        out[k] = arr
+    for k, v in ds.features.items():
+        if v["dtype"] in ("video", "image"):
+            continue
+        arr = np.asarray(table.column(k).to_pylist())
+        out[k] = arr[:, 0] if arr.ndim == 2 and arr.shape[1] == 1 and k.startswith("next.") else arr
     return out

@@ -74,6 +74,11 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
     """
     u = env.unwrapped
     stats = RecordingStats()
+
+    def save(ep_seed: int, configuration: dict, info: dict) -> None:
+        stats.saved.append(writer.save_episode(ep_seed, configuration))
+        stats.successes += bool(info.get("is_success"))
+
     try:
         while len(stats.saved) < episodes and not stats.stopped:
             ep_seed = seed + writer.num_episodes
@@ -98,8 +103,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                         continue
                     stats.stopped = cmd == "stop"
                     if frames:
-                        stats.saved.append(writer.save_episode(ep_seed, configuration))
-                        stats.successes += bool(info.get("is_success"))
+                        save(ep_seed, configuration, info)
                     break
                 image = u.camera_image(camera[1], camera[0]) if camera else None
                 action = from_increments(cmd, u.continuous, u.delta)
@@ -114,8 +118,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                 if display:
                     display.update(obs, info, reward, frames, len(stats.saved), episodes, ret)
                 if terminated or truncated:
-                    stats.saved.append(writer.save_episode(ep_seed, configuration))
-                    stats.successes += bool(info.get("is_success"))
+                    save(ep_seed, configuration, info)
                     break
     finally:
         writer.close()
