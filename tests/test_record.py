@@ -183,8 +183,24 @@ def test_cli_record_errors_are_one_line(tmp_path):
 
 
 def test_camera_frames_decode(tmp_path, make):
-    env = make("push-valve")
-    record(env, ExpertCommands(env), _writer(tmp_path, env, task="push-valve", camera=(32, 32)), episodes=1, camera=(32, 32))
+    """Each episode's video frames decode to the images the camera saw at those steps."""
+    from bc2rl.envs.actions import from_increments
+
+    env = make("reach-valve")
+    u = env.unwrapped
+    record(env, ExpertCommands(env), _writer(tmp_path, env, camera=(48, 48)), episodes=3, camera=(48, 48))
     ds = open_dataset(tmp_path / "ds")
-    frame = ds[5]["observation.images.front"]
-    assert tuple(frame.shape) == (3, 32, 32) and float(frame.std()) > 0.01
+    side = read_sidecar(tmp_path / "ds")
+    arrays = load_arrays(ds)
+    for k in range(3):
+        rows = np.flatnonzero(arrays["episode_index"] == k)
+        env.reset(seed=side["episodes"][k]["seed"], options={"configuration": side["episodes"][k]["configuration"]})
+        expected = []
+        for r in rows:  # the image of frame r is taken before its action
+            expected.append(u.camera_image(48, 48).astype(np.float32) / 255.0)
+            env.step(from_increments(arrays["action"][r], u.continuous, u.delta))
+        first, last = (ds[int(r)]["observation.images.front"].permute(1, 2, 0).numpy() for r in (rows[0], rows[-1]))
+        assert first.shape == (48, 48, 3)
+        assert np.abs(first - expected[0]).mean() < 0.02 and np.abs(last - expected[-1]).mean() < 0.02
+        if len(rows) > 5:  # the arm moved: the check above tells frames apart
+            assert np.abs(last - expected[0]).mean() > 0.02

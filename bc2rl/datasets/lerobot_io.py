@@ -35,10 +35,14 @@ class DatasetError(Exception):
 
 def _lerobot():
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local dataset never needs the hub
-    import datasets as hf_datasets
+    # One "Map" bar per saved episode drowns the operator panel, and LeRobot's SuppressProgressBars
+    # re-enables them on exit: only the environment variable (read at import) keeps them off.
+    os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's banner: errors only
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    hf_datasets.disable_progress_bars()  # one "Map" bar per saved episode drowns the operator panel
+    warnings.filterwarnings("ignore", message="Cannot enable progress bars", category=UserWarning)
+    warnings.filterwarnings("ignore", message="The video decoding and encoding capabilities of torchvision")
     warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
 
     return LeRobotDataset
@@ -76,6 +80,23 @@ def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, di
     return features
 
 
+def lerobot_frame(state, env_state, action, reward: float, done: bool, success: bool, task: str,
+                  image: np.ndarray | None = None) -> dict:
+    """One step as the frame dict ``LeRobotDataset.add_frame`` takes (dtypes cast as LeRobot checks them)."""
+    frame = {
+        "observation.state": np.asarray(state, dtype=np.float32),
+        "observation.environment_state": np.asarray(env_state, dtype=np.float32),
+        "action": np.asarray(action, dtype=np.float32),
+        "next.reward": np.array([reward], dtype=np.float32),
+        "next.done": np.array([done], dtype=bool),
+        "next.success": np.array([success], dtype=bool),
+        "task": task,
+    }
+    if image is not None:
+        frame["observation.images.front"] = image
+    return frame
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: _jsonable(v) for k, v in obj.items()}
@@ -104,7 +125,7 @@ def _write_sidecar(root: Path, data: dict) -> None:
     os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half of one
 
 
-def open_dataset(root: Path | str, video_backend: str = "pyav"):
+def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None):
     """Open a local LeRobot dataset with a one-line error if it is missing or not a LeRobot dataset."""
     root = Path(root)
     if not root.exists():
@@ -112,7 +133,7 @@ def open_dataset(root: Path | str, video_backend: str = "pyav"):
     if not (root / "meta" / "info.json").exists():
         raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
     try:
-        return _lerobot()(repo_id_for(root), root=root, video_backend=video_backend)
+        return _lerobot()(repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
     except Exception as e:  # LeRobot raises many kinds; the user needs one line
         raise DatasetError(f"{root} could not be opened as a LeRobot dataset: {type(e).__name__}: {e}") from None
 
@@ -184,17 +205,7 @@ class DatasetWriter:
         return self._ds
 
     def add_frame(self, state, env_state, action, reward: float, done: bool, success: bool, image=None) -> None:
-        frame = {
-            "observation.state": np.asarray(state, dtype=np.float32),
-            "observation.environment_state": np.asarray(env_state, dtype=np.float32),
-            "action": np.asarray(action, dtype=np.float32),
-            "next.reward": np.array([reward], dtype=np.float32),
-            "next.done": np.array([done], dtype=bool),
-            "next.success": np.array([success], dtype=bool),
-            "task": self.spec.description,
-        }
-        if self.camera is not None:
-            frame["observation.images.front"] = image
+        frame = lerobot_frame(state, env_state, action, reward, done, success, self.spec.description, image)
         self._dataset().add_frame(frame)
 
     def save_episode(self, seed: int, configuration: dict) -> int:
@@ -202,7 +213,7 @@ class DatasetWriter:
         ds = self._dataset()
         ds.save_episode()
         ds.finalize()
-        self._ds = None  # never save again on a finalised object: reopen for the next episode
+        _continue_after_finalize(ds)
         self.sidecar["episodes"].append({"episode_index": self.num_episodes, "seed": seed, "configuration": configuration})
         _write_sidecar(self.root, self.sidecar)
         return self.num_episodes - 1
@@ -220,10 +231,30 @@ class DatasetWriter:
             shutil.rmtree(self.root)  # we created it and nothing was saved into it
 
 
+def _continue_after_finalize(ds) -> None:
+    """Let a finalised LeRobotDataset take more episodes, each in new parquet files.
+
+    In LeRobot 0.4.4 ``finalize()`` closes the data and episode-metadata writers, but the next
+    ``save_episode()`` would open new writers on the same files and truncate them. Reopening the
+    dataset avoids that (LeRobot then starts new files) but costs about 0.8 s per episode, as it
+    reloads everything through ``datasets``. So we point both writers at the next file, as LeRobot
+    itself does when its data writer was closed for reading or a file is full.
+    """
+    from lerobot.datasets.utils import update_chunk_file_indices
+
+    ds._writer_closed_for_reading = True  # LeRobot's own flag: the next episode's data goes to a new file
+    latest = ds.meta.latest_episode
+    chunk, file = update_chunk_file_indices(latest["meta/episodes/chunk_index"][0],
+                                            latest["meta/episodes/file_index"][0], ds.meta.chunks_size)
+    latest["meta/episodes/chunk_index"], latest["meta/episodes/file_index"] = [chunk], [file]
+
+
 def load_arrays(ds) -> dict[str, np.ndarray]:
     """All non-video columns of an open LeRobotDataset as numpy arrays (one row per frame).
 
-    Shape-(1,) ``next.*`` features come back as 1-d arrays (one value per frame).
+    ``observation.*`` and ``action`` come back as ``(frames, *shape)`` even when the shape is (1,)
+    (LeRobot stores those as scalars); the other shape-(1,) columns (``next.*``, indices,
+    timestamps) are 1-d: one value per frame.
     """
     table = ds.hf_dataset.data.table  # the Arrow table LeRobot loaded: no per-item transforms
     out = {}
@@ -231,5 +262,6 @@ def load_arrays(ds) -> dict[str, np.ndarray]:
         if v["dtype"] in ("video", "image"):
             continue
         arr = np.asarray(table.column(k).to_pylist())
-        out[k] = arr[:, 0] if arr.ndim == 2 and arr.shape[1] == 1 and k.startswith("next.") else arr
+        vector = k.startswith(("observation.", "action")) or tuple(v["shape"]) != (1,)
+        out[k] = arr.reshape((len(arr), *v["shape"])) if vector else arr.reshape(len(arr))
     return out

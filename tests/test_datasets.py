@@ -1,0 +1,140 @@
+"""Working with recorded datasets: replay, robomimic HDF5 round trip, and LeRobot's own tools on them."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from bc2rl.datasets.hdf5 import export_hdf5, import_hdf5
+from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
+from bc2rl.datasets.replay import replay_episode
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+@pytest.mark.parametrize("task", ["reach-valve", "push-valve"])
+def test_replay_reproduces_recorded_trajectories(expert_dataset, task):
+    root = expert_dataset(task, 3, noise=0.2)
+    for episode in range(3):
+        result = replay_episode(root, episode)
+        assert result.matches, result
+        assert result.max_state_error < 1e-5 and result.ended_together
+
+
+def test_replay_detects_a_different_start(expert_dataset, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(expert_dataset("reach-valve", 3, noise=0.2), root)
+    side = read_sidecar(root)
+    side["episodes"][0]["configuration"]["handle_angle"] += 0.3
+    (root / "meta" / "bc2rl.json").write_text(json.dumps(side))
+    result = replay_episode(root, 0)
+    assert not result.matches and result.max_env_state_error > 1e-3
+
+
+def test_replay_cli_video_and_errors(expert_dataset, tmp_path):
+    root = expert_dataset("reach-valve", 3, noise=0.2)
+    video = tmp_path / "replay.mp4"
+    run = lambda *a: subprocess.run([sys.executable, str(REPO / "cli.py"), "datasets", "replay", str(root), *a],  # noqa: E731
+                                    capture_output=True, text=True)
+    ok = run("--episode", "2", "--video", str(video))
+    assert ok.returncode == 0, ok.stderr
+    assert "matches" in ok.stdout
+    import av
+
+    with av.open(str(video)) as container:
+        frames = sum(1 for _ in container.decode(video=0))
+    n = int(np.sum(load_arrays(open_dataset(root))["episode_index"] == 2))
+    assert frames == n + 1  # the reset frame and one per step
+    again = run("--episode", "2", "--video", str(video))
+    assert again.returncode == 2 and "already exists" in again.stderr
+    missing = run("--episode", "9")
+    assert missing.returncode == 2 and "--episode 9" in missing.stderr and len(missing.stderr.strip().splitlines()) == 1
+
+
+def test_hdf5_layout_and_lossless_round_trip(expert_dataset, tmp_path):
+    root = expert_dataset("push-valve", 3, noise=0.2)
+    h5 = tmp_path / "demos.hdf5"
+    export_hdf5(root, h5, valid_fraction=0.34)
+    src = load_arrays(open_dataset(root))
+    with h5py.File(h5, "r") as f:
+        data = f["data"]
+        env_args = json.loads(data.attrs["env_args"])
+        assert env_args["env_name"] == "bc2rl/PushValve-v0" and env_args["type"] == 2 and "env_kwargs" in env_args
+        assert data.attrs["total"] == len(src["index"])
+        assert sorted(data.keys()) == ["demo_0", "demo_1", "demo_2"]
+        demo = data["demo_1"]
+        rows = src["episode_index"] == 1
+        assert demo.attrs["num_samples"] == rows.sum()
+        np.testing.assert_array_equal(demo["actions"][()], src["action"][rows])
+        np.testing.assert_array_equal(demo["obs/state"][()], src["observation.state"][rows])
+        np.testing.assert_array_equal(demo["next_obs/state"][:-1], src["observation.state"][rows][1:])
+        for key in ("rewards", "dones"):
+            assert demo[key].shape == (rows.sum(),)
+        assert f["mask/train"][()].tolist() == [b"demo_0", b"demo_1"] and f["mask/valid"][()].tolist() == [b"demo_2"]
+    back = tmp_path / "back"
+    import_hdf5(h5, back)
+    dst = load_arrays(open_dataset(back))
+    assert sorted(src) == sorted(dst)
+    for key in src:
+        np.testing.assert_array_equal(src[key], dst[key], err_msg=key)
+    a, b = read_sidecar(root), read_sidecar(back)
+    assert a == b
+    assert open_dataset(back).meta.tasks.index.tolist() == open_dataset(root).meta.tasks.index.tolist()
+    assert replay_episode(back, 1).matches  # the initial states came through too
+
+
+def test_hdf5_refusals(expert_dataset, tmp_path):
+    root = expert_dataset("reach-valve", 3, noise=0.2)
+    h5 = tmp_path / "demos.hdf5"
+    export_hdf5(root, h5)
+    with pytest.raises(DatasetError, match="already exists"):
+        export_hdf5(root, h5)
+    with pytest.raises(DatasetError, match="already exists"):
+        import_hdf5(h5, root)
+    foreign = tmp_path / "foreign.hdf5"
+    shutil.copy(h5, foreign)
+    with h5py.File(foreign, "a") as f:
+        f["data"].attrs["env_args"] = json.dumps({"env_name": "Lift", "type": 1, "env_kwargs": {}})
+    with pytest.raises(DatasetError, match="not a bc2rl task"):
+        import_hdf5(foreign, tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+    bad = tmp_path / "bad.hdf5"
+    shutil.copy(h5, bad)
+    with h5py.File(bad, "a") as f:  # a state of the wrong width, found only at the last demo
+        del f["data/demo_2/obs/state"]
+        f["data/demo_2/obs/state"] = np.zeros((int(f["data/demo_2"].attrs["num_samples"]), 3), np.float32)
+    with pytest.raises(DatasetError, match="does not fit"):
+        import_hdf5(bad, tmp_path / "y")
+    assert not (tmp_path / "y").exists() and not any(p.name.startswith(".y") for p in tmp_path.iterdir())
+
+
+def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path):
+    root = expert_dataset("reach-valve", 3, noise=0.2)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    viz = subprocess.run([str(BIN / "lerobot-dataset-viz"), "--repo-id", "local/x", "--root", str(root),
+                          "--episode-index", "0", "--save", "1", "--output-dir", str(tmp_path / "out"),
+                          "--num-workers", "0"], capture_output=True, text=True, env=env)
+    assert viz.returncode == 0, viz.stderr[-2000:]
+    rrd = list((tmp_path / "out").glob("*.rrd"))
+    assert len(rrd) == 1 and rrd[0].stat().st_size > 1000
+    info = subprocess.run([str(BIN / "lerobot-edit-dataset"), "--repo_id", "local/x", "--root", str(root),
+                           "--operation.type", "info"], capture_output=True, text=True, env=env)
+    assert info.returncode == 0, info.stderr[-2000:]
+    frames = len(load_arrays(open_dataset(root))["index"])
+    assert "Total episode: 3" in info.stdout + info.stderr and f"{frames}({frames})" in info.stdout + info.stderr
+
+
+def test_viz_command_on_a_camera_dataset(expert_dataset, tmp_path):
+    root = expert_dataset("reach-valve", 2, camera=(64, 64))
+    out = subprocess.run([sys.executable, str(REPO / "cli.py"), "datasets", "viz", str(root), "--episode", "1",
+                          "--output-dir", str(tmp_path / "out")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rrd = list((tmp_path / "out").glob("*episode_1.rrd"))
+    assert len(rrd) == 1 and rrd[0].stat().st_size > 10_000  # holds the camera frames
