@@ -1,8 +1,8 @@
 """LeRobot v3.0 datasets of valve-task episodes, written and read through LeRobot's own API.
 
 Every finished episode is made durable at once: the writer calls ``save_episode()`` and then
-``finalize()`` (without which LeRobot's parquet files are unreadable), and reopens the dataset
-with ``LeRobotDataset(repo_id, root=...)`` before the next one. A crash, Ctrl-C or SIGKILL then
+``finalize()`` (without which LeRobot's parquet files are unreadable), and the next episode goes
+into new parquet files (see :func:`_continue_after_finalize`). A crash, Ctrl-C or SIGKILL then
 loses at most the episode being recorded.
 
 Beside LeRobot's files, ``meta/bc2rl.json`` (ours, written atomically) keeps what LeRobot has no
