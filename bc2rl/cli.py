@@ -144,6 +144,81 @@ def record(
                   f"{dataset}; it now holds {writer.num_episodes} episodes")
 
 
+def _parse_hidden(hidden: str) -> list[int]:
+    try:
+        return [int(h) for h in hidden.split(",")]
+    except ValueError:
+        raise UserError(f"--hidden {hidden!r}: give layer sizes separated by commas, e.g. 400,400") from None
+
+
+@app.command()
+def bc(
+    dataset: Path = typer.Option(..., help="LeRobot dataset of demonstrations."),
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Run folder for bc_policy.pth, bc_meta.json, bc_report.json, tensorboard/."),
+    epochs: int = typer.Option(30, help="Epochs at most (early stopping may end sooner)."),
+    batch_size: int = typer.Option(32, help="Minibatch size."),
+    lr: float = typer.Option(3e-3, help="Adam learning rate."),
+    seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
+    loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
+    val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation."),
+    patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
+    log_std: float | None = typer.Option(None, help="Box actions: log std of the policy [default: from the demonstrations' spread]."),
+    eval_episodes: int = typer.Option(50, min=0, help="Seeded evaluation episodes after training (0: none)."),
+    hidden: str = typer.Option("400,400", help="Hidden layer sizes of the actor and of the critic."),
+    activation: str = typer.Option("tanh", help="tanh | relu | elu."),
+    ortho_init: bool = typer.Option(True, help="SB3's orthogonal initialisation."),
+    continuous: bool | None = typer.Option(None, help="Train a Box-action policy (or --no-continuous: Discrete) [default: as recorded]."),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """Behaviour cloning: train the PPO actor on a dataset's demonstrations."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from bc2rl.bc.trainer import BCConfig, BCError, run_bc
+    from bc2rl.rl.policy import architecture
+
+    _check_task(task)
+    try:
+        arch = architecture(_parse_hidden(hidden), activation, ortho_init)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    cfg = BCConfig(epochs=epochs, batch_size=batch_size, learning_rate=lr, seed=seed, loss=loss,
+                   val_fraction=val_fraction, patience=patience, log_std=log_std, eval_episodes=eval_episodes, arch=arch)
+    env_kwargs = {} if continuous is None else {"continuous": continuous}
+    columns = (TextColumn("BC"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[losses]}"), TimeElapsedColumn())
+    progress = Progress(*columns, console=console)  # started at the first epoch: input errors print alone
+    bar = progress.add_task("bc", total=epochs, losses="")
+
+    def on_epoch(log) -> None:
+        if not progress.live.is_started:
+            progress.start()
+        val = "–" if log.val_loss is None else f"{log.val_loss:.4f}"
+        progress.update(bar, completed=log.epoch, losses=f"train {log.train_loss:.4f}  val {val}")
+
+    try:
+        report = run_bc(dataset, task, out, cfg, overwrite=overwrite, env_kwargs=env_kwargs, on_epoch=on_epoch)
+    except BCError as e:
+        raise UserError(str(e)) from None
+    finally:
+        if progress.live.is_started:
+            progress.stop()
+    _print_eval(f"BC policy {out} (best epoch {report['best_epoch']} of {report['epochs_run']})", report)
+
+
+def _print_eval(title: str, metrics: dict) -> None:
+    """A rich table of deterministic / stochastic evaluation metrics."""
+    table = Table(title=title)
+    for col in ("mode", "episodes", "success", "95 % CI", "mean return", "mean length"):
+        table.add_column(col, justify="left" if col == "mode" else "right", no_wrap=True)
+    for mode in ("deterministic", "stochastic"):
+        m = metrics.get(mode)
+        if m:
+            lo, hi = m["success_ci95"]
+            table.add_row(mode, str(m["episodes"]), f"{m['success_rate']:.1%}", f"{lo:.1%}–{hi:.1%}",
+                          f"{m['mean_return']:.2f}", f"{m['mean_length']:.1f}")
+    console.print(table)
+
+
 datasets_app = typer.Typer(help="Inspect and convert datasets.", no_args_is_help=True)
 app.add_typer(datasets_app, name="datasets")
 

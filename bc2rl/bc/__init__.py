@@ -1,0 +1,1 @@
+"""Behaviour cloning: a LeRobot dataset in, the actor of an SB3 PPO policy out."""

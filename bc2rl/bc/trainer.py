@@ -1,0 +1,312 @@
+"""The behaviour-cloning trainer: dataset frames in, an SB3 ``ActorCriticPolicy`` actor out.
+
+Observations are rebuilt from the recorded physical quantities with the env's own
+:func:`~bc2rl.envs.observations.scale_observation`, and the recorded joint increments are mapped
+to the task's action space with :func:`~bc2rl.envs.actions.from_increments`, so nothing about
+the task is re-implemented here. The network is :func:`~bc2rl.rl.policy.build_policy`, the very
+policy PPO builds, so its weights load into PPO key for key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
+from bc2rl.envs import get_task, make_env
+from bc2rl.envs.actions import from_increments
+from bc2rl.envs.observations import scale_observation
+from bc2rl.rl.evaluation import evaluate
+from bc2rl.rl.policy import action_targets, architecture, build_policy, describe_space
+
+POLICY_FILE = "bc_policy.pth"
+META_FILE = "bc_meta.json"
+REPORT_FILE = "bc_report.json"
+LOSSES = ("mse", "nll")
+
+
+class BCError(Exception):
+    """Input that BC cannot train on; the message says why and what to do."""
+
+
+@dataclass
+class BCConfig:
+    epochs: int = 30
+    batch_size: int = 32
+    learning_rate: float = 3e-3
+    seed: int = 0
+    loss: str = "mse"
+    val_fraction: float = 0.1
+    patience: int = 10  # epochs without a better validation loss before stopping
+    log_std: float | None = None  # Box actions: None = from the demonstrated actions' spread
+    eval_episodes: int = 50
+    arch: dict = field(default_factory=architecture)
+
+
+@dataclass
+class Demonstrations:
+    """Policy inputs and targets rebuilt from a dataset, with what identifies it."""
+
+    obs: np.ndarray  # (N, obs_dim) float32, scaled as the env scales them
+    actions: np.ndarray  # (N,) int64 for Discrete, (N, n) float32 for Box
+    episodes: np.ndarray  # (N,) episode index of each frame
+    task: str
+    env_kwargs: dict
+    fingerprint: dict
+
+
+def _fingerprint(root: Path, arrays: dict[str, np.ndarray], num_episodes: int) -> dict:
+    h = hashlib.sha256()
+    for key in ("observation.state", "observation.environment_state", "action", "episode_index"):
+        h.update(np.ascontiguousarray(arrays[key]).tobytes())
+    return {"path": str(Path(root).resolve()), "episodes": int(num_episodes), "frames": int(len(arrays["action"])),
+            "sha256": h.hexdigest()}
+
+
+def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = None) -> tuple[Demonstrations, object]:
+    """Read a dataset for ``task``; returns the demonstrations and the task env they fit.
+
+    The env is built with the dataset's recorded env kwargs (``meta/bc2rl.json``), updated by
+    ``env_kwargs``. Every mismatch is a :class:`BCError` with one line.
+    """
+    try:
+        spec = get_task(task)
+        ds = open_dataset(root)
+    except (DatasetError, ValueError) as e:
+        raise BCError(str(e)) from None
+    sidecar = read_sidecar(root) or {}
+    if sidecar.get("task", task) != spec.name:
+        raise BCError(f"{root} holds {sidecar['task']} demonstrations, not {spec.name}: pass --task {sidecar['task']}")
+    if ds.num_frames == 0:
+        raise BCError(f"{root} holds no frames: record some with `python cli.py record --dataset {root}`")
+    for key in ("observation.state", "observation.environment_state", "action"):
+        if key not in ds.features:
+            raise BCError(f"{root} has no {key} feature: it was not recorded for a bc2rl task")
+    kwargs = {**sidecar.get("env_kwargs", {}), **(env_kwargs or {})}
+    env = make_env(spec.name, **kwargs)
+    try:
+        u = env.unwrapped
+        arrays = load_arrays(ds)
+        state, env_state, inc = arrays["observation.state"], arrays["observation.environment_state"], arrays["action"]
+        n = len(u.active_idx)
+        if state.shape[1] != n or inc.shape[1] != n:
+            raise BCError(f"{root} has {state.shape[1]}-joint states and {inc.shape[1]}-joint actions but the "
+                          f"{spec.name} env drives {n} joints {u.active_joints}: pass matching env options")
+        if env_state.shape[1] != u.task.env_state_dim:
+            raise BCError(f"{root} has a {env_state.shape[1]}-d environment state; {spec.name} uses "
+                          f"{u.task.env_state_dim}")
+        for key, arr in (("observation.state", state), ("observation.environment_state", env_state), ("action", inc)):
+            if not np.isfinite(arr).all():
+                bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+                raise BCError(f"{root}: {key} is NaN or infinite at frame {bad}: re-record or drop that episode")
+        obs = scale_observation(u.kind, state, env_state, u.active_joints)
+        if isinstance(env.action_space, spaces.Discrete):
+            try:
+                actions = np.array([from_increments(a, False, u.delta) for a in inc], dtype=np.int64)
+            except ValueError as e:
+                raise BCError(f"{root}: an action does not fit the Discrete action space ({e}); train a continuous "
+                              f"policy with --env-kwargs '{{\"continuous\": true}}'") from None
+        else:
+            actions = np.stack([from_increments(a, True, u.delta) for a in inc]).astype(np.float32)
+        demos = Demonstrations(obs, actions, arrays["episode_index"].astype(np.int64), spec.name, kwargs,
+                               _fingerprint(root, arrays, ds.num_episodes))
+        return demos, env
+    except BaseException:
+        env.close()
+        raise
+
+
+def split_episodes(episodes: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frame masks (train, validation), split by whole episodes; no validation with one episode."""
+    ids = np.unique(episodes)
+    n_val = int(round(val_fraction * len(ids))) if len(ids) > 1 else 0
+    n_val = min(max(n_val, 1 if val_fraction > 0 and len(ids) > 1 else 0), len(ids) - 1)
+    val_ids = np.random.default_rng(seed).permutation(ids)[:n_val]
+    val = np.isin(episodes, val_ids)
+    return ~val, val
+
+
+def bc_loss(policy, obs: th.Tensor, actions: th.Tensor, loss: str) -> th.Tensor:
+    """MSE to the one-hot demonstrated action (Discrete: on the probabilities) or to the
+    demonstrated action (Box: on the Gaussian mean); or the negative log-likelihood."""
+    if loss == "nll":
+        _, log_prob, _ = policy.evaluate_actions(obs, actions)
+        return -log_prob.mean()
+    pred = action_targets(policy, obs)
+    if isinstance(policy.action_space, spaces.Discrete):
+        target = th.nn.functional.one_hot(actions.long(), int(policy.action_space.n)).float()
+    else:
+        target = actions
+    return th.nn.functional.mse_loss(pred, target)
+
+
+@dataclass
+class EpochLog:
+    epoch: int
+    train_loss: float
+    val_loss: float | None
+    seconds: float
+
+
+def train_policy(demos: Demonstrations, env, cfg: BCConfig,
+                 on_epoch: Callable[[EpochLog], None] | None = None) -> tuple[object, list[EpochLog], int]:
+    """Fit the actor; returns (policy with the best validation weights, epoch logs, best epoch)."""
+    if cfg.loss not in LOSSES:
+        raise BCError(f"unknown loss {cfg.loss!r}: choose mse or nll")
+    th.manual_seed(cfg.seed)
+    box = isinstance(env.action_space, spaces.Box)
+    log_std = 0.0
+    if box:
+        spread = np.log(np.clip(demos.actions.std(axis=0).mean(), 1e-3, None))
+        log_std = float(spread if cfg.log_std is None else cfg.log_std)
+    policy = build_policy(env.observation_space, env.action_space, cfg.arch, log_std_init=log_std)
+    policy.set_training_mode(True)
+    params = [p for n, p in policy.named_parameters()
+              if n.startswith(("mlp_extractor.policy_net.", "action_net.")) or (n == "log_std" and cfg.loss == "nll")]
+    optimizer = th.optim.Adam(params, lr=cfg.learning_rate)
+    train_mask, val_mask = split_episodes(demos.episodes, cfg.val_fraction, cfg.seed)
+    obs = th.as_tensor(demos.obs)
+    act = th.as_tensor(demos.actions)
+    tr_idx, val_idx = np.flatnonzero(train_mask), np.flatnonzero(val_mask)
+    rng = np.random.default_rng(cfg.seed)
+    logs: list[EpochLog] = []
+    best, best_epoch, best_state, stale = float("inf"), 0, None, 0
+    for epoch in range(1, cfg.epochs + 1):
+        t0 = time.perf_counter()
+        total, count = 0.0, 0
+        order = rng.permutation(tr_idx)
+        for start in range(0, len(order), cfg.batch_size):
+            batch = order[start:start + cfg.batch_size]
+            loss = bc_loss(policy, obs[batch], act[batch], cfg.loss)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * len(batch)
+            count += len(batch)
+        train_loss = total / count
+        with th.no_grad():
+            val_loss = float(bc_loss(policy, obs[val_idx], act[val_idx], cfg.loss)) if len(val_idx) else None
+        log = EpochLog(epoch, train_loss, val_loss, time.perf_counter() - t0)
+        logs.append(log)
+        if on_epoch:
+            on_epoch(log)
+        score = val_loss if val_loss is not None else train_loss
+        if score < best - 1e-9:
+            best, best_epoch, stale = score, epoch, 0
+            best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+        else:
+            stale += 1
+            if stale >= cfg.patience:
+                break
+    policy.load_state_dict(best_state)
+    policy.set_training_mode(False)
+    return policy, logs, best_epoch
+
+
+def _prepare_out(out: Path, overwrite: bool) -> Path:
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise BCError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
+    building = out.with_name(f".{out.name}.partial")
+    shutil.rmtree(building, ignore_errors=True)
+    building.mkdir(parents=True)
+    return building
+
+
+def _finish_out(building: Path, out: Path) -> None:
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(building, out)
+
+
+def run_bc(dataset: Path | str, task: str, out: Path | str, cfg: BCConfig, overwrite: bool = False,
+           env_kwargs: dict | None = None, on_epoch: Callable[[EpochLog], None] | None = None,
+           tensorboard: bool = True) -> dict:
+    """Train, evaluate and save a BC policy into ``out``; returns the report.
+
+    Everything is written into a hidden folder beside ``out`` and moved into place at the end, so
+    a failed or interrupted run leaves no half-written policy behind.
+    """
+    out = Path(out)
+    try:
+        architecture(**cfg.arch)
+    except ValueError as e:
+        raise BCError(str(e)) from None
+    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.learning_rate <= 0:
+        raise BCError("--epochs, --batch-size and --lr must be positive")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise BCError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
+    demos, env = load_demonstrations(dataset, task, env_kwargs)
+    building = _prepare_out(out, overwrite)
+    try:
+        writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(building / "tensorboard"))
+
+        def log_epoch(log: EpochLog) -> None:
+            if writer:
+                writer.add_scalar("bc/train_loss", log.train_loss, log.epoch)
+                if log.val_loss is not None:
+                    writer.add_scalar("bc/val_loss", log.val_loss, log.epoch)
+            if on_epoch:
+                on_epoch(log)
+
+        t0 = time.perf_counter()
+        policy, logs, best_epoch = train_policy(demos, env, cfg, log_epoch)
+        train_seconds = time.perf_counter() - t0
+        if writer:
+            writer.close()
+        policy.save(str(building / POLICY_FILE))
+        metrics = evaluate(policy, demos.task, demos.env_kwargs, cfg.eval_episodes, env=env) if cfg.eval_episodes else {}
+        best = logs[best_epoch - 1]
+        report = {"task": demos.task, "eval_episodes": cfg.eval_episodes, **metrics,
+                  "train_loss": best.train_loss, "val_loss": best.val_loss, "best_epoch": best_epoch,
+                  "epochs_run": len(logs), "train_seconds": train_seconds}
+        meta = {
+            "format": 1,
+            "task": demos.task,
+            "env_id": get_task(demos.task).env_id,
+            "env_kwargs": demos.env_kwargs,
+            "observation_space": describe_space(env.observation_space),
+            "action_space": describe_space(env.action_space),
+            "architecture": cfg.arch,
+            "log_std_init": float(policy.log_std.detach().mean()) if hasattr(policy, "log_std") else None,
+            "dataset": demos.fingerprint,
+            "config": {k: v for k, v in asdict(cfg).items() if k != "arch"},
+            "epochs": [asdict(log) for log in logs],
+            "best_epoch": best_epoch,
+            "metrics": report,
+        }
+        (building / REPORT_FILE).write_text(json.dumps(report, indent=1))
+        (building / META_FILE).write_text(json.dumps(meta, indent=1))
+        _finish_out(building, out)
+        return report
+    finally:
+        env.close()
+        shutil.rmtree(building, ignore_errors=True)
+
+
+def load_bc(path: Path | str):
+    """(policy, meta) of a BC run folder, with one-line errors."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    path = Path(path)
+    if path.is_file() and path.name in (POLICY_FILE, META_FILE):
+        path = path.parent
+    if not (path / META_FILE).exists() or not (path / POLICY_FILE).exists():
+        raise BCError(f"{path} is not a BC run (no {META_FILE} and {POLICY_FILE}): train one with `python cli.py bc`")
+    meta = json.loads((path / META_FILE).read_text())
+    policy = ActorCriticPolicy.load(str(path / POLICY_FILE), device="cpu")
+    policy.set_training_mode(False)
+    return policy, meta

@@ -1,0 +1,135 @@
+"""Behaviour cloning: the PPO actor's shapes, learning, determinism, success, and bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from bc2rl.bc.trainer import BCConfig, BCError, load_bc, load_demonstrations, run_bc, train_policy
+from bc2rl.datasets.lerobot_io import DatasetWriter, read_sidecar
+from bc2rl.envs.observations import scale_observation
+from bc2rl.rl.policy import build_policy, policy_kwargs
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_bc_policy_equals_a_fresh_ppo_actor(make, continuous):
+    env = make("reach-valve", continuous=continuous)
+    bc = build_policy(env.observation_space, env.action_space)
+    ppo = PPO("MlpPolicy", env, policy_kwargs=policy_kwargs(), device="cpu")
+    a, b = bc.state_dict(), ppo.policy.state_dict()
+    assert list(a) == list(b)
+    assert all(a[k].shape == b[k].shape for k in a)
+    assert ("log_std" in a) == continuous
+    assert [m.out_features for m in ppo.policy.mlp_extractor.policy_net if hasattr(m, "out_features")] == [400, 400]
+    assert [m.out_features for m in ppo.policy.mlp_extractor.value_net if hasattr(m, "out_features")] == [400, 400]
+
+
+def test_observations_and_actions_come_from_the_env_encodings(expert_dataset):
+    root = expert_dataset("reach-valve", 20)
+    demos, env = load_demonstrations(root, "reach-valve")
+    try:
+        u = env.unwrapped
+        _, info = env.reset(seed=0)  # episode 0 starts from seed 0
+        obs0 = scale_observation(u.kind, info["joint_positions"], info["environment_state"], u.active_joints)
+        np.testing.assert_allclose(demos.obs[0], obs0, atol=1e-6)
+        assert demos.actions.dtype == np.int64 and set(np.unique(demos.actions)) <= set(range(env.action_space.n))
+    finally:
+        env.close()
+
+
+def test_loss_decreases_and_same_seed_same_weights(expert_dataset):
+    root = expert_dataset("reach-valve", 20)
+    demos, env = load_demonstrations(root, "reach-valve")
+    try:
+        cfg = BCConfig(epochs=10, patience=100, eval_episodes=0)
+        p1, logs, _ = train_policy(demos, env, cfg)
+        p2, _, _ = train_policy(demos, env, cfg)
+        p3, _, _ = train_policy(demos, env, BCConfig(epochs=10, patience=100, eval_episodes=0, seed=1))
+    finally:
+        env.close()
+    assert logs[-1].train_loss < 0.5 * logs[0].train_loss
+    assert logs[-1].val_loss < logs[0].val_loss
+    for k, v in p1.state_dict().items():
+        assert th.equal(v, p2.state_dict()[k]), k
+    assert not th.equal(p1.action_net.weight, p3.action_net.weight)
+
+
+@pytest.mark.parametrize("loss", ["mse", "nll"])
+def test_bc_on_20_expert_demos_solves_reach_valve(expert_dataset, tmp_path, loss):
+    root = expert_dataset("reach-valve", 20)
+    report = run_bc(root, "reach-valve", tmp_path / "bc", BCConfig(loss=loss, eval_episodes=100))
+    assert report["deterministic"]["success_rate"] >= 0.95
+    policy, meta = load_bc(tmp_path / "bc")
+    assert isinstance(ActorCriticPolicy.load(str(tmp_path / "bc" / "bc_policy.pth")), ActorCriticPolicy)
+    assert meta["task"] == "reach-valve" and meta["architecture"]["hidden"] == [400, 400]
+    assert meta["dataset"]["episodes"] == 20 and len(meta["dataset"]["sha256"]) == 64
+    assert json.loads((tmp_path / "bc" / "bc_report.json").read_text())["deterministic"] == report["deterministic"]
+    assert any((tmp_path / "bc" / "tensorboard").iterdir())
+
+
+def test_box_policy_log_std_from_the_demonstrations(expert_dataset, tmp_path):
+    root = expert_dataset("reach-valve", 20)
+    run_bc(root, "reach-valve", tmp_path / "bc", BCConfig(epochs=2, eval_episodes=0), env_kwargs={"continuous": True})
+    policy, meta = load_bc(tmp_path / "bc")
+    demos, env = load_demonstrations(root, "reach-valve", {"continuous": True})
+    env.close()
+    expected = np.log(demos.actions.std(axis=0).mean())
+    assert meta["action_space"]["type"] == "Box"
+    np.testing.assert_allclose(policy.log_std.detach().numpy(), expected, atol=1e-5)
+
+
+def _cli_bc(*args):
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), "bc", *args], capture_output=True, text=True)
+
+
+def test_bad_inputs_are_one_line_errors(expert_dataset, tmp_path, make):
+    good = expert_dataset("reach-valve", 20)
+    cases = []
+    cases.append((["--dataset", str(tmp_path / "none"), "--task", "reach-valve"], "no dataset"))
+    (tmp_path / "plain").mkdir()
+    cases.append((["--dataset", str(tmp_path / "plain"), "--task", "reach-valve"], "not a LeRobot dataset"))
+    cases.append((["--dataset", str(good), "--task", "push-valve"], "not push-valve"))
+    # a 3-joint recording for the 2-joint task env
+    env = make("reach-valve", active_joints=(2, 3, 4))
+    w = DatasetWriter(tmp_path / "three", "reach-valve", env, {"active_joints": [2, 3, 4]})
+    _, info = env.reset(seed=0)
+    w.add_frame(info["joint_positions"], info["environment_state"], [0.03, 0, 0], 0.0, False, False)
+    w.save_episode(0, info["configuration"])
+    side = read_sidecar(tmp_path / "three")
+    side["env_kwargs"] = {}
+    (tmp_path / "three" / "meta" / "bc2rl.json").write_text(json.dumps(side))
+    cases.append((["--dataset", str(tmp_path / "three"), "--task", "reach-valve"], "drives 2 joints"))
+    # NaN in the state
+    env2 = make("reach-valve")
+    w = DatasetWriter(tmp_path / "nan", "reach-valve", env2, {})
+    w.add_frame([np.nan, 0.0], [0.0, 0.0], [0.03, 0], 0.0, False, False)
+    w.save_episode(0, info["configuration"])
+    cases.append((["--dataset", str(tmp_path / "nan"), "--task", "reach-valve"], "NaN"))
+    # an action that moves no joint cannot be a Discrete action
+    w = DatasetWriter(tmp_path / "still", "reach-valve", env2, {})
+    w.add_frame([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], 0.0, False, False)
+    w.save_episode(0, info["configuration"])
+    cases.append((["--dataset", str(tmp_path / "still"), "--task", "reach-valve"], "Discrete"))
+    for args, message in cases:
+        out = tmp_path / "out"
+        r = _cli_bc(*args, "--out", str(out))
+        assert r.returncode == 2, (args, r.stderr)
+        assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, (message, r.stderr)
+        assert not out.exists()
+
+
+def test_existing_run_folder_is_refused(expert_dataset, tmp_path):
+    (tmp_path / "bc").mkdir()
+    (tmp_path / "bc" / "keep.txt").write_text("x")
+    with pytest.raises(BCError, match="already exists"):
+        run_bc(expert_dataset("reach-valve", 20), "reach-valve", tmp_path / "bc", BCConfig(epochs=1, eval_episodes=0))
+    assert (tmp_path / "bc" / "keep.txt").exists()
