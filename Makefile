@@ -19,14 +19,15 @@ $(STAMP): pyproject.toml | $(PY)
 
 install: $(STAMP)
 
+# The main job; each run gets its own folder, so nothing earlier is overwritten.
 run: install
-	$(PY) cli.py experts
+	$(PY) cli.py pipeline --task reach-valve --out runs/pipeline-$$(date +%Y%m%d-%H%M%S)
 
 test: install
 	$(PY) -m pytest
 
 bench: install
-	$(PY) benchmarks/env_speed.py
+	$(PY) benchmarks/env_speed.py && $(PY) benchmarks/record_speed.py && $(PY) benchmarks/bc_speed.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

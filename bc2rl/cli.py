@@ -219,6 +219,252 @@ def _print_eval(title: str, metrics: dict) -> None:
     console.print(table)
 
 
+# ---------------------------------------------------------------------------------------- PPO
+PPO_OPTION_HELP = "[default: the preset's]"
+
+
+def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
+             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, checkpoint_freq: int, overwrite: bool,
+             overrides: dict, stabilisers: dict) -> None:
+    from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
+
+    try:
+        ppo = resolve_ppo(preset, overrides)
+    except RunError as e:
+        raise UserError(str(e)) from None
+    if init is not None:
+        from bc2rl.bc.trainer import BCError, load_bc
+
+        try:
+            _, meta = load_bc(init)
+        except BCError as e:
+            raise UserError(str(e)) from None
+        env_kwargs = _check_task(task, variant) if variant else meta["env_kwargs"]
+    else:
+        env_kwargs = _check_task(task, variant or "thesis")
+    cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
+                    stabilisers=stabilisers, init=None if init is None else str(init), n_envs=n_envs, seed=seed,
+                    eval_freq=eval_freq, eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq)
+    try:
+        summary = run_training(cfg, out, overwrite=overwrite)
+    except RunError as e:
+        raise UserError(str(e)) from None
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted:[/] the model so far is in {out / 'ppo.zip'}")
+        raise typer.Exit(130) from None
+    table = Table(title=f"{'BC→PPO' if init else 'PPO'} on {task}: {out}")
+    for col in ("env steps", "success (deterministic)", "mean return", "mean length", "wall time, s"):
+        table.add_column(col, justify="right")
+    for row in summary["curve"]:
+        table.add_row(f"{int(row['env_steps']):,}", f"{row['success_rate']:.0%}", f"{row['mean_return']:.2f}",
+                      f"{row['mean_length']:.1f}", f"{row['wall_time']:.0f}")
+    console.print(table)
+    console.print(f"saved {out / 'ppo.zip'}, {out / 'best_model.zip'}, {out / 'curve.csv'}")
+
+
+def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps, n_epochs,
+                   batch_size, n_steps, gae_lambda) -> dict:
+    return {"learning_rate": learning_rate, "gamma": gamma, "ent_coef": ent_coef, "clip_range": clip_range,
+            "clip_range_end": clip_range_end, "clip_decay_steps": clip_decay_steps, "n_epochs": n_epochs,
+            "batch_size": batch_size, "n_steps": n_steps, "gae_lambda": gae_lambda}
+
+
+@app.command()
+def finetune(
+    task: str = typer.Option(..., help=TASK_HELP),
+    init: Path = typer.Option(..., help="BC run folder (from `cli.py bc`) whose actor starts PPO."),
+    out: Path = typer.Option(..., help="Run folder."),
+    timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " [default: the BC run's env options]"),
+    preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    critic_warmup: int = typer.Option(2_000, help="Env steps with the actor frozen while the critic learns."),
+    actor_lr_ramp: int = typer.Option(4_000, help="Env steps over which the actor's learning rate ramps up after the warm-up."),
+    bc_reg_weight: float = typer.Option(1.0, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off)."),
+    bc_reg_steps: int = typer.Option(20_000, help="Env steps over which the BC term decays to 0."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
+    seed: int = typer.Option(0),
+    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
+    eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
+    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
+    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """Fine-tune a BC policy with PPO (warm start, with the stabilisers)."""
+    stabilisers = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
+                   "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
+    _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, checkpoint_freq,
+             overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers)
+
+
+@app.command()
+def train(
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Run folder."),
+    timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
+    seed: int = typer.Option(0),
+    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
+    eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
+    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
+    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
+    from bc2rl.rl.training import NO_STABILISERS
+
+    _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, checkpoint_freq,
+             overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS))
+
+
+@app.command("eval")
+def eval_cmd(
+    model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, or BC run folder."),
+    task: str | None = typer.Option(None, help=TASK_HELP + " [default: the model's]"),
+    episodes: int = typer.Option(100, min=1, help="Seeded episodes per mode."),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " [default: the env options the model was trained with]"),
+    gui: bool = typer.Option(False, help="Watch in the PyBullet GUI (deterministic mode only)."),
+    video: Path | None = typer.Option(None, help="Write the deterministic episodes to this .mp4."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
+) -> None:
+    """Success rate (95 % CI), mean return and length, deterministic and stochastic."""
+    from bc2rl.envs import make_env
+    from bc2rl.envs.video import FrameRecorder, VideoWriter
+    from bc2rl.rl.evaluation import ModelError, check_spaces, evaluate, load_model
+    from bc2rl.teleop.keys import has_display
+
+    if task is not None:
+        _check_task(task)
+    if gui and video is not None:
+        raise UserError("--gui and --video are exclusive: the GUI renders no frames to record")
+    if gui and not has_display():
+        raise UserError("--gui needs a display (none found): use --video eval.mp4 instead")
+    try:
+        policy, run_task, env_kwargs, kind = load_model(model, task)
+        if variant:
+            env_kwargs = {**env_kwargs, **_check_task(run_task, variant)}
+        render_mode = "human" if gui else ("rgb_array" if video else None)
+        env = make_env(run_task, render_mode=render_mode, **env_kwargs)
+        writer = VideoWriter(video, fps=env.metadata["render_fps"], overwrite=overwrite) if video else None
+        check_spaces(policy, env)
+    except (ModelError, FileExistsError, ValueError) as e:
+        raise UserError(str(e)) from None
+    try:
+        modes = ("deterministic",) if gui else ("deterministic", "stochastic")
+        metrics = {}
+        for mode in modes:
+            wrapped = FrameRecorder(env, writer) if writer and mode == "deterministic" else env
+            metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped))
+        if writer:
+            writer.close()
+    finally:
+        if writer:
+            writer.abort()
+        env.close()
+    _print_eval(f"{kind.upper()} {model} on {run_task} ({episodes} seeded episodes)", metrics)
+    if video:
+        console.print(f"video: {video}")
+
+
+@app.command()
+def compare(
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Compare folder (resumable: finished seeds are not re-run)."),
+    seeds: int = typer.Option(5, min=1, help="Seeds per method."),
+    timesteps: int = typer.Option(50_000, min=1, help="PPO env steps per run."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    demos: int = typer.Option(20, min=1, help="Expert demonstrations recorded for BC."),
+    preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    eval_freq: int = typer.Option(2_000, min=1, help="Env steps between evaluations."),
+    eval_episodes: int = typer.Option(30, min=1, help="Episodes per evaluation (fixed seeds)."),
+    workers: int = typer.Option(0, min=0, help="Parallel seed processes [default: one per core]."),
+) -> None:
+    """PPO from scratch vs BC vs BC→PPO (weights only) vs BC→PPO with stabilisers, over seeds."""
+    from bc2rl.rl.compare import CompareConfig, markdown_table, run_compare
+    from bc2rl.rl.training import PRESETS
+
+    _check_task(task, variant)
+    if preset not in PRESETS:
+        raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
+    cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos, preset=preset,
+                        eval_freq=eval_freq, eval_episodes=eval_episodes, workers=workers)
+    from rich.progress import Progress
+
+    try:
+        with Progress(console=console) as progress:
+            bar = progress.add_task(f"compare {task} ({variant})", total=seeds)
+            results = run_compare(cfg, out, on_seed_done=lambda s: progress.advance(bar))
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    console.print(markdown_table(results["methods"], cfg), soft_wrap=True)
+    console.print(f"wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'curves.png'}")
+
+
+@app.command()
+def pipeline(
+    task: str = typer.Option("reach-valve", help=TASK_HELP),
+    out: Path = typer.Option(Path("runs/pipeline"), help="Run folder for every stage's output."),
+    dataset: Path | None = typer.Option(None, help="Use these demonstrations instead of recording expert ones."),
+    demos: int = typer.Option(20, min=1, help="Expert demonstrations to record."),
+    timesteps: int = typer.Option(30_000, min=1, help="PPO env steps, for fine-tuning and for PPO from scratch alike."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    seed: int = typer.Option(0),
+    eval_episodes: int = typer.Option(100, min=1, help="Final evaluation episodes per policy and mode."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """The main job: demonstrations → BC → PPO fine-tuning, against PPO from scratch on the same budget."""
+    from bc2rl.bc.trainer import BCError
+    from bc2rl.rl.pipeline import run_pipeline
+    from bc2rl.rl.training import RunError
+
+    _check_task(task, variant)
+    stages = {"record": 1, "bc": 2, "finetune": 3, "ppo": 4, "evaluate": 5}
+
+    def on_stage(stage: str, text: str) -> None:
+        console.print(f"[bold]\\[{stages[stage]}/5][/] {text}")
+
+    try:
+        summary = run_pipeline(task, out, dataset=dataset, demos=demos, timesteps=timesteps, seed=seed, variant=variant,
+                               eval_episodes=eval_episodes, n_envs=n_envs, overwrite=overwrite, on_stage=on_stage)
+    except (RunError, BCError) as e:
+        raise UserError(str(e)) from None
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted:[/] what finished is in {out}")
+        raise typer.Exit(130) from None
+    table = Table(title=f"{task} ({variant}): {summary['eval_episodes']} seeded episodes, PPO budget {timesteps:,} env steps")
+    for col in ("policy", "success", "95 % CI", "stochastic", "return", "length"):
+        table.add_column(col, justify="left" if col == "policy" else "right", no_wrap=True)
+    for name, label in (("bc", "BC"), ("finetune", "BC→PPO"), ("ppo", "PPO from scratch")):
+        det, sto = summary["metrics"][name]["deterministic"], summary["metrics"][name]["stochastic"]
+        lo, hi = det["success_ci95"]
+        table.add_row(label, f"{det['success_rate']:.0%}", f"{lo:.0%}–{hi:.0%}", f"{sto['success_rate']:.0%}",
+                      f"{det['mean_return']:.2f}", f"{det['mean_length']:.1f}")
+    console.print(table)
+    console.print(f"plot: {summary['plot']}   (total {summary['total_seconds']:.0f} s; everything is in {out})")
+
+
 datasets_app = typer.Typer(help="Inspect and convert datasets.", no_args_is_help=True)
 app.add_typer(datasets_app, name="datasets")
 

@@ -68,3 +68,26 @@ class VideoWriter:
             self.close()
         else:
             self.abort()
+
+
+class FrameRecorder:
+    """Wraps an env so every reset and step adds its rendered frame to a :class:`VideoWriter`.
+
+    The env must have ``render_mode="rgb_array"``. Everything else passes through.
+    """
+
+    def __init__(self, env, writer: VideoWriter) -> None:
+        self.env, self.writer = env, writer
+
+    def reset(self, **kwargs):
+        out = self.env.reset(**kwargs)
+        self.writer.add(self.env.render())
+        return out
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.writer.add(self.env.render())
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)

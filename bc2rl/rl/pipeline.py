@@ -1,0 +1,71 @@
+"""The main job: demonstrations → BC → PPO fine-tuning, against PPO from scratch on the same budget.
+
+Every stage writes into one run folder: ``dataset/`` (unless ``--dataset`` is given), ``bc/``,
+``finetune/``, ``ppo/``, ``summary.json`` and ``curves.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from bc2rl.bc.trainer import BCConfig, run_bc
+from bc2rl.envs import get_task
+from bc2rl.rl.compare import LABELS, plot_curves, record_demos
+from bc2rl.rl.evaluation import evaluate, load_model
+from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, RunError, prepare_out, run_training
+
+STAGES = ("record", "bc", "finetune", "ppo", "evaluate")
+
+
+def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, demos: int = 20,
+                 timesteps: int = 30_000, seed: int = 0, variant: str = "thesis", eval_episodes: int = 100,
+                 n_envs: int = 2, overwrite: bool = False, on_stage: Callable[[str, str], None] | None = None,
+                 progress_bar: bool = True) -> dict:
+    """Run every stage; returns the summary (also in ``out/summary.json``)."""
+    out = Path(out)
+    say = on_stage or (lambda stage, text: None)
+    env_kwargs = get_task(task).env_kwargs(variant)
+    prepare_out(out, overwrite)
+    t0 = time.perf_counter()
+    times = {}
+    if dataset is None:
+        say("record", f"recording {demos} expert demonstrations into {out / 'dataset'}")
+        dataset = record_demos(task, env_kwargs, out / "dataset", demos, seed=seed)
+    else:
+        say("record", f"using the demonstrations in {dataset}")
+    times["record"] = time.perf_counter() - t0
+    say("bc", "behaviour cloning")
+    run_bc(dataset, task, out / "bc", BCConfig(seed=seed, eval_episodes=0))
+    times["bc"] = time.perf_counter() - t0 - sum(times.values())
+    runs = {}
+    for stage, init, stabilisers in (("finetune", str(out / "bc"), STABILISER_DEFAULTS), ("ppo", None, NO_STABILISERS)):
+        say(stage, f"{'fine-tuning the BC policy' if init else 'PPO from scratch'} for {timesteps:,} env steps")
+        from bc2rl.bc.trainer import load_bc
+
+        kwargs = load_bc(init)[1]["env_kwargs"] if init else env_kwargs
+        cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=kwargs, stabilisers=dict(stabilisers), init=init,
+                        n_envs=n_envs, seed=seed)
+        runs[stage] = run_training(cfg, out / stage, progress_bar=progress_bar)
+        times[stage] = time.perf_counter() - t0 - sum(times.values())
+    say("evaluate", f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} seeded episodes")
+    metrics = {}
+    for name, path in (("bc", out / "bc"), ("finetune", out / "finetune" / "ppo.zip"), ("ppo", out / "ppo" / "ppo.zip")):
+        policy, run_task, kwargs, _ = load_model(path, task)
+        metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
+    times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
+    bc_det = metrics["bc"]["deterministic"]
+    per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_det["success_rate"]}]},
+                    "bc_ppo_stab": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
+    plot = plot_curves(per_seed, f"{task} ({variant}): {LABELS['bc_ppo_stab']} vs {LABELS['ppo']}", out / "curves.png")
+    summary = {"task": task, "variant": variant, "dataset": str(dataset), "timesteps": timesteps, "seed": seed,
+               "eval_episodes": eval_episodes, "metrics": metrics, "stage_seconds": times,
+               "total_seconds": time.perf_counter() - t0, "plot": str(plot),
+               "curves": {k: v["curve"] for k, v in runs.items()}}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+__all__ = ["STAGES", "RunError", "run_pipeline"]

@@ -1,0 +1,121 @@
+"""PPO with the warm-start stabilisers, built on SB3's extension points (not a copy of PPO).
+
+:class:`WarmStartPPO` is SB3's ``PPO`` plus three optional stabilisers for fine-tuning a cloned
+actor, each driven by the env-step count:
+
+- **critic warm-up** (``critic_warmup_steps``): for the first K steps the actor's parameters have
+  ``requires_grad`` off, so PPO's updates train only the value function, which learns the value
+  of the demonstrated behaviour before the actor moves;
+- **actor learning-rate ramp** (``actor_lr_ramp_steps``): after the warm-up the actor's update is
+  scaled from 0 up to 1 linearly (for Adam, scaling the update is scaling the learning rate);
+- **BC regularisation** (``bc_reg_weight``, ``bc_reg_steps``): a term ``w(t) · MSE(actor output,
+  BC actor output)`` on demonstration states is added to PPO's loss (its gradient joins PPO's
+  before the optimiser step), with ``w`` decaying linearly to 0 over ``bc_reg_steps`` after the
+  warm-up, in the spirit of DAPG.
+
+It hooks ``train()`` (freezing) and the policy optimiser's ``step`` (BC term and ramp), so the
+optimiser keeps SB3's single parameter group and a saved model opens with plain ``PPO.load``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO
+
+from bc2rl.rl.policy import ACTOR_PREFIXES, action_targets
+
+
+@dataclass
+class StepDecay:
+    """A schedule from ``start`` to ``end`` linearly over the first ``steps`` env steps of a run of
+    ``total`` steps (SB3 schedules see progress remaining, 1 → 0)."""
+
+    start: float
+    end: float
+    steps: int
+    total: int
+
+    def __call__(self, progress_remaining: float) -> float:
+        done = (1.0 - progress_remaining) * self.total
+        frac = min(1.0, done / max(1, self.steps))
+        return self.start + (self.end - self.start) * frac
+
+
+@dataclass
+class Stabilisers:
+    critic_warmup_steps: int = 0
+    actor_lr_ramp_steps: int = 0
+    bc_reg_weight: float = 0.0
+    bc_reg_steps: int = 0
+
+    def actor_factor(self, t: int) -> float:
+        """Scale of the actor's updates at env step ``t`` (0 while frozen)."""
+        if t < self.critic_warmup_steps:
+            return 0.0
+        if self.actor_lr_ramp_steps <= 0:
+            return 1.0
+        return min(1.0, (t - self.critic_warmup_steps + 1) / self.actor_lr_ramp_steps)
+
+    def bc_weight(self, t: int) -> float:
+        if self.bc_reg_weight <= 0 or t < self.critic_warmup_steps:
+            return 0.0
+        if self.bc_reg_steps <= 0:
+            return self.bc_reg_weight
+        return self.bc_reg_weight * max(0.0, 1.0 - (t - self.critic_warmup_steps) / self.bc_reg_steps)
+
+
+class WarmStartPPO(PPO):
+    """SB3 PPO with the stabilisers above; with the defaults it is plain PPO."""
+
+    def __init__(self, *args, stabilisers: Stabilisers | None = None, demo_obs: np.ndarray | None = None,
+                 demo_targets: np.ndarray | None = None, **kwargs) -> None:
+        self.stabilisers = stabilisers or Stabilisers()
+        self._demo_obs = None if demo_obs is None else th.as_tensor(demo_obs, dtype=th.float32)
+        self._demo_targets = None if demo_targets is None else th.as_tensor(demo_targets, dtype=th.float32)
+        super().__init__(*args, **kwargs)
+        if self.stabilisers.bc_reg_weight > 0 and self._demo_obs is None:
+            raise ValueError("BC regularisation needs demonstration states (demo_obs and demo_targets)")
+        self._demo_rng = np.random.default_rng(self.seed)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._actor_params = [p for n, p in self.policy.named_parameters() if n.startswith(ACTOR_PREFIXES)]
+        self._sb3_step = self.policy.optimizer.step
+        self.policy.optimizer.step = self._step  # PPO calls it after backward and gradient clipping
+
+    def _excluded_save_params(self) -> list[str]:
+        return super()._excluded_save_params() + ["_demo_obs", "_demo_targets", "_demo_rng", "_actor_params", "_sb3_step"]
+
+    def train(self) -> None:
+        t = self.num_timesteps
+        frozen = self.stabilisers.actor_factor(t) == 0.0
+        for p in self._actor_params:
+            p.requires_grad_(not frozen)
+        self.logger.record("warmstart/actor_factor", self.stabilisers.actor_factor(t))
+        self.logger.record("warmstart/bc_weight", self.stabilisers.bc_weight(t))
+        try:
+            super().train()
+        finally:
+            for p in self._actor_params:
+                p.requires_grad_(True)
+
+    def _step(self, closure=None):
+        t = self.num_timesteps
+        weight = self.stabilisers.bc_weight(t)
+        if weight > 0:
+            idx = self._demo_rng.integers(0, len(self._demo_obs), size=min(self.batch_size, len(self._demo_obs)))
+            obs = self._demo_obs[idx].to(self.device)
+            bc_loss = th.nn.functional.mse_loss(action_targets(self.policy, obs), self._demo_targets[idx].to(self.device))
+            (weight * bc_loss).backward()
+            self.logger.record_mean("warmstart/bc_loss", bc_loss.item())
+        factor = self.stabilisers.actor_factor(t)
+        before = [p.detach().clone() for p in self._actor_params] if 0.0 < factor < 1.0 else None
+        result = self._sb3_step(closure)
+        if before is not None:
+            with th.no_grad():
+                for p, old in zip(self._actor_params, before, strict=True):
+                    p.copy_(old + factor * (p - old))
+        return result

@@ -1,0 +1,247 @@
+"""PPO runs: from scratch (``train``) or warm-started from a BC policy (``finetune``).
+
+A run folder holds ``config.json`` (the resolved configuration), ``curve.csv`` (env steps,
+success rate, mean return, mean length, wall time of every evaluation, the first at step 0),
+``best_model.zip``, ``ppo.zip``, ``checkpoints/`` and ``tensorboard/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from bc2rl.envs import get_task, make_env
+from bc2rl.rl.evaluation import SeedCycle, eval_seeds
+from bc2rl.rl.policy import architecture, policy_kwargs
+from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
+
+#: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
+#: (docs/RESULTS.md). ``n_steps`` is per env.
+PRESETS: dict[str, dict] = {
+    "thesis": {"learning_rate": 0.01, "gamma": 0.99, "ent_coef": 0.001, "clip_range": 0.1, "clip_range_end": 0.01,
+               "clip_decay_steps": 10_000, "n_epochs": 10, "batch_size": 512, "n_steps": 512, "gae_lambda": 0.95,
+               "vf_coef": 0.5, "max_grad_norm": 0.5},
+    "default": {"learning_rate": 3e-4, "gamma": 0.99, "ent_coef": 0.0, "clip_range": 0.2, "clip_range_end": 0.2,
+                "clip_decay_steps": 0, "n_epochs": 10, "batch_size": 128, "n_steps": 256, "gae_lambda": 0.95,
+                "vf_coef": 0.5, "max_grad_norm": 0.5},
+}
+
+#: Warm-start stabilisers' defaults (finetune only); all zero = weights loaded only.
+STABILISER_DEFAULTS = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0,
+                       "bc_reg_steps": 20_000}
+NO_STABILISERS = {k: 0 for k in STABILISER_DEFAULTS}
+
+CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "wall_time")
+
+
+class RunError(Exception):
+    """A run that cannot start as asked; the message says why and what to do."""
+
+
+def resolve_ppo(preset: str, overrides: dict | None = None) -> dict:
+    """A preset's hyper-parameters with the given (non-None) overrides applied."""
+    if preset not in PRESETS:
+        raise RunError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
+    ppo = dict(PRESETS[preset])
+    unknown = set(overrides or {}) - set(ppo)
+    if unknown:
+        raise RunError(f"unknown hyper-parameters {sorted(unknown)}")
+    ppo.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return ppo
+
+
+@dataclass
+class RunConfig:
+    task: str
+    timesteps: int
+    env_kwargs: dict = field(default_factory=dict)
+    preset: str = "default"
+    ppo: dict = field(default_factory=lambda: resolve_ppo("default"))
+    stabilisers: dict = field(default_factory=lambda: dict(NO_STABILISERS))
+    init: str | None = None  # BC run folder
+    n_envs: int = 2
+    seed: int = 0
+    eval_freq: int = 2_000  # env steps between evaluations
+    eval_episodes: int = 30
+    checkpoint_freq: int = 20_000
+    arch: dict = field(default_factory=architecture)
+
+
+class CurveCallback(EvalCallback):
+    """SB3's EvalCallback on a fixed set of episodes (the eval env is reseeded before each
+    evaluation), with one more evaluation at step 0 and a row of ``curve.csv`` per evaluation."""
+
+    def __init__(self, eval_env, curve_path: Path, **kwargs) -> None:
+        super().__init__(eval_env, **kwargs)
+        self.curve_path = Path(curve_path)
+        self.t_start = time.perf_counter()
+        self.rows: list[dict] = []
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        with self.curve_path.open("w", newline="") as f:
+            csv.writer(f).writerow(CURVE_FIELDS)
+        self.t_start = time.perf_counter()
+        self._on_step()  # n_calls == 0: evaluates the initial policy
+
+    def _on_step(self) -> bool:
+        if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+            return True
+        self.eval_env.env_method("restart")  # the same seeded episodes every time
+        before = len(self.evaluations_timesteps)
+        keep_going = super()._on_step()
+        if len(self.evaluations_timesteps) > before:
+            lengths = self.evaluations_length[-1]
+            row = {"env_steps": self.num_timesteps,
+                   "success_rate": float(np.mean(self._is_success_buffer)) if self._is_success_buffer else 0.0,
+                   "mean_return": float(self.last_mean_reward), "mean_length": float(np.mean(lengths)),
+                   "wall_time": round(time.perf_counter() - self.t_start, 3)}
+            self.rows.append(row)
+            with self.curve_path.open("a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in CURVE_FIELDS])
+        return keep_going
+
+
+def read_curve(path: Path | str) -> list[dict]:
+    with Path(path).open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
+    cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
+    return make_vec_env(make_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
+                        env_kwargs={"task": cfg.task, **cfg.env_kwargs})
+
+
+def _eval_vec_env(cfg: RunConfig):
+    """One env playing :func:`~bc2rl.rl.evaluation.eval_seeds` in order (the episodes `eval` plays)."""
+    seeds = eval_seeds(cfg.eval_episodes)
+    return make_vec_env(lambda: SeedCycle(make_env(cfg.task, **cfg.env_kwargs), seeds), n_envs=1,
+                        vec_env_cls=DummyVecEnv)
+
+
+def build_model(cfg: RunConfig, env, tensorboard_log: str | None = None, demo_obs=None, demo_targets=None) -> WarmStartPPO:
+    """The PPO (with stabilisers) a run configuration asks for."""
+    ppo = cfg.ppo
+    clip = (StepDecay(ppo["clip_range"], ppo["clip_range_end"], ppo["clip_decay_steps"], cfg.timesteps)
+            if ppo["clip_decay_steps"] > 0 else ppo["clip_range"])
+    return WarmStartPPO(
+        "MlpPolicy", env, learning_rate=ppo["learning_rate"], n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
+        n_epochs=ppo["n_epochs"], gamma=ppo["gamma"], gae_lambda=ppo["gae_lambda"], clip_range=clip,
+        ent_coef=ppo["ent_coef"], vf_coef=ppo["vf_coef"], max_grad_norm=ppo["max_grad_norm"],
+        policy_kwargs=policy_kwargs(cfg.arch), seed=cfg.seed, device="cpu", verbose=0,
+        tensorboard_log=tensorboard_log, stabilisers=Stabilisers(**cfg.stabilisers),
+        demo_obs=demo_obs, demo_targets=demo_targets,
+    )
+
+
+def prepare_out(out: Path, overwrite: bool) -> None:
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise RunError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def warm_start_inputs(cfg: RunConfig):
+    """(BC policy, its meta, probe observations, BC targets on them) for ``cfg.init``."""
+    from bc2rl.bc.trainer import BCError, load_bc, load_demonstrations
+    from bc2rl.rl.policy import action_targets
+
+    import torch as th
+
+    try:
+        bc_policy, meta = load_bc(cfg.init)
+    except BCError as e:
+        raise RunError(str(e)) from None
+    dataset = meta["dataset"]["path"]
+    try:
+        demos, env = load_demonstrations(dataset, meta["task"], meta["env_kwargs"])
+        env.close()
+        obs = demos.obs
+    except BCError as e:
+        if cfg.stabilisers.get("bc_reg_weight", 0) > 0:
+            raise RunError(f"the BC run's dataset cannot be read ({e}); BC regularisation needs it: "
+                           f"pass --bc-reg-weight 0") from None
+        rng = np.random.default_rng(cfg.seed)  # no dataset: probe with uniform observations
+        obs = rng.uniform(-1, 1, size=(256, int(meta["observation_space"]["shape"][0]))).astype(np.float32)
+    with th.no_grad():
+        targets = action_targets(bc_policy, th.as_tensor(obs)).numpy()
+    return bc_policy, meta, obs, targets
+
+
+def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True) -> dict:
+    """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary."""
+    from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_same_actions, load_actor
+
+    out = Path(out)
+    get_task(cfg.task)
+    if cfg.timesteps < 1 or cfg.n_envs < 1:
+        raise RunError("--timesteps and --n-envs must be positive")
+    if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
+        raise RunError(f"batch size {cfg.ppo['batch_size']} exceeds a rollout of n_steps × n_envs = "
+                       f"{cfg.ppo['n_steps'] * cfg.n_envs}: lower --batch-size or raise --n-steps")
+    bc_policy = demo_obs = demo_targets = None
+    if cfg.init is not None:
+        bc_policy, meta, demo_obs, demo_targets = warm_start_inputs(cfg)
+        cfg.arch = meta["architecture"]
+        probe = make_env(cfg.task, **cfg.env_kwargs)
+        try:
+            check_compatible(meta, cfg.task, probe)
+        except WarmStartError as e:
+            raise RunError(str(e)) from None
+        finally:
+            probe.close()
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise RunError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
+    prepare_out(out, overwrite)
+    env = _vec_env(cfg, cfg.n_envs, cfg.seed)
+    eval_env = _eval_vec_env(cfg)
+    try:
+        use_bc_reg = cfg.init is not None and cfg.stabilisers.get("bc_reg_weight", 0) > 0
+        model = build_model(cfg, env, str(out / "tensorboard"), demo_obs if use_bc_reg else None,
+                            demo_targets if use_bc_reg else None)
+        loaded = []
+        if bc_policy is not None:
+            try:
+                loaded = load_actor(model, bc_policy)
+                check_same_actions(model, bc_policy, demo_obs[:512])
+            except WarmStartError as e:
+                raise RunError(str(e)) from None
+        config = {**asdict(cfg), "warm_start": {"loaded": loaded, "probe_checked": len(demo_obs[:512]) if bc_policy else 0}}
+        (out / "config.json").write_text(json.dumps(config, indent=1))
+        curve = CurveCallback(eval_env, out / "curve.csv", n_eval_episodes=cfg.eval_episodes,
+                              eval_freq=max(1, cfg.eval_freq // cfg.n_envs), best_model_save_path=str(out),
+                              log_path=str(out), deterministic=True, verbose=0)
+        checkpoints = CheckpointCallback(max(1, cfg.checkpoint_freq // cfg.n_envs), str(out / "checkpoints"),
+                                         name_prefix="ppo")
+        t0 = time.perf_counter()
+        interrupted = False
+        try:
+            model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar,
+                        tb_log_name="ppo")
+        except KeyboardInterrupt:
+            interrupted = True
+        model.save(str(out / "ppo.zip"))
+        summary = {"env_steps": int(model.num_timesteps), "wall_time": time.perf_counter() - t0,
+                   "interrupted": interrupted, "curve": curve.rows}
+        config["result"] = {k: v for k, v in summary.items() if k != "curve"}
+        (out / "config.json").write_text(json.dumps(config, indent=1))
+        if interrupted:
+            raise KeyboardInterrupt
+        return summary
+    finally:
+        for vec in (env, eval_env):
+            try:
+                vec.close()
+            except (EOFError, BrokenPipeError, ConnectionResetError):  # workers already gone after Ctrl-C
+                pass

@@ -1,0 +1,184 @@
+"""Warm start, PPO fine-tuning and training runs, evaluation, and refusals."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+
+from bc2rl.bc.trainer import BCConfig, load_bc, load_demonstrations, run_bc
+from bc2rl.rl.evaluation import evaluate
+from bc2rl.rl.policy import ACTOR_PREFIXES, deterministic_actions
+from bc2rl.rl.ppo import Stabilisers
+from bc2rl.rl.training import NO_STABILISERS, RunConfig, RunError, build_model, resolve_ppo, run_training
+from bc2rl.rl.warmstart import WarmStartError, check_compatible, load_actor
+
+REPO = Path(__file__).resolve().parent.parent
+SMALL = {"n_steps": 128, "batch_size": 64, "n_epochs": 2}
+
+
+@pytest.fixture(scope="module")
+def bc_run(tmp_path_factory, expert_dataset):
+    out = tmp_path_factory.mktemp("bc") / "reach_bc"
+    run_bc(expert_dataset("reach-valve", 20), "reach-valve", out, BCConfig(eval_episodes=20))
+    return out
+
+
+def _cfg(**kw):
+    base = dict(task="reach-valve", timesteps=256, ppo=resolve_ppo("default", SMALL), n_envs=1, eval_freq=128,
+                eval_episodes=5, checkpoint_freq=128)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def test_warm_started_ppo_acts_exactly_as_bc(bc_run, make):
+    bc_policy, meta = load_bc(bc_run)
+    env = make("reach-valve")
+    model = build_model(_cfg(arch=meta["architecture"]), env)
+    loaded = load_actor(model, bc_policy)
+    assert sorted(loaded) == sorted(k for k in model.policy.state_dict() if k.startswith(ACTOR_PREFIXES))
+    demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
+    denv.close()
+    np.testing.assert_array_equal(deterministic_actions(model.policy, demos.obs), deterministic_actions(bc_policy, demos.obs))
+    assert evaluate(model, "reach-valve", {}, 20) == evaluate(bc_policy, "reach-valve", {}, 20)
+
+
+def test_finetune_starts_at_the_bc_policy(bc_run, tmp_path):
+    summary = run_training(_cfg(init=str(bc_run), stabilisers=dict(NO_STABILISERS)), tmp_path / "ft", progress_bar=False)
+    bc_success = evaluate(load_bc(bc_run)[0], "reach-valve", {}, 5, modes=("deterministic",))
+    assert summary["curve"][0]["env_steps"] == 0
+    assert summary["curve"][0]["success_rate"] == bc_success["deterministic"]["success_rate"]
+    config = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert config["warm_start"]["probe_checked"] > 0 and "action_net.weight" in config["warm_start"]["loaded"]
+
+
+def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):
+    bc_policy, meta = load_bc(bc_run)
+    env = make("reach-valve")
+    cfg = _cfg(arch=meta["architecture"], stabilisers={"critic_warmup_steps": 384, "actor_lr_ramp_steps": 128,
+                                                        "bc_reg_weight": 0.0, "bc_reg_steps": 0})
+    model = build_model(cfg, env)
+    load_actor(model, bc_policy)
+
+    def split():
+        sd = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        return ({k: v for k, v in sd.items() if k.startswith(ACTOR_PREFIXES)},
+                {k: v for k, v in sd.items() if k.startswith(("mlp_extractor.value_net", "value_net"))})
+
+    actor0, critic0 = split()
+    model.learn(256, reset_num_timesteps=False)  # updates at steps 128 and 256, inside the warm-up
+    actor1, critic1 = split()
+    assert all(th.equal(actor0[k], actor1[k]) for k in actor0)
+    assert any(not th.equal(critic0[k], critic1[k]) for k in critic0)
+    model.learn(256, reset_num_timesteps=False)  # past the warm-up
+    actor2, _ = split()
+    assert any(not th.equal(actor1[k], actor2[k]) for k in actor1)
+
+
+def test_stabiliser_schedules():
+    s = Stabilisers(critic_warmup_steps=100, actor_lr_ramp_steps=100, bc_reg_weight=2.0, bc_reg_steps=200)
+    assert s.actor_factor(50) == 0.0 and s.bc_weight(50) == 0.0
+    assert 0 < s.actor_factor(120) < 1 and s.actor_factor(250) == 1.0
+    assert s.bc_weight(100) == 2.0 and s.bc_weight(200) == pytest.approx(1.0) and s.bc_weight(400) == 0.0
+
+
+def test_bc_regularisation_keeps_the_actor_near_bc(bc_run, make):
+    """With a large BC weight, the fine-tuned actor stays closer to the BC actor than without it."""
+    bc_policy, meta = load_bc(bc_run)
+    demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
+    denv.close()
+    from bc2rl.rl.policy import action_targets
+
+    targets = action_targets(bc_policy, th.as_tensor(demos.obs)).detach().numpy()
+    drift = {}
+    for weight in (0.0, 50.0):
+        env = make("reach-valve")
+        cfg = _cfg(arch=meta["architecture"], ppo=resolve_ppo("default", {**SMALL, "learning_rate": 3e-3}),
+                   stabilisers={"critic_warmup_steps": 0, "actor_lr_ramp_steps": 0, "bc_reg_weight": weight,
+                                "bc_reg_steps": 0})
+        model = build_model(cfg, env, demo_obs=demos.obs, demo_targets=targets)
+        load_actor(model, bc_policy)
+        model.learn(512)
+        with th.no_grad():
+            now = action_targets(model.policy, th.as_tensor(demos.obs)).numpy()
+        drift[weight] = float(np.mean((now - targets) ** 2))
+    assert drift[50.0] < drift[0.0]
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, **kw)
+
+
+SMALL_ARGS = ["--n-steps", "128", "--batch-size", "64", "--n-epochs", "2", "--n-envs", "2", "--eval-freq", "256",
+              "--eval-episodes", "5", "--checkpoint-freq", "256"]
+
+
+def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path):
+    ft = _cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--timesteps", "512",
+              "--out", str(tmp_path / "ft"), *SMALL_ARGS)
+    assert ft.returncode == 0, ft.stderr[-3000:]
+    tr = _cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
+    assert tr.returncode == 0, tr.stderr[-3000:]
+    for run in ("ft", "ppo"):
+        folder = tmp_path / run
+        for name in ("ppo.zip", "best_model.zip"):
+            assert isinstance(PPO.load(str(folder / name), device="cpu"), PPO)
+        rows = (folder / "curve.csv").read_text().strip().splitlines()
+        assert rows[0] == "env_steps,success_rate,mean_return,mean_length,wall_time" and len(rows) >= 3
+        assert list((folder / "checkpoints").glob("ppo_*_steps.zip"))
+        assert list((folder / "tensorboard").rglob("events.out.tfevents.*"))
+        config = json.loads((folder / "config.json").read_text())
+        assert config["ppo"]["n_steps"] == 128 and config["result"]["env_steps"] >= 512
+    again = _cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
+    assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def test_eval_cli_on_a_known_policy(bc_run):
+    report = json.loads((bc_run / "bc_report.json").read_text())
+    r = _cli("eval", str(bc_run), "--task", "reach-valve", "--episodes", "20")
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stdout.splitlines() if "deterministic" in x)
+    assert f"{report['deterministic']['success_rate']:.1%}" in line
+
+
+def test_mismatched_checkpoints_are_refused(bc_run, tmp_path, make):
+    _, meta = load_bc(bc_run)
+    with pytest.raises(WarmStartError, match="trained for reach-valve"):
+        check_compatible(meta, "push-valve", make("push-valve"))
+    with pytest.raises(WarmStartError, match="action space"):
+        check_compatible(meta, "reach-valve", make("reach-valve", continuous=True))
+    with pytest.raises(WarmStartError, match="observation space"):
+        check_compatible(meta, "reach-valve", make("reach-valve", active_joints=(2, 3, 4)))
+    r = _cli("finetune", "--task", "push-valve", "--init", str(bc_run), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "trained for reach-valve" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = _cli("finetune", "--task", "reach-valve", "--init", str(tmp_path), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "not a BC run" in r.stderr
+    r = _cli("eval", str(bc_run), "--task", "push-valve")
+    assert r.returncode == 2 and "trained for reach-valve" in r.stderr
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(RunError, match="batch size"):
+        run_training(_cfg(ppo=resolve_ppo("default", {"n_steps": 16, "batch_size": 64})), tmp_path / "y")
+
+
+def test_ctrl_c_saves_the_model(tmp_path):
+    out = tmp_path / "ppo"
+    proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", "--task", "reach-valve", "--timesteps",
+                             "1000000", "--out", str(out), "--n-envs", "1", *SMALL_ARGS[:6]],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 180
+    curve = out / "curve.csv"
+    while time.time() < deadline and (not curve.exists() or len(curve.read_text().splitlines()) < 3):
+        time.sleep(0.5)  # wait for the evaluations at steps 0 and 256: training is under way
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    model = PPO.load(str(out / "ppo.zip"), device="cpu")
+    assert 0 < model.num_timesteps < 1_000_000
+    assert json.loads((out / "config.json").read_text())["result"]["interrupted"] is True
