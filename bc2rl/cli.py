@@ -224,8 +224,8 @@ PPO_OPTION_HELP = "[default: the preset's]"
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
-             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, checkpoint_freq: int, overwrite: bool,
-             overrides: dict, stabilisers: dict) -> None:
+             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool, checkpoint_freq: int,
+             overwrite: bool, overrides: dict, stabilisers: dict) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -244,7 +244,8 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         env_kwargs = _check_task(task, variant or "thesis")
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
                     stabilisers=stabilisers, init=None if init is None else str(init), n_envs=n_envs, seed=seed,
-                    eval_freq=eval_freq, eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq)
+                    eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=not stochastic_eval,
+                    checkpoint_freq=checkpoint_freq)
     try:
         summary = run_training(cfg, out, overwrite=overwrite)
     except RunError as e:
@@ -253,7 +254,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         console.print(f"[yellow]interrupted:[/] the model so far is in {out / 'ppo.zip'}")
         raise typer.Exit(130) from None
     table = Table(title=f"{'BC→PPO' if init else 'PPO'} on {task}: {out}")
-    for col in ("env steps", "success (deterministic)", "mean return", "mean length", "wall time, s"):
+    for col in ("env steps", "success", "mean return", "mean length", "wall time, s"):
         table.add_column(col, justify="right")
     for row in summary["curve"]:
         table.add_row(f"{int(row['env_steps']):,}", f"{row['success_rate']:.0%}", f"{row['mean_return']:.2f}",
@@ -285,6 +286,7 @@ def finetune(
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policy (the one PPO trains)."),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -301,8 +303,8 @@ def finetune(
     """Fine-tune a BC policy with PPO (warm start, with the stabilisers)."""
     stabilisers = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
                    "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
-    _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, checkpoint_freq,
-             overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+    _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
+             checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), stabilisers)
 
 
@@ -317,6 +319,7 @@ def train(
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policy (the one PPO trains)."),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -333,8 +336,8 @@ def train(
     """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
     from bc2rl.rl.training import NO_STABILISERS
 
-    _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, checkpoint_freq,
-             overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+    _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
+             checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS))
 
 
@@ -398,6 +401,7 @@ def compare(
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, min=1, help="Episodes per evaluation (fixed seeds)."),
+    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policies (the ones PPO trains)."),
     workers: int = typer.Option(0, min=0, help="Parallel seed processes [default: one per core]."),
 ) -> None:
     """PPO from scratch vs BC vs BC→PPO (weights only) vs BC→PPO with stabilisers, over seeds."""
@@ -408,7 +412,8 @@ def compare(
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos, preset=preset,
-                        eval_freq=eval_freq, eval_episodes=eval_episodes, workers=workers)
+                        eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=not stochastic_eval,
+                        workers=workers)
     from rich.progress import Progress
 
     try:

@@ -131,7 +131,8 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path):
         for name in ("ppo.zip", "best_model.zip"):
             assert isinstance(PPO.load(str(folder / name), device="cpu"), PPO)
         rows = (folder / "curve.csv").read_text().strip().splitlines()
-        assert rows[0] == "env_steps,success_rate,mean_return,mean_length,wall_time" and len(rows) >= 3
+        assert rows[0] == "env_steps,success_rate,mean_return,mean_length,rollout_success_rate,wall_time"
+        assert len(rows) >= 3
         assert list((folder / "checkpoints").glob("ppo_*_steps.zip"))
         assert list((folder / "tensorboard").rglob("events.out.tfevents.*"))
         config = json.loads((folder / "config.json").read_text())

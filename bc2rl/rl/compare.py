@@ -34,6 +34,7 @@ class CompareConfig:
     preset: str = "default"
     eval_freq: int = 2_000
     eval_episodes: int = 30
+    eval_deterministic: bool = True
     workers: int = 0  # 0: one per core, at most one per seed
 
 
@@ -80,7 +81,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
     if method == "bc":
         report = run_bc(dataset, cfg.task, folder, BCConfig(seed=seed, eval_episodes=cfg.eval_episodes),
                         overwrite=True, tensorboard=False)
-        s = report["deterministic"]
+        s = report["deterministic" if cfg.eval_deterministic else "stochastic"]
         result = {"curve": [{"env_steps": 0, "success_rate": s["success_rate"], "mean_return": s["mean_return"]}],
                   "wall_time": report["train_seconds"]}
     else:
@@ -88,7 +89,8 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
         stabilisers = dict(STABILISER_DEFAULTS if method == "bc_ppo_stab" else NO_STABILISERS)
         run = RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
                         ppo=resolve_ppo(cfg.preset), stabilisers=stabilisers, init=init, n_envs=1, seed=seed,
-                        eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes, checkpoint_freq=10 ** 9)
+                        eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
+                        eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
         summary = run_training(run, folder, overwrite=True, progress_bar=False)
         result = {"curve": summary["curve"], "wall_time": summary["wall_time"]}
     _mark_done(folder, result)
@@ -151,7 +153,8 @@ def _fmt_steps(v: dict) -> str:
 
 def markdown_table(summary: dict, cfg: CompareConfig) -> str:
     lines = [f"**{cfg.task}**, {cfg.variant} variant: {cfg.seeds} seeds, {cfg.timesteps:,} env steps, "
-             f"{cfg.demos} expert demonstrations, preset `{cfg.preset}`, {cfg.eval_episodes} evaluation episodes "
+             f"{cfg.demos} expert demonstrations, preset `{cfg.preset}`, {cfg.eval_episodes} "
+             f"{'deterministic' if cfg.eval_deterministic else 'stochastic'} evaluation episodes "
              f"every {cfg.eval_freq:,} steps.", "",
              "| method | steps to 90 % | steps to 95 % | start success | final success (mean ± std) "
              "| lowest success (mean / worst seed) | wall time, s |",
@@ -188,7 +191,7 @@ def plot_curves(per_seed: dict[int, dict], title: str, path: Path) -> Path:
         ax.plot(steps, mean, label=LABELS[method])
         ax.fill_between(steps, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), alpha=0.2)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("success rate (deterministic)")
+    ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8)
@@ -236,5 +239,7 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     results = {"config": mine, "methods": summary, "curves": {str(s): per_seed[s] for s in seeds}}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(markdown_table(summary, cfg))
-    plot_curves(per_seed, f"{cfg.task} ({cfg.variant}): mean ± std over {len(per_seed)} seeds", out / "curves.png")
+    mode = "deterministic" if cfg.eval_deterministic else "stochastic"
+    plot_curves(per_seed, f"{cfg.task} ({cfg.variant}): {mode} success, mean ± std over {len(per_seed)} seeds",
+                out / "curves.png")
     return results

@@ -15,12 +15,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from bc2rl.envs import get_task, make_env
-from bc2rl.rl.evaluation import SeedCycle, eval_seeds
+from bc2rl.rl.evaluation import EVAL_SEED_BASE, SeedCycle, eval_seeds
 from bc2rl.rl.policy import architecture, policy_kwargs
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 
@@ -40,7 +41,7 @@ STABILISER_DEFAULTS = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_00
                        "bc_reg_steps": 20_000}
 NO_STABILISERS = {k: 0 for k in STABILISER_DEFAULTS}
 
-CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "wall_time")
+CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "rollout_success_rate", "wall_time")
 
 
 class RunError(Exception):
@@ -72,13 +73,19 @@ class RunConfig:
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 30
+    eval_deterministic: bool = True  # False: evaluate the stochastic policy (the one PPO trains)
     checkpoint_freq: int = 20_000
     arch: dict = field(default_factory=architecture)
 
 
 class CurveCallback(EvalCallback):
-    """SB3's EvalCallback on a fixed set of episodes (the eval env is reseeded before each
-    evaluation), with one more evaluation at step 0 and a row of ``curve.csv`` per evaluation."""
+    """SB3's EvalCallback on a fixed set of episodes (the eval env restarts its seed list before
+    each evaluation), with one more evaluation at step 0 and a row of ``curve.csv`` per evaluation.
+
+    A stochastic evaluation draws from torch's generator seeded afresh (and restored after), so it
+    is repeatable and leaves training's random stream as it was. ``rollout_success_rate`` is SB3's
+    success rate over the last 100 training episodes (stochastic actions, training seeds).
+    """
 
     def __init__(self, eval_env, curve_path: Path, **kwargs) -> None:
         super().__init__(eval_env, **kwargs)
@@ -98,12 +105,19 @@ class CurveCallback(EvalCallback):
             return True
         self.eval_env.env_method("restart")  # the same seeded episodes every time
         before = len(self.evaluations_timesteps)
-        keep_going = super()._on_step()
+        rng = th.get_rng_state()
+        th.manual_seed(EVAL_SEED_BASE)
+        try:
+            keep_going = super()._on_step()
+        finally:
+            th.set_rng_state(rng)
         if len(self.evaluations_timesteps) > before:
             lengths = self.evaluations_length[-1]
             row = {"env_steps": self.num_timesteps,
                    "success_rate": float(np.mean(self._is_success_buffer)) if self._is_success_buffer else 0.0,
                    "mean_return": float(self.last_mean_reward), "mean_length": float(np.mean(lengths)),
+                   "rollout_success_rate": float(np.mean(self.model.ep_success_buffer))
+                   if len(self.model.ep_success_buffer) else float("nan"),
                    "wall_time": round(time.perf_counter() - self.t_start, 3)}
             self.rows.append(row)
             with self.curve_path.open("a", newline="") as f:
@@ -201,8 +215,6 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
             raise RunError(str(e)) from None
         finally:
             probe.close()
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise RunError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
     prepare_out(out, overwrite)
     env = _vec_env(cfg, cfg.n_envs, cfg.seed)
     eval_env = _eval_vec_env(cfg)
@@ -221,7 +233,7 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         (out / "config.json").write_text(json.dumps(config, indent=1))
         curve = CurveCallback(eval_env, out / "curve.csv", n_eval_episodes=cfg.eval_episodes,
                               eval_freq=max(1, cfg.eval_freq // cfg.n_envs), best_model_save_path=str(out),
-                              log_path=str(out), deterministic=True, verbose=0)
+                              log_path=str(out), deterministic=cfg.eval_deterministic, verbose=0)
         checkpoints = CheckpointCallback(max(1, cfg.checkpoint_freq // cfg.n_envs), str(out / "checkpoints"),
                                          name_prefix="ppo")
         t0 = time.perf_counter()

@@ -1,0 +1,87 @@
+"""Which warm-start stabilisers help: BC→PPO with each setting, on a compare folder's BC runs.
+
+    python benchmarks/stabiliser_sweep.py runs/compare_reach_random runs/compare_push_random \
+        [--seeds 0] [--timesteps 20000]
+
+For each compare folder (its dataset and its per-seed BC policies are reused) and seed, fine-tunes
+the BC policy with each stabiliser setting below on the same budget, hyper-parameters and
+evaluation episodes, in parallel processes, and writes a table into docs/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+from report import machine, write_section
+
+SETTINGS = {
+    "weights only": {"critic_warmup_steps": 0, "actor_lr_ramp_steps": 0, "bc_reg_weight": 0.0, "bc_reg_steps": 0},
+    "warm-up 2k": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 0, "bc_reg_weight": 0.0, "bc_reg_steps": 0},
+    "warm-up 2k + ramp 4k": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000, "bc_reg_weight": 0.0,
+                             "bc_reg_steps": 0},
+    "warm-up 2k + ramp 4k + BC 0.1/10k": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
+                                          "bc_reg_weight": 0.1, "bc_reg_steps": 10000},
+    "warm-up 2k + ramp 4k + BC 1.0/20k": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
+                                          "bc_reg_weight": 1.0, "bc_reg_steps": 20000},
+}
+DOC = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
+
+
+def one(folder: str, seed: int, name: str, timesteps: int) -> dict:
+    import torch
+
+    from bc2rl.rl.compare import steps_to
+    from bc2rl.rl.training import RunConfig, resolve_ppo, run_training
+
+    torch.set_num_threads(1)
+    cfg = json.loads((Path(folder) / "compare.json").read_text())
+    from bc2rl.envs import get_task
+
+    out = Path(folder) / "sweep" / f"seed_{seed}" / name.replace(" ", "_").replace("/", "-")
+    done = out / "done.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    run = RunConfig(task=cfg["task"], timesteps=timesteps, env_kwargs=get_task(cfg["task"]).env_kwargs(cfg["variant"]),
+                    preset=cfg["preset"], ppo=resolve_ppo(cfg["preset"]), stabilisers=dict(SETTINGS[name]),
+                    init=str(Path(folder) / f"seed_{seed}" / "bc"), n_envs=1, seed=seed, eval_freq=cfg["eval_freq"],
+                    eval_episodes=cfg["eval_episodes"], checkpoint_freq=10 ** 9)
+    curve = run_training(run, out, overwrite=True, progress_bar=False)["curve"]
+    result = {"folder": folder, "task": cfg["task"], "variant": cfg["variant"], "seed": seed, "setting": name,
+              "start": curve[0]["success_rate"], "steps_to_95": steps_to(curve, 0.95),
+              "lowest": min(r["success_rate"] for r in curve), "final": curve[-1]["success_rate"],
+              "mean": sum(r["success_rate"] for r in curve) / len(curve)}
+    done.write_text(json.dumps(result))
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folders", nargs="+")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--timesteps", type=int, default=20000)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    jobs = [(f, s, n) for f in args.folders for s in args.seeds for n in SETTINGS]
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+        results = list(pool.map(one, *zip(*jobs), [args.timesteps] * len(jobs)))
+    lines = ["## Stabiliser sweep (`benchmarks/stabiliser_sweep.py`)", "",
+             f"Command: `python benchmarks/stabiliser_sweep.py {' '.join(args.folders)} --seeds "
+             f"{' '.join(map(str, args.seeds))} --timesteps {args.timesteps}`. Machine: {machine()}.",
+             "BC→PPO from each compare folder's BC policies, same budget, hyper-parameters and evaluation episodes;",
+             "*mean* is the success rate averaged over all evaluations of the run (the area under its curve).", "",
+             "| task | seed | setting | start | steps to 95 % | lowest | mean | final |",
+             "|---|---:|---|---:|---:|---:|---:|---:|"]
+    for r in results:
+        steps = "not reached" if r["steps_to_95"] is None else f"{r['steps_to_95']:,.0f}"
+        lines.append(f"| {r['task']} ({r['variant']}) | {r['seed']} | {r['setting']} | {r['start']:.0%} | {steps} "
+                     f"| {r['lowest']:.0%} | {r['mean']:.1%} | {r['final']:.0%} |")
+        print(lines[-1])
+    print("wrote", write_section("stabiliser_sweep", "\n".join(lines), doc=DOC, header="# Results\n"))
+
+
+if __name__ == "__main__":
+    main()
