@@ -80,7 +80,7 @@ def test_reach_reward_formula():
 
 
 def test_push_reward_formula():
-    t = PushTask()
+    t = PushTask(min_improvement=0.0)  # the thesis's formula, literally
     assert t.reward(0.3, 0.1, False, False) == pytest.approx(1 + 10 * 0.2)
     assert t.reward(0.1, 0.3, False, False) == 0.0
     assert t.reward(1.02, 0.9, True, False) == pytest.approx(1 + 10 * 0.12 + 10)
@@ -88,6 +88,18 @@ def test_push_reward_formula():
     t.reset(0.0)
     r, success, extra = t.step(math.radians(30), False)
     assert extra["progress"] == pytest.approx(0.5) and not success and r == pytest.approx(6.0)
+
+
+def test_push_creep_earns_nothing_until_it_adds_up():
+    t = PushTask()  # default: a new best counts from 5 % of the turn on
+    t.reset(0.0)
+    step = math.radians(60) * 0.01  # 1 % of the turn per step: creep
+    rewards = [t.step(step * k, False)[0] for k in range(1, 11)]
+    assert rewards[:4] == [0.0] * 4 and rewards[4] == pytest.approx(1 + 10 * 0.05)  # the 5th step adds up to 5 %
+    assert sum(r > 0 for r in rewards) == 2  # at 5 % and 10 %
+    assert sum(rewards) == pytest.approx(2 + 10 * 0.10)  # the improvement term still sums to the progress made
+    r, success, _ = t.step(math.radians(60) * 1.0, False)
+    assert success and r == pytest.approx(1 + 10 * 0.9 + 10)
 
 
 def test_reach_goal_terminates_with_bonus(make):

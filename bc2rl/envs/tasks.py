@@ -137,15 +137,29 @@ class ReachTask:
         return r, success, {"distance": d}
 
 
+#: Push-valve: the least progress (share of the goal turn) that counts as a new best position.
+PUSH_MIN_IMPROVEMENT = 0.05
+
+
 class PushTask:
-    """Push-valve (thesis appendix A.2, "turn valve simplified"): push the handle to the goal angle."""
+    """Push-valve (thesis appendix A.2, "turn valve simplified"): push the handle to the goal angle.
+
+    The thesis pays +1 + 10·improvement on every new best position. Taken literally
+    (``min_improvement=0``) that pays +1 for any creep of the freely turning valve, so a policy
+    earns more by nudging the valve a hair per step for 100 steps than by pushing it to the goal
+    (PPO finds this and its success collapses, as the thesis's BC→PPO did). So a new best counts
+    only once the valve has gained ``min_improvement`` (default 5 % of the turn, 3°) beyond the
+    last counted one: then at most 1 / min_improvement bonuses exist and collecting them all
+    reaches the goal.
+    """
 
     kind = "push"
     env_state_dim = 1
 
     def __init__(self, goal_angle: float = math.radians(60.0), success_bonus: float = 10.0,
-                 out_of_area_penalty: float = -10.0) -> None:
+                 out_of_area_penalty: float = -10.0, min_improvement: float = PUSH_MIN_IMPROVEMENT) -> None:
         self.goal_angle = goal_angle
+        self.min_improvement = float(min_improvement)
         self.success_bonus = success_bonus
         self.out_of_area_penalty = out_of_area_penalty
         self.start_angle = 0.0
@@ -162,16 +176,20 @@ class PushTask:
     def env_state(self, angle: float) -> np.ndarray:
         return np.array([self.progress(angle)])
 
+    def is_new_best(self, progress: float, best: float, success: bool) -> bool:
+        return progress > best and (progress - best >= self.min_improvement - 1e-12 or success)
+
     def reward(self, progress: float, best: float, success: bool, out_of_area: bool) -> float:
         """+1 + 10 (improvement) on a new best position, else 0; +10 at the goal; a penalty outside."""
         if out_of_area:
             return self.out_of_area_penalty
-        r = 1.0 + 10.0 * (progress - best) if progress > best else 0.0
+        r = 1.0 + 10.0 * (progress - best) if self.is_new_best(progress, best, success) else 0.0
         return r + (self.success_bonus if success else 0.0)
 
     def step(self, angle: float, out_of_area: bool) -> tuple[float, bool, dict]:
         v = self.progress(angle)
         success = v >= 1.0 and not out_of_area
         r = self.reward(v, self.best, success, out_of_area)
-        self.best = max(self.best, v)
+        if self.is_new_best(v, self.best, success):
+            self.best = v
         return r, success, {"progress": v}

@@ -23,7 +23,8 @@ from bc2rl.envs.actions import DEFAULT_DELTA, action_space, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS
 from bc2rl.envs.observations import scale_observation
 from bc2rl.envs.robot import OpenManipulatorX, Valve
-from bc2rl.envs.tasks import HANDLE_ANGLES, VALVE_CENTRE, PushTask, ReachTask, grip_point, in_work_area
+from bc2rl.envs.tasks import (HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, VALVE_CENTRE, PushTask, ReachTask, grip_point,
+                              in_work_area)
 
 #: Physics time step (s) and substeps per env step: the control rate is 1 / (TIME_STEP * SUBSTEPS).
 TIME_STEP = 1.0 / 240.0
@@ -73,6 +74,7 @@ class ValveEnv(gym.Env):
         valve_locked: bool | None = None,
         goal_tolerance: float = 0.01,
         goal_angle_deg: float = 60.0,
+        push_min_improvement: float = PUSH_MIN_IMPROVEMENT,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -104,7 +106,7 @@ class ValveEnv(gym.Env):
         if task == "reach":
             self.task: ReachTask | PushTask = ReachTask(goal_tolerance=goal_tolerance, planar=1 not in active_joints)
         else:
-            self.task = PushTask(goal_angle=math.radians(goal_angle_deg))
+            self.task = PushTask(goal_angle=math.radians(goal_angle_deg), min_improvement=push_min_improvement)
         n = len(active_joints)
         self.action_space = action_space(n, continuous)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(n + self.task.env_state_dim,), dtype=np.float32)
