@@ -221,10 +221,12 @@ def _print_eval(title: str, metrics: dict) -> None:
 
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "[default: the preset's]"
+EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
+                  "[default: push-valve stochastic, reach-valve deterministic].")
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
-             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool, checkpoint_freq: int,
+             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
              overwrite: bool, overrides: dict, stabilisers: dict) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
@@ -244,7 +246,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         env_kwargs = _check_task(task, variant or "thesis")
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
                     stabilisers=stabilisers, init=None if init is None else str(init), n_envs=n_envs, seed=seed,
-                    eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=not stochastic_eval,
+                    eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                     checkpoint_freq=checkpoint_freq)
     try:
         summary = run_training(cfg, out, overwrite=overwrite)
@@ -286,7 +288,7 @@ def finetune(
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
-    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policy (the one PPO trains)."),
+    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -319,7 +321,7 @@ def train(
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
-    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policy (the one PPO trains)."),
+    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -401,7 +403,7 @@ def compare(
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, min=1, help="Episodes per evaluation (fixed seeds)."),
-    stochastic_eval: bool = typer.Option(False, help="Evaluate the stochastic policies (the ones PPO trains)."),
+    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     workers: int = typer.Option(0, min=0, help="Parallel seed processes [default: one per core]."),
 ) -> None:
     """PPO from scratch vs BC vs BC→PPO (weights only) vs BC→PPO with stabilisers, over seeds."""
@@ -412,7 +414,7 @@ def compare(
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos, preset=preset,
-                        eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=not stochastic_eval,
+                        eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                         workers=workers)
     from rich.progress import Progress
 

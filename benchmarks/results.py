@@ -25,7 +25,8 @@ BEGIN, END = "<!-- begin compare results -->", "<!-- end compare results -->"
 def command(cfg: dict, folder: Path) -> str:
     return (f"python cli.py compare --task {cfg['task']} --variant {cfg['variant']} --seeds {cfg['seeds']} "
             f"--timesteps {cfg['timesteps']} --demos {cfg['demos']} --preset {cfg['preset']} "
-            f"--eval-freq {cfg['eval_freq']} --eval-episodes {cfg['eval_episodes']} --out {folder}")
+            f"--eval-freq {cfg['eval_freq']} --eval-episodes {cfg['eval_episodes']}"
+            f"{'' if cfg.get('eval_deterministic', True) else ' --stochastic-eval'} --out {folder}")
 
 
 def targets(results: dict) -> list[str]:

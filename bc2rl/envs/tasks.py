@@ -60,6 +60,10 @@ class TaskSpec:
     #: env kwargs of the randomised variant (valve position and handle angle within ranges,
     #: initial joint noise): the thesis configuration alone is too easy to separate methods on.
     random_kwargs: dict = field(default_factory=dict)
+    #: Whether learning curves evaluate the greedy policy. On push-valve greedy policies (BC's and
+    #: PPO's alike) lock into repeating one action at a standstill; the stochastic policy, the one
+    #: PPO trains, is what solves it, so its curves evaluate that.
+    deterministic_eval: bool = True
 
     def env_kwargs(self, variant: str = "thesis") -> dict:
         """gymnasium.make kwargs of a variant: ``thesis`` (the defaults) or ``random``."""
@@ -83,6 +87,7 @@ TASKS: dict[str, TaskSpec] = {
         random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
                        "valve_z_range": (-0.015, 0.015), "joint_noise": 0.03,
                        "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002)},
+        deterministic_eval=False,
     ),
 }
 

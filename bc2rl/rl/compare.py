@@ -34,7 +34,7 @@ class CompareConfig:
     preset: str = "default"
     eval_freq: int = 2_000
     eval_episodes: int = 30
-    eval_deterministic: bool = True
+    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
     workers: int = 0  # 0: one per core, at most one per seed
 
 
@@ -207,6 +207,8 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     from bc2rl.envs import get_task
 
     out = Path(out)
+    if cfg.eval_deterministic is None:
+        cfg.eval_deterministic = get_task(cfg.task).deterministic_eval
     out.mkdir(parents=True, exist_ok=True)
     config_path = out / "compare.json"
     mine = {k: v for k, v in cfg.__dict__.items() if k != "workers"}

@@ -11,14 +11,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from bc2rl.bc.trainer import BCConfig, run_bc
+from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
 from bc2rl.envs import get_task
 from bc2rl.rl.compare import LABELS, plot_curves, record_demos
 from bc2rl.rl.evaluation import evaluate, load_model
-from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, RunError, prepare_out, run_training
-
-STAGES = ("record", "bc", "finetune", "ppo", "evaluate")
-
+from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, prepare_out, run_training
 
 def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, demos: int = 20,
                  timesteps: int = 30_000, seed: int = 0, variant: str = "thesis", eval_episodes: int = 100,
@@ -43,8 +40,6 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     runs = {}
     for stage, init, stabilisers in (("finetune", str(out / "bc"), STABILISER_DEFAULTS), ("ppo", None, NO_STABILISERS)):
         say(stage, f"{'fine-tuning the BC policy' if init else 'PPO from scratch'} for {timesteps:,} env steps")
-        from bc2rl.bc.trainer import load_bc
-
         kwargs = load_bc(init)[1]["env_kwargs"] if init else env_kwargs
         cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=kwargs, stabilisers=dict(stabilisers), init=init,
                         n_envs=n_envs, seed=seed)
@@ -56,10 +51,12 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         policy, run_task, kwargs, _ = load_model(path, task)
         metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
-    bc_det = metrics["bc"]["deterministic"]
-    per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_det["success_rate"]}]},
+    mode = "deterministic" if get_task(task).deterministic_eval else "stochastic"  # the curves' mode
+    bc_now = metrics["bc"][mode]
+    per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_now["success_rate"]}]},
                     "bc_ppo_stab": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
-    plot = plot_curves(per_seed, f"{task} ({variant}): {LABELS['bc_ppo_stab']} vs {LABELS['ppo']}", out / "curves.png")
+    plot = plot_curves(per_seed, f"{task} ({variant}), {mode} success: {LABELS['bc_ppo_stab']} vs {LABELS['ppo']}",
+                       out / "curves.png")
     summary = {"task": task, "variant": variant, "dataset": str(dataset), "timesteps": timesteps, "seed": seed,
                "eval_episodes": eval_episodes, "metrics": metrics, "stage_seconds": times,
                "total_seconds": time.perf_counter() - t0, "plot": str(plot),
@@ -67,5 +64,3 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
-
-__all__ = ["STAGES", "RunError", "run_pipeline"]

@@ -73,7 +73,7 @@ class RunConfig:
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 30
-    eval_deterministic: bool = True  # False: evaluate the stochastic policy (the one PPO trains)
+    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
     checkpoint_freq: int = 20_000
     arch: dict = field(default_factory=architecture)
 
@@ -198,7 +198,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_same_actions, load_actor
 
     out = Path(out)
-    get_task(cfg.task)
+    if cfg.eval_deterministic is None:
+        cfg.eval_deterministic = get_task(cfg.task).deterministic_eval
     if cfg.timesteps < 1 or cfg.n_envs < 1:
         raise RunError("--timesteps and --n-envs must be positive")
     if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
