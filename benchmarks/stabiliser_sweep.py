@@ -27,6 +27,10 @@ SETTINGS = {
                                           "bc_reg_weight": 0.1, "bc_reg_steps": 10000},
     "warm-up 2k + ramp 4k + BC 1.0/20k": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
                                           "bc_reg_weight": 1.0, "bc_reg_steps": 20000},
+    "warm-up 2k + ramp 4k + BC 1.0 constant": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
+                                               "bc_reg_weight": 1.0, "bc_reg_steps": 0},
+    "warm-up 2k + ramp 4k + BC 0.1 constant": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
+                                               "bc_reg_weight": 0.1, "bc_reg_steps": 0},
 }
 DOC = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
 

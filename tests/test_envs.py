@@ -77,6 +77,8 @@ def test_reach_reward_formula():
     assert t.reward(0.05, 0.05, False, False) == pytest.approx(-(1 + 0.5))  # no improvement
     assert t.reward(0.008, 0.02, True, False) == pytest.approx(1 - 0.08 + 10)
     assert t.reward(0.01, 0.02, False, True) == -50.0
+    assert t.reward(0.0495, 0.05, False, False) == pytest.approx(-(1 + 0.495))  # 0.5 mm: not an improvement
+    assert ReachTask(min_improvement=0.0).reward(0.0495, 0.05, False, False) == pytest.approx(1 - 0.495)  # thesis
 
 
 def test_push_reward_formula():

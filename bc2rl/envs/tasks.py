@@ -100,13 +100,26 @@ def get_task(name: str) -> TaskSpec:
         raise ValueError(f"unknown task {name!r}: choose one of {', '.join(TASKS)}") from None
 
 
+#: Reach-valve: the least decrease of the distance (m) that counts as "the distance improved".
+REACH_MIN_IMPROVEMENT = 0.002
+
+
 class ReachTask:
-    """Reach-valve (thesis appendix A.1): bring the tool point to the grip point on the handle."""
+    """Reach-valve (thesis appendix A.1): bring the tool point to the grip point on the handle.
+
+    The thesis pays +1 − 10·d when the distance improved. Taken literally
+    (``min_improvement=0``), a step that shaves a fraction of a millimetre off the distance earns
+    nearly +1, so circling in slowly for all 50 steps out-earns reaching the goal (PPO fine-tuning
+    finds this: its return rises while its success falls). So the distance must shrink by
+    ``min_improvement`` (default 2 mm, about a third of one joint increment's tool motion) to count.
+    """
 
     kind = "reach"
 
     def __init__(self, goal_tolerance: float = 0.01, success_bonus: float = 10.0,
-                 out_of_area_penalty: float = -50.0, planar: bool = True) -> None:
+                 out_of_area_penalty: float = -50.0, planar: bool = True,
+                 min_improvement: float = REACH_MIN_IMPROVEMENT) -> None:
+        self.min_improvement = float(min_improvement)
         self.goal_tolerance = goal_tolerance
         self.success_bonus = success_bonus
         self.out_of_area_penalty = out_of_area_penalty
@@ -128,10 +141,12 @@ class ReachTask:
         return v[[0, 2]] if self.planar else v
 
     def reward(self, distance: float, prev_distance: float, success: bool, out_of_area: bool) -> float:
-        """+1 - 10 d if the distance decreased, else -(1 + 10 d); +10 at the goal; -50 outside."""
+        """+1 - 10 d if the distance decreased (by ``min_improvement``), else -(1 + 10 d); +10 at the
+        goal; -50 outside."""
         if out_of_area:
             return self.out_of_area_penalty
-        r = 1.0 - 10.0 * distance if distance < prev_distance else -(1.0 + 10.0 * distance)
+        improved = distance < prev_distance and (prev_distance - distance >= self.min_improvement - 1e-12 or success)
+        r = 1.0 - 10.0 * distance if improved else -(1.0 + 10.0 * distance)
         return r + (self.success_bonus if success else 0.0)
 
     def step(self, tool_xyz: np.ndarray, out_of_area: bool) -> tuple[float, bool, dict]:

@@ -23,7 +23,7 @@ from bc2rl.envs.actions import DEFAULT_DELTA, action_space, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS
 from bc2rl.envs.observations import scale_observation
 from bc2rl.envs.robot import OpenManipulatorX, Valve
-from bc2rl.envs.tasks import (HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, VALVE_CENTRE, PushTask, ReachTask, grip_point,
+from bc2rl.envs.tasks import (HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT, VALVE_CENTRE, PushTask, ReachTask, grip_point,
                               in_work_area)
 
 #: Physics time step (s) and substeps per env step: the control rate is 1 / (TIME_STEP * SUBSTEPS).
@@ -75,6 +75,7 @@ class ValveEnv(gym.Env):
         goal_tolerance: float = 0.01,
         goal_angle_deg: float = 60.0,
         push_min_improvement: float = PUSH_MIN_IMPROVEMENT,
+        reach_min_improvement: float = REACH_MIN_IMPROVEMENT,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -104,7 +105,8 @@ class ValveEnv(gym.Env):
         self.render_width, self.render_height = render_width, render_height
 
         if task == "reach":
-            self.task: ReachTask | PushTask = ReachTask(goal_tolerance=goal_tolerance, planar=1 not in active_joints)
+            self.task: ReachTask | PushTask = ReachTask(goal_tolerance=goal_tolerance, planar=1 not in active_joints,
+                                                        min_improvement=reach_min_improvement)
         else:
             self.task = PushTask(goal_angle=math.radians(goal_angle_deg), min_improvement=push_min_improvement)
         n = len(active_joints)
