@@ -89,27 +89,33 @@ def test_stabiliser_schedules():
     assert s.bc_weight(100) == 2.0 and s.bc_weight(200) == pytest.approx(1.0) and s.bc_weight(400) == 0.0
 
 
-def test_bc_regularisation_keeps_the_actor_near_bc(bc_run, make):
-    """With a large BC weight, the fine-tuned actor stays closer to the BC actor than without it."""
+def test_bc_term_joins_the_optimiser_step(bc_run, make):
+    """With PPO's own gradients zero, the wrapped optimiser step moves the actor toward the BC
+    targets when the BC weight is on, and leaves it alone when it is off."""
+    from bc2rl.rl.policy import action_targets
+
     bc_policy, meta = load_bc(bc_run)
     demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
     denv.close()
-    from bc2rl.rl.policy import action_targets
-
-    targets = action_targets(bc_policy, th.as_tensor(demos.obs)).detach().numpy()
-    drift = {}
-    for weight in (0.0, 50.0):
+    obs = th.as_tensor(demos.obs)
+    targets = np.full((len(demos.obs), 4), 0.25, dtype=np.float32)  # uniform: far from BC's peaked output
+    for weight in (0.0, 1.0):
         env = make("reach-valve")
-        cfg = _cfg(arch=meta["architecture"], ppo=resolve_ppo("default", {**SMALL, "learning_rate": 3e-3}),
-                   stabilisers={"critic_warmup_steps": 0, "actor_lr_ramp_steps": 0, "bc_reg_weight": weight,
-                                "bc_reg_steps": 0})
+        cfg = _cfg(arch=meta["architecture"], stabilisers={"critic_warmup_steps": 0, "actor_lr_ramp_steps": 0,
+                                                           "bc_reg_weight": weight, "bc_reg_steps": 0})
         model = build_model(cfg, env, demo_obs=demos.obs, demo_targets=targets)
         load_actor(model, bc_policy)
-        model.learn(512)
-        with th.no_grad():
-            now = action_targets(model.policy, th.as_tensor(demos.obs)).numpy()
-        drift[weight] = float(np.mean((now - targets) ** 2))
-    assert drift[50.0] < drift[0.0]
+        mse = lambda: float(((action_targets(model.policy, obs) - th.as_tensor(targets)) ** 2).mean())  # noqa: E731
+        before = mse()
+        for _ in range(20):
+            model.policy.optimizer.zero_grad()
+            model.policy.optimizer.step()
+        after = mse()
+        if weight:
+            assert after < 0.8 * before
+        else:
+            assert after == before
+
 
 
 def _cli(*args, **kw):
@@ -170,16 +176,18 @@ def test_mismatched_checkpoints_are_refused(bc_run, tmp_path, make):
 
 def test_ctrl_c_saves_the_model(tmp_path):
     out = tmp_path / "ppo"
+    log = (tmp_path / "stderr.txt").open("w")  # a file, not a pipe: the progress bar must never block on a full pipe
     proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", "--task", "reach-valve", "--timesteps",
                              "1000000", "--out", str(out), "--n-envs", "1", *SMALL_ARGS[:6]],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
     deadline = time.time() + 180
     curve = out / "curve.csv"
     while time.time() < deadline and (not curve.exists() or len(curve.read_text().splitlines()) < 3):
         time.sleep(0.5)  # wait for the evaluations at steps 0 and 256: training is under way
     os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err[-2000:]
+    proc.wait(timeout=120)
+    log.close()
+    assert proc.returncode == 130, (tmp_path / "stderr.txt").read_text()[-2000:]
     model = PPO.load(str(out / "ppo.zip"), device="cpu")
     assert 0 < model.num_timesteps < 1_000_000
     assert json.loads((out / "config.json").read_text())["result"]["interrupted"] is True

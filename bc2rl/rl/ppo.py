@@ -110,7 +110,8 @@ class WarmStartPPO(PPO):
             obs = self._demo_obs[idx].to(self.device)
             bc_loss = th.nn.functional.mse_loss(action_targets(self.policy, obs), self._demo_targets[idx].to(self.device))
             (weight * bc_loss).backward()
-            self.logger.record_mean("warmstart/bc_loss", bc_loss.item())
+            if getattr(self, "_logger", None) is not None:  # set up by learn(); a bare step has none
+                self.logger.record_mean("warmstart/bc_loss", bc_loss.item())
         factor = self.stabilisers.actor_factor(t)
         before = [p.detach().clone() for p in self._actor_params] if 0.0 < factor < 1.0 else None
         result = self._sb3_step(closure)
