@@ -105,7 +105,7 @@ def test_bc_term_joins_the_optimiser_step(bc_run, make):
                                                            "bc_reg_weight": weight, "bc_reg_steps": 0})
         model = build_model(cfg, env, demo_obs=demos.obs, demo_targets=targets)
         load_actor(model, bc_policy)
-        mse = lambda: float(((action_targets(model.policy, obs) - th.as_tensor(targets)) ** 2).mean())  # noqa: E731
+        mse = lambda: float(((action_targets(model.policy, obs).detach() - th.as_tensor(targets)) ** 2).mean())  # noqa: E731
         before = mse()
         for _ in range(20):
             model.policy.optimizer.zero_grad()
