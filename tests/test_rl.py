@@ -179,7 +179,9 @@ def test_ctrl_c_saves_the_model(tmp_path):
     log = (tmp_path / "stderr.txt").open("w")  # a file, not a pipe: the progress bar must never block on a full pipe
     proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", "--task", "reach-valve", "--timesteps",
                              "1000000", "--out", str(out), "--n-envs", "1", *SMALL_ARGS[:6]],
-                            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True,
+                            # a background shell (nohup, `&`) starts children with SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 180
     curve = out / "curve.csv"
     while time.time() < deadline and (not curve.exists() or len(curve.read_text().splitlines()) < 3):
