@@ -35,10 +35,13 @@ def targets(results: dict) -> list[str]:
     scratch = m["ppo"]["steps_to_95"]
     for method in ("bc_ppo", "bc_ppo_stab"):
         warm = m[method]["steps_to_95"]
+        every = warm["reached"] == len(warm["per_seed"])
         if warm["reached"] == 0:
             verdict = "missed (never reached 95 %)"
         elif scratch["reached"] == 0:
-            verdict = f"met: {warm['mean']:,.0f} steps; PPO from scratch never reached 95 % in {cfg['timesteps']:,}"
+            seeds = "" if every else f" on {warm['reached']} of {len(warm['per_seed'])} seeds, the others never"
+            verdict = (f"{'met' if every else 'missed'}: {warm['mean']:,.0f} steps{seeds}; "
+                       f"PPO from scratch never reached 95 % in {cfg['timesteps']:,} steps")
         else:
             ok = warm["reached"] == len(warm["per_seed"]) and warm["mean"] <= scratch["mean"] / 5
             verdict = (f"{'met' if ok else 'missed'}: {warm['mean']:,.0f} vs {scratch['mean']:,.0f} steps "
