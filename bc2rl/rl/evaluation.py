@@ -114,9 +114,11 @@ def load_model(path, task: str | None = None):
 
 
 def check_spaces(policy, env) -> None:
-    from bc2rl.rl.policy import describe_space
+    """Refuse a model whose observation or action space does not fit ``env``."""
+    from bc2rl.rl.policy import describe_space, space_mismatch
 
-    for name in ("observation_space", "action_space"):
-        mine, theirs = describe_space(getattr(env, name)), describe_space(getattr(policy, name))
-        if mine != theirs:
-            raise ModelError(f"the model's {name.replace('_', ' ')} {theirs} does not fit the env's {mine}")
+    mismatch = space_mismatch({f"{n}_space": describe_space(getattr(policy, f"{n}_space"))
+                               for n in ("observation", "action")}, env)
+    if mismatch:
+        name, theirs, mine = mismatch
+        raise ModelError(f"the model's {name} space {theirs} does not fit the env's {mine}")

@@ -82,3 +82,13 @@ def describe_space(space: spaces.Space) -> dict:
         return {"type": "Discrete", "n": int(space.n)}
     return {"type": "Box", "shape": list(space.shape), "low": np.asarray(space.low).tolist(),
             "high": np.asarray(space.high).tolist()}
+
+
+def space_mismatch(trained: dict[str, dict], env) -> tuple[str, dict, dict] | None:
+    """The first of the observation and action spaces whose description in ``trained`` (keys
+    ``observation_space``, ``action_space``) differs from ``env``'s: (name, trained, env's), or None."""
+    for name in ("observation", "action"):
+        mine = describe_space(getattr(env, f"{name}_space"))
+        if trained[f"{name}_space"] != mine:
+            return name, trained[f"{name}_space"], mine
+    return None

@@ -125,11 +125,6 @@ class CurveCallback(EvalCallback):
         return keep_going
 
 
-def read_curve(path: Path | str) -> list[dict]:
-    with Path(path).open() as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
 def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
     cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     return make_vec_env(make_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
@@ -170,8 +165,6 @@ def warm_start_inputs(cfg: RunConfig):
     """(BC policy, its meta, probe observations, BC targets on them) for ``cfg.init``."""
     from bc2rl.bc.trainer import BCError, load_bc, load_demonstrations
     from bc2rl.rl.policy import action_targets
-
-    import torch as th
 
     try:
         bc_policy, meta = load_bc(cfg.init)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 
-from bc2rl.rl.policy import ACTOR_PREFIXES, actor_state_dict, describe_space, deterministic_actions
+from bc2rl.rl.policy import ACTOR_PREFIXES, actor_state_dict, deterministic_actions, space_mismatch
 
 
 class WarmStartError(Exception):
@@ -17,11 +17,11 @@ def check_compatible(meta: dict, task: str, env) -> None:
     if meta["task"] != task:
         raise WarmStartError(f"the BC policy was trained for {meta['task']}, not {task}: pass --task {meta['task']} "
                              f"or a BC run of {task}")
-    for name, space in (("observation", env.observation_space), ("action", env.action_space)):
-        mine, theirs = describe_space(space), meta[f"{name}_space"]
-        if mine != theirs:
-            raise WarmStartError(f"the BC policy's {name} space {theirs} differs from the {task} env's {mine}: "
-                                 f"use the env options it was trained with")
+    mismatch = space_mismatch(meta, env)
+    if mismatch:
+        name, theirs, mine = mismatch
+        raise WarmStartError(f"the BC policy's {name} space {theirs} differs from the {task} env's {mine}: "
+                             f"use the env options it was trained with")
 
 
 def load_actor(model, bc_policy) -> list[str]:
