@@ -147,6 +147,50 @@ def test_sigkill_leaves_a_readable_dataset(tmp_path):
     assert len(load_arrays(ds)["action"]) == ds.num_frames
 
 
+_CUT_OFF = """
+import os, sys
+import bc2rl.datasets.lerobot_io as io
+from bc2rl.envs import make_env
+from bc2rl.teleop.recorder import ExpertCommands, record
+cut_after, copy = sys.argv[2], io._copy_into_place
+def dying_copy(src, dst):
+    copy(src, dst)
+    if dst.as_posix().endswith(cut_after):
+        os._exit(9)  # the process dies in the middle of publishing episode 1
+io._copy_into_place = dying_copy
+env = make_env("reach-valve")
+record(env, ExpertCommands(env), io.DatasetWriter(sys.argv[1], "reach-valve", env, {}), episodes=2)
+"""
+
+
+@pytest.mark.parametrize("cut_after, committed", [("meta/stats.json", False), ("meta/info.json", True)])
+def test_a_publication_cut_off_is_finished_or_rolled_back(tmp_path, make, cut_after, committed):
+    """Dying with episode 1's frames, metadata and stats copied loses episode 1; dying after its info.json keeps it."""
+    root = tmp_path / "ds"
+    child = subprocess.run([sys.executable, "-c", _CUT_OFF, str(root), cut_after], cwd=REPO, capture_output=True,
+                           text=True)
+    assert child.returncode == 9, child.stderr
+    assert open_dataset(root).num_episodes == 1 + committed  # LeRobot opens it either way
+    assert len(read_sidecar(root)["episodes"]) == 1 + committed
+    env = make("reach-valve")
+    record(env, ExpertCommands(env), DatasetWriter(root, "reach-valve", env, {}, resume=True), episodes=1)
+    ds = open_dataset(root)
+    side = read_sidecar(root)
+    assert ds.num_episodes == len(ds.meta.episodes) == len(side["episodes"]) == 2 + committed
+    assert ds.num_frames == ds.meta.total_frames == len(load_arrays(ds)["action"]) == ds.meta.stats["action"]["count"][0]
+    assert [e["seed"] for e in side["episodes"]] == list(range(2 + committed))
+    assert not [p.name for p in root.rglob(".*")]  # no journal leftovers (.prev, .part)
+
+
+def test_one_writer_per_dataset(tmp_path, make):
+    env = make("reach-valve")
+    first = _writer(tmp_path, env)
+    with pytest.raises(DatasetError, match="another bc2rl process is writing to"):
+        _writer(tmp_path, env)
+    first.close()
+    _writer(tmp_path, env).close()
+
+
 def test_overwrite_and_resume_refusals(tmp_path, make):
     env = make("reach-valve")
     record(env, ExpertCommands(env), _writer(tmp_path, env), episodes=1)
@@ -160,6 +204,8 @@ def test_overwrite_and_resume_refusals(tmp_path, make):
     with pytest.raises(DatasetError, match="env options"):
         DatasetWriter(tmp_path / "ds", "reach-valve", env, {"joint_noise": 0.1}, resume=True)
     assert open_dataset(tmp_path / "ds").num_episodes == 1  # nothing was touched
+    _writer(tmp_path, env, overwrite=True).close()  # nothing saved: the old dataset stays
+    assert open_dataset(tmp_path / "ds").num_episodes == 1
     w = _writer(tmp_path, env, overwrite=True)
     record(env, ExpertCommands(env), w, episodes=2)
     assert open_dataset(tmp_path / "ds").num_episodes == 2

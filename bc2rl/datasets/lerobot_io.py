@@ -1,17 +1,28 @@
 """LeRobot v3.0 datasets of valve-task episodes, written and read through LeRobot's own API.
 
-Every finished episode is made durable at once: the writer calls ``save_episode()`` and then
-``finalize()`` (without which LeRobot's parquet files are unreadable), and the next episode goes
-into new parquet files (see :func:`_continue_after_finalize`). A crash, Ctrl-C or SIGKILL then
-loses at most the episode being recorded.
+Every finished episode is made durable at once, and the dataset on disk is a complete LeRobot
+dataset at every instant, so a crash, Ctrl-C or SIGKILL loses at most the episode being recorded:
 
-Beside LeRobot's files, ``meta/bc2rl.json`` (ours, written atomically) keeps what LeRobot has no
-place for: the task, the env kwargs and each episode's seed and initial configuration, so any
-episode can be replayed exactly.
+- LeRobot writes into a private working copy beside the dataset (``.<name>.recording``). After
+  each episode it runs ``save_episode()`` and ``finalize()`` there (without ``finalize()`` LeRobot's
+  parquet files are unreadable), and the next episode goes into new parquet files
+  (:func:`_continue_after_finalize`).
+- The files that episode added or changed are then published into the dataset, each one copied
+  beside its place and renamed over it, with ``meta/info.json`` (LeRobot's episode count) last:
+  its rename commits the episode. A journal entry in our sidecar, written first, lets the next
+  writer finish or roll back a publication that was cut off (:func:`_repair`).
+- The first episode builds the whole dataset in ``.<name>.publishing`` and renames it into place,
+  so a new (or ``--overwrite``) dataset appears complete or not at all.
+- A lock file (``.<name>.lock``, released by the kernel when the process dies) keeps two writers
+  off one dataset.
+
+Beside LeRobot's files, ``meta/bc2rl.json`` (ours) keeps what LeRobot has no place for: the task,
+the env kwargs and each episode's seed and initial configuration, so any episode can be replayed.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -113,9 +124,20 @@ def _comparable_features(features: dict) -> dict:
     return {k: {"dtype": v["dtype"], "shape": list(v["shape"]), "names": v.get("names")} for k, v in features.items()}
 
 
+def _info_total(root: Path) -> int:
+    return int(json.loads((Path(root) / "meta" / "info.json").read_text())["total_episodes"])
+
+
 def read_sidecar(root: Path) -> dict | None:
+    """Our sidecar as of the last committed episode (a publication cut off by a crash is resolved)."""
     path = Path(root) / SIDECAR
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    data = json.loads(path.read_text())
+    pending = data.pop("pending", None)
+    if pending is not None and _info_total(root) > len(data["episodes"]):
+        data["episodes"].append(pending["episode"])  # LeRobot's count shows the episode was committed
+    return data
 
 
 def _write_sidecar(root: Path, data: dict) -> None:
@@ -125,7 +147,99 @@ def _write_sidecar(root: Path, data: dict) -> None:
     os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half of one
 
 
-def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None):
+def _beside(root: Path, what: str) -> Path:
+    """A hidden sibling of the dataset folder: ``.<name>.<what>``."""
+    root = Path(root)
+    return root.parent / f".{root.name}.{what}"
+
+
+def _part(path: Path) -> Path:
+    return path.with_name(f".{path.name}.part")  # LeRobot globs ``*.parquet``: it never sees these
+
+
+def _prev(path: Path) -> Path:
+    return path.with_name(f".{path.name}.prev")
+
+
+def _signatures(root: Path) -> dict[str, tuple[int, int, int]]:
+    """Every file under ``root`` (LeRobot's temporary ``images/`` aside) with its inode, size and mtime."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        if dirpath == str(root):
+            dirnames[:] = [d for d in dirnames if d != "images"]
+        for name in filenames:
+            path = Path(dirpath, name)
+            st = path.stat()
+            out[path.relative_to(root).as_posix()] = (st.st_ino, st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _publish_order(rel: str) -> int:
+    """Videos, then frames, then episode metadata, then the rest, then ``meta/info.json`` (the commit)."""
+    if rel == "meta/info.json":
+        return 4
+    for rank, prefix in enumerate(("videos/", "data/", "meta/episodes/")):
+        if rel.startswith(prefix):
+            return rank
+    return 3
+
+
+def _copy_into_place(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, _part(dst))
+    os.replace(_part(dst), dst)
+
+
+def _repair(root: Path) -> None:
+    """Finish or roll back a publication that a crash cut off, from the sidecar's journal entry.
+
+    If ``meta/info.json`` already counts the pending episode it was committed and only the journal
+    is cleared; otherwise the files it added are removed and the ones it replaced restored.
+    """
+    path = Path(root) / SIDECAR
+    if not path.exists():
+        return
+    data = json.loads(path.read_text())
+    pending = data.pop("pending", None)
+    if pending is None:
+        return
+    committed = _info_total(root) > len(data["episodes"])
+    for rel in pending["new"] + pending["replaced"]:
+        _part(root / rel).unlink(missing_ok=True)
+    if committed:
+        data["episodes"].append(pending["episode"])
+        for rel in pending["replaced"]:
+            _prev(root / rel).unlink(missing_ok=True)
+    else:
+        for rel in pending["new"]:
+            (root / rel).unlink(missing_ok=True)
+        for rel in pending["replaced"]:
+            if _prev(root / rel).exists():
+                os.replace(_prev(root / rel), root / rel)
+    _write_sidecar(root, data)
+
+
+def _clone_for_writing(src: Path, dst: Path) -> None:
+    """``dst`` as a working copy of dataset ``src`` for LeRobot to append to.
+
+    LeRobot rewrites the files directly in ``meta/`` in place, so those are copied. It never
+    touches an earlier episode's data, metadata or video file again (a resumed dataset gets new
+    files), so those are hard links: no extra disk space.
+    """
+    for dirpath, _, filenames in os.walk(src):
+        rel_dir = Path(dirpath).relative_to(src)
+        (dst / rel_dir).mkdir(parents=True, exist_ok=True)
+        for name in filenames:
+            if name.startswith("."):
+                continue
+            if rel_dir == Path("meta"):
+                shutil.copyfile(Path(dirpath, name), dst / rel_dir / name)
+            else:
+                os.link(Path(dirpath, name), dst / rel_dir / name)
+
+
+def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None,
+                 repo_id: str | None = None):
     """Open a local LeRobot dataset with a one-line error if it is missing or not a LeRobot dataset."""
     root = Path(root)
     if not root.exists():
@@ -133,16 +247,16 @@ def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[i
     if not (root / "meta" / "info.json").exists():
         raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
     try:
-        return _lerobot()(repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
+        return _lerobot()(repo_id or repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
     except Exception as e:  # LeRobot raises many kinds; the user needs one line
         raise DatasetError(f"{root} could not be opened as a LeRobot dataset: {type(e).__name__}: {e}") from None
 
 
 class DatasetWriter:
-    """Appends episodes to a LeRobot dataset, making each one durable as soon as it is saved.
+    """Appends episodes to a LeRobot dataset, publishing each one atomically as soon as it is saved.
 
     Refuses to touch an existing dataset unless ``resume`` (append; the task, env kwargs and
-    features must match) or ``overwrite`` (replace it) is given.
+    features must match) or ``overwrite`` (replace it, once the first new episode is saved) is given.
     """
 
     def __init__(self, root: Path | str, task: str, env, env_kwargs: dict, camera: tuple[int, int] | None = None,
@@ -154,20 +268,47 @@ class DatasetWriter:
         self.camera = camera
         self.env_kwargs = _jsonable(dict(env_kwargs))
         self._ds = None
-        exists = self.root.exists() and any(self.root.iterdir())
+        self._work = _beside(self.root, "recording")  # where LeRobot writes
+        self._published: dict[str, tuple[int, int, int]] = {}  # work-copy files as last published
         if resume and overwrite:
             raise DatasetError("--resume and --overwrite contradict each other: pass one of them")
-        if exists and resume:
-            self.sidecar = self._check_resumable()
-        elif exists and not overwrite:
-            raise DatasetError(f"{self.root} already exists: pass --resume to append to it or --overwrite to replace it")
-        else:
-            if exists:
-                shutil.rmtree(self.root)
-            self.sidecar = {"format": SIDECAR_FORMAT, "task": self.spec.name, "env_kwargs": self.env_kwargs,
-                            "fps": self.fps, "features": _comparable_features(self.features), "episodes": []}
+        self._lock = self._acquire_lock()
+        try:
+            exists = self.root.exists() and any(self.root.iterdir())
+            if exists and not (resume or overwrite):
+                raise DatasetError(f"{self.root} already exists: pass --resume to append to it or --overwrite "
+                                   f"to replace it")
+            for stale in (self._work, _beside(self.root, "publishing")):  # left by a killed writer
+                shutil.rmtree(stale, ignore_errors=True)
+            self._appending = exists and resume  # else the first saved episode creates (or replaces) the dataset
+            if self._appending:
+                _repair(self.root)
+                self.sidecar = self._check_resumable()
+            else:
+                self.sidecar = {"format": SIDECAR_FORMAT, "task": self.spec.name, "env_kwargs": self.env_kwargs,
+                                "fps": self.fps, "features": _comparable_features(self.features), "episodes": []}
+        except BaseException:
+            self._release_lock()
+            raise
 
     # ------------------------------------------------------------------ checks
+    def _acquire_lock(self):
+        self.root.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(_beside(self.root, "lock"), "w")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.close()
+            raise DatasetError(f"another bc2rl process is writing to {self.root}: wait for it to finish "
+                               f"or record into another folder") from None
+        return lock
+
+    def _release_lock(self) -> None:
+        if self._lock is not None:
+            _beside(self.root, "lock").unlink(missing_ok=True)
+            self._lock.close()  # the kernel also drops the lock if the process dies
+            self._lock = None
+
     def _check_resumable(self) -> dict:
         sidecar = read_sidecar(self.root)
         if sidecar is None:
@@ -184,10 +325,10 @@ class DatasetWriter:
             differences.append(f"features differ in {', '.join(keys)}")
         if differences:
             raise DatasetError(f"cannot resume {self.root}: " + "; ".join(differences))
-        ds = open_dataset(self.root)
-        if ds.num_episodes != len(sidecar["episodes"]):
-            raise DatasetError(f"{self.root}: LeRobot holds {ds.num_episodes} episodes but {SIDECAR} lists "
+        if (count := _info_total(self.root)) != len(sidecar["episodes"]):
+            raise DatasetError(f"{self.root}: LeRobot holds {count} episodes but {SIDECAR} lists "
                                f"{len(sidecar['episodes'])}: the dataset was changed outside bc2rl")
+        open_dataset(self.root)  # LeRobot must be able to read what we append to
         return sidecar
 
     # ------------------------------------------------------------------ writing
@@ -197,11 +338,13 @@ class DatasetWriter:
 
     def _dataset(self):
         if self._ds is None:
-            if self.num_episodes == 0 and not (self.root / "meta" / "info.json").exists():
-                self._ds = _lerobot().create(repo_id_for(self.root), fps=self.fps, features=self.features, root=self.root,
-                                             robot_type=ROBOT_TYPE, use_videos=self.camera is not None)
+            if self._appending:
+                _clone_for_writing(self.root, self._work)
+                self._published = _signatures(self._work)
+                self._ds = open_dataset(self._work, repo_id=repo_id_for(self.root))
             else:
-                self._ds = open_dataset(self.root)
+                self._ds = _lerobot().create(repo_id_for(self.root), fps=self.fps, features=self.features,
+                                             root=self._work, robot_type=ROBOT_TYPE, use_videos=self.camera is not None)
         return self._ds
 
     def add_frame(self, state, env_state, action, reward: float, done: bool, success: bool, image=None) -> None:
@@ -209,14 +352,48 @@ class DatasetWriter:
         self._dataset().add_frame(frame)
 
     def save_episode(self, seed: int, configuration: dict) -> int:
-        """Write the buffered episode and make it durable; returns its index."""
+        """Write the buffered episode and publish it into the dataset; returns its index."""
         ds = self._dataset()
         ds.save_episode()
         ds.finalize()
         _continue_after_finalize(ds)
-        self.sidecar["episodes"].append({"episode_index": self.num_episodes, "seed": seed, "configuration": configuration})
-        _write_sidecar(self.root, self.sidecar)
+        entry = {"episode_index": self.num_episodes, "seed": seed, "configuration": configuration}
+        (self._publish if self._appending else self._publish_first)(entry)
+        self.sidecar["episodes"].append(entry)
         return self.num_episodes - 1
+
+    def _publish_first(self, entry: dict) -> None:
+        """Build the dataset beside its place and rename it in: it appears complete or not at all."""
+        building = _beside(self.root, "publishing")
+        signatures = _signatures(self._work)
+        for rel in signatures:
+            (building / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(self._work / rel, building / rel)
+        _write_sidecar(building, {**self.sidecar, "episodes": [*self.sidecar["episodes"], entry]})
+        if self.root.exists():
+            shutil.rmtree(self.root)  # --overwrite: the old dataset goes only once a new episode is saved
+        os.replace(building, self.root)
+        self._published, self._appending = signatures, True
+
+    def _publish(self, entry: dict) -> None:
+        """Copy the files the episode added or changed into the dataset, ``meta/info.json`` last."""
+        signatures = _signatures(self._work)
+        changed = sorted((rel for rel, sig in signatures.items() if self._published.get(rel) != sig),
+                         key=_publish_order)
+        if "meta/info.json" not in changed:
+            raise RuntimeError("LeRobot saved an episode without updating meta/info.json")
+        new = [rel for rel in changed if not (self.root / rel).exists()]
+        replaced = [rel for rel in changed if rel not in new]
+        _write_sidecar(self.root, {**self.sidecar, "pending": {"episode": entry, "new": new, "replaced": replaced}})
+        for rel in replaced:  # kept until the commit, so that _repair can roll back
+            _prev(self.root / rel).unlink(missing_ok=True)
+            os.link(self.root / rel, _prev(self.root / rel))
+        for rel in changed:
+            _copy_into_place(self._work / rel, self.root / rel)  # the last one, meta/info.json, commits
+        _write_sidecar(self.root, {**self.sidecar, "episodes": [*self.sidecar["episodes"], entry]})
+        for rel in replaced:
+            _prev(self.root / rel).unlink()
+        self._published.update((rel, signatures[rel]) for rel in changed)
 
     def discard_episode(self) -> None:
         """Drop the frames buffered for the current episode."""
@@ -224,11 +401,11 @@ class DatasetWriter:
             self._ds.clear_episode_buffer()
 
     def close(self) -> None:
-        """Discard an unsaved episode (everything saved is already final); remove a dataset left empty."""
+        """Discard an unsaved episode (everything saved is already published) and remove the working copy."""
         self.discard_episode()
         self._ds = None
-        if self.num_episodes == 0 and self.root.exists():
-            shutil.rmtree(self.root)  # we created it and nothing was saved into it
+        shutil.rmtree(self._work, ignore_errors=True)
+        self._release_lock()
 
 
 def _continue_after_finalize(ds) -> None:
