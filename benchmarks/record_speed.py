@@ -6,8 +6,8 @@ For a state-only dataset and one with a 128×128 front camera it times, on the s
 episodes: (1) the env and the expert alone (camera rendering included), (2) LeRobot writing the
 very same frames alone, as `lerobot-record` does (`create`, `add_frame`, `save_episode` per
 episode, one `finalize` at the end), and (3) bc2rl's whole recording loop (`record` with
-`ExpertCommands` into `DatasetWriter`, which finalises after every episode, each in new parquet
-files, so that a crash loses at most one). Each is run ``--repeats`` times and the fastest run counts (a 2-core
+`ExpertCommands` into `DatasetWriter`, which finalises every episode in a working copy, each in
+new parquet files, and publishes its files into the dataset, so that a crash loses at most one). Each is run ``--repeats`` times and the fastest run counts (a 2-core
 machine's background noise only ever adds time). Overhead = (3) / ((1) + (2)) − 1; target ≤ 20 %.
 """
 
@@ -115,7 +115,8 @@ def main() -> None:
         f"Command: `python benchmarks/record_speed.py --episodes {args.episodes} --repeats {args.repeats} --task {args.task}`."
         f" Machine: {machine()}. Fastest of {args.repeats} runs each.",
         "Expert source, seeded episodes. *LeRobot alone* writes the same frames as `lerobot-record` does (one `finalize` at",
-        "the end); bc2rl's recorder finalises after every episode (each in new files) so a crash loses at most one.",
+        "the end); bc2rl's recorder finalises every episode (each in new files) and publishes it atomically, so a crash",
+        "loses at most one.",
         "Overhead = recording time ÷ (env-and-expert time + LeRobot-alone time) − 1. Target ≤ 20 %.",
         "",
         "| dataset | frames | env + expert, fps | LeRobot writing alone, fps | bc2rl `record`, fps | overhead | target |",

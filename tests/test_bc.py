@@ -13,7 +13,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from bc2rl.bc.trainer import BCConfig, BCError, load_bc, load_demonstrations, run_bc, train_policy
-from bc2rl.datasets.lerobot_io import DatasetWriter, read_sidecar
+from bc2rl.datasets.lerobot_io import DatasetWriter
 from bc2rl.envs.observations import scale_observation
 from bc2rl.rl.policy import build_policy, policy_kwargs
 
@@ -104,9 +104,9 @@ def test_bad_inputs_are_one_line_errors(expert_dataset, tmp_path, make):
     _, info = env.reset(seed=0)
     w.add_frame(info["joint_positions"], info["environment_state"], [0.03, 0, 0], 0.0, False, False)
     w.save_episode(0, info["configuration"])
-    side = read_sidecar(tmp_path / "three")
-    side["env_kwargs"] = {}
-    (tmp_path / "three" / "meta" / "bc2rl.json").write_text(json.dumps(side))
+    header = json.loads((tmp_path / "three" / "meta" / "bc2rl.json").read_text())
+    header["env_kwargs"] = {}
+    (tmp_path / "three" / "meta" / "bc2rl.json").write_text(json.dumps(header))
     cases.append((["--dataset", str(tmp_path / "three"), "--task", "reach-valve"], "drives 2 joints"))
     # NaN in the state
     env2 = make("reach-valve")

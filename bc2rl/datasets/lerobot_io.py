@@ -9,15 +9,17 @@ dataset at every instant, so a crash, Ctrl-C or SIGKILL loses at most the episod
   (:func:`_continue_after_finalize`).
 - The files that episode added or changed are then published into the dataset, each one copied
   beside its place and renamed over it, with ``meta/info.json`` (LeRobot's episode count) last:
-  its rename commits the episode. A journal entry in our sidecar, written first, lets the next
-  writer finish or roll back a publication that was cut off (:func:`_repair`).
+  its rename commits the episode. The episode's line in our episode log, appended first, names
+  those files, so the next writer can finish or roll back a publication cut off (:func:`_repair`).
 - The first episode builds the whole dataset in ``.<name>.publishing`` and renames it into place,
   so a new (or ``--overwrite``) dataset appears complete or not at all.
 - A lock file (``.<name>.lock``, released by the kernel when the process dies) keeps two writers
   off one dataset.
 
-Beside LeRobot's files, ``meta/bc2rl.json`` (ours) keeps what LeRobot has no place for: the task,
-the env kwargs and each episode's seed and initial configuration, so any episode can be replayed.
+Beside LeRobot's files we keep what LeRobot has no place for: ``meta/bc2rl.json`` holds the task,
+env kwargs, fps and features (written once), and ``meta/bc2rl_episodes.jsonl`` one line per episode
+with its seed and initial configuration, so that any episode can be replayed exactly. The log is
+only ever appended to (O(1) per episode); lines beyond LeRobot's episode count are not committed.
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ from bc2rl.envs import get_task
 from bc2rl.envs.kinematics import ARM_JOINTS
 
 SIDECAR = Path("meta") / "bc2rl.json"
-SIDECAR_FORMAT = 1
+EPISODE_LOG = Path("meta") / "bc2rl_episodes.jsonl"
+SIDECAR_FORMAT = 2
+_ENTRY_KEYS = ("episode_index", "seed", "configuration")
 ROBOT_TYPE = "openmanipulator_x"
 
 
@@ -128,23 +132,44 @@ def _info_total(root: Path) -> int:
     return int(json.loads((Path(root) / "meta" / "info.json").read_text())["total_episodes"])
 
 
+def _log_lines(root: Path) -> list[dict]:
+    """The episode log's complete lines (a last line without its newline was cut off by a crash)."""
+    path = Path(root) / EPISODE_LOG
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().split("\n")[:-1]]
+
+
 def read_sidecar(root: Path) -> dict | None:
-    """Our sidecar as of the last committed episode (a publication cut off by a crash is resolved)."""
+    """Our metadata and the committed episodes' seeds and configurations; None if bc2rl did not record it."""
     path = Path(root) / SIDECAR
     if not path.exists():
         return None
     data = json.loads(path.read_text())
-    pending = data.pop("pending", None)
-    if pending is not None and _info_total(root) > len(data["episodes"]):
-        data["episodes"].append(pending["episode"])  # LeRobot's count shows the episode was committed
+    if data.get("format") != SIDECAR_FORMAT:
+        raise DatasetError(f"{path} is in bc2rl's sidecar format {data.get('format')}; this version reads format "
+                           f"{SIDECAR_FORMAT}: record the dataset again")
+    committed = _log_lines(root)[:_info_total(root)]
+    data["episodes"] = [{k: line[k] for k in _ENTRY_KEYS} for line in committed]
     return data
 
 
-def _write_sidecar(root: Path, data: dict) -> None:
-    path = Path(root) / SIDECAR
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_jsonable(data), indent=1))
-    os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half of one
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = _part(path)
+    tmp.write_text(text)
+    os.replace(tmp, path)  # a crash leaves the old or the new file, never half of one
+
+
+def _write_sidecar(root: Path, header: dict, lines: list[dict]) -> None:
+    """Write the header and the whole episode log (new datasets and repairs; recording only appends)."""
+    _write_atomic(Path(root) / SIDECAR, json.dumps(_jsonable({k: v for k, v in header.items() if k != "episodes"}),
+                                                   indent=1))
+    _write_atomic(Path(root) / EPISODE_LOG, "".join(json.dumps(_jsonable(line)) + "\n" for line in lines))
+
+
+def _append_log(root: Path, line: dict) -> None:
+    with open(Path(root) / EPISODE_LOG, "a") as f:
+        f.write(json.dumps(_jsonable(line)) + "\n")
 
 
 def _beside(root: Path, what: str) -> Path:
@@ -161,17 +186,40 @@ def _prev(path: Path) -> Path:
     return path.with_name(f".{path.name}.prev")
 
 
-def _signatures(root: Path) -> dict[str, tuple[int, int, int]]:
-    """Every file under ``root`` (LeRobot's temporary ``images/`` aside) with its inode, size and mtime."""
-    out = {}
+def _signature(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _all_files(root: Path) -> list[str]:
+    """Every file under ``root`` (LeRobot's temporary ``images/`` aside), relative to it."""
+    out = []
     for dirpath, dirnames, filenames in os.walk(root):
         if dirpath == str(root):
             dirnames[:] = [d for d in dirnames if d != "images"]
-        for name in filenames:
-            path = Path(dirpath, name)
-            st = path.stat()
-            out[path.relative_to(root).as_posix()] = (st.st_ino, st.st_size, st.st_mtime_ns)
+        out += [(Path(dirpath, name)).relative_to(root).as_posix() for name in filenames]
     return out
+
+
+def _episode_files(ds) -> list[str]:
+    """The files LeRobot may have written for its latest episode: its data, episode-metadata and
+    video files and everything directly in ``meta/``. Call after ``finalize()`` and before
+    :func:`_continue_after_finalize` moves the indices on."""
+    from lerobot.datasets.utils import DEFAULT_EPISODES_PATH
+
+    meta, latest = ds.meta, ds.meta.latest_episode
+    files = [p.relative_to(ds.root).as_posix() for p in (ds.root / "meta").iterdir() if p.is_file()]
+    files.append(meta.data_path.format(chunk_index=ds.latest_episode["data/chunk_index"],
+                                       file_index=ds.latest_episode["data/file_index"]))
+    files.append(DEFAULT_EPISODES_PATH.format(chunk_index=latest["meta/episodes/chunk_index"][0],
+                                              file_index=latest["meta/episodes/file_index"][0]))
+    for key in meta.video_keys:
+        files.append(meta.video_path.format(video_key=key, chunk_index=latest[f"videos/{key}/chunk_index"][0],
+                                            file_index=latest[f"videos/{key}/file_index"][0]))
+    return files
 
 
 def _publish_order(rel: str) -> int:
@@ -185,38 +233,40 @@ def _publish_order(rel: str) -> int:
 
 
 def _copy_into_place(src: Path, dst: Path) -> None:
+    """Put a copy of ``src`` at ``dst`` in one rename (LeRobot may rewrite ``src`` in place later)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, _part(dst))
     os.replace(_part(dst), dst)
 
 
 def _repair(root: Path) -> None:
-    """Finish or roll back a publication that a crash cut off, from the sidecar's journal entry.
+    """Finish or roll back a publication that a crash cut off, from the episode log.
 
-    If ``meta/info.json`` already counts the pending episode it was committed and only the journal
-    is cleared; otherwise the files it added are removed and the ones it replaced restored.
+    Log lines beyond ``meta/info.json``'s episode count were never committed: the files they list
+    as new are removed and the ones they replaced restored. Of a committed last line only the
+    backups are left to remove.
     """
-    path = Path(root) / SIDECAR
+    root = Path(root)
+    path = root / EPISODE_LOG
     if not path.exists():
         return
-    data = json.loads(path.read_text())
-    pending = data.pop("pending", None)
-    if pending is None:
-        return
-    committed = _info_total(root) > len(data["episodes"])
-    for rel in pending["new"] + pending["replaced"]:
-        _part(root / rel).unlink(missing_ok=True)
-    if committed:
-        data["episodes"].append(pending["episode"])
-        for rel in pending["replaced"]:
+    raw = path.read_text()
+    lines = _log_lines(root)
+    committed, cut = lines[:_info_total(root)], lines[_info_total(root):]
+    for line in committed[-1:] + cut:
+        for rel in line["new"] + line["replaced"]:
+            _part(root / rel).unlink(missing_ok=True)
+    for line in committed[-1:]:
+        for rel in line["replaced"]:
             _prev(root / rel).unlink(missing_ok=True)
-    else:
-        for rel in pending["new"]:
+    for line in cut:
+        for rel in line["new"]:
             (root / rel).unlink(missing_ok=True)
-        for rel in pending["replaced"]:
+        for rel in line["replaced"]:
             if _prev(root / rel).exists():
                 os.replace(_prev(root / rel), root / rel)
-    _write_sidecar(root, data)
+    if cut or not raw.endswith("\n") and raw:
+        _write_atomic(path, "".join(json.dumps(line) + "\n" for line in committed))
 
 
 def _clone_for_writing(src: Path, dst: Path) -> None:
@@ -340,7 +390,7 @@ class DatasetWriter:
         if self._ds is None:
             if self._appending:
                 _clone_for_writing(self.root, self._work)
-                self._published = _signatures(self._work)
+                self._published = {rel: _signature(self._work / rel) for rel in _all_files(self._work)}
                 self._ds = open_dataset(self._work, repo_id=repo_id_for(self.root))
             else:
                 self._ds = _lerobot().create(repo_id_for(self.root), fps=self.fps, features=self.features,
@@ -356,44 +406,49 @@ class DatasetWriter:
         ds = self._dataset()
         ds.save_episode()
         ds.finalize()
+        touched = _episode_files(ds)
         _continue_after_finalize(ds)
-        entry = {"episode_index": self.num_episodes, "seed": seed, "configuration": configuration}
-        (self._publish if self._appending else self._publish_first)(entry)
+        entry = {"episode_index": self.num_episodes, "seed": seed, "configuration": _jsonable(configuration)}
+        if self._appending:
+            self._publish(entry, touched)
+        else:
+            self._publish_first(entry)
         self.sidecar["episodes"].append(entry)
         return self.num_episodes - 1
 
     def _publish_first(self, entry: dict) -> None:
         """Build the dataset beside its place and rename it in: it appears complete or not at all."""
         building = _beside(self.root, "publishing")
-        signatures = _signatures(self._work)
-        for rel in signatures:
+        files = _all_files(self._work)
+        for rel in files:
             (building / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(self._work / rel, building / rel)
-        _write_sidecar(building, {**self.sidecar, "episodes": [*self.sidecar["episodes"], entry]})
+        _write_sidecar(building, self.sidecar, [{**entry, "new": [], "replaced": []}])
         if self.root.exists():
             shutil.rmtree(self.root)  # --overwrite: the old dataset goes only once a new episode is saved
         os.replace(building, self.root)
-        self._published, self._appending = signatures, True
+        self._published = {rel: _signature(self._work / rel) for rel in files}
+        self._appending = True
 
-    def _publish(self, entry: dict) -> None:
+    def _publish(self, entry: dict, touched: list[str]) -> None:
         """Copy the files the episode added or changed into the dataset, ``meta/info.json`` last."""
-        signatures = _signatures(self._work)
+        signatures = {rel: _signature(self._work / rel) for rel in touched}
         changed = sorted((rel for rel, sig in signatures.items() if self._published.get(rel) != sig),
                          key=_publish_order)
         if "meta/info.json" not in changed:
             raise RuntimeError("LeRobot saved an episode without updating meta/info.json")
         new = [rel for rel in changed if not (self.root / rel).exists()]
         replaced = [rel for rel in changed if rel not in new]
-        _write_sidecar(self.root, {**self.sidecar, "pending": {"episode": entry, "new": new, "replaced": replaced}})
-        for rel in replaced:  # kept until the commit, so that _repair can roll back
+        _append_log(self.root, {**entry, "new": new, "replaced": replaced})  # the journal comes first
+        backups = [rel for rel in replaced if rel != "meta/info.json"]  # once info.json is replaced, it stays
+        for rel in backups:  # kept until the commit, so that _repair can roll back
             _prev(self.root / rel).unlink(missing_ok=True)
             os.link(self.root / rel, _prev(self.root / rel))
         for rel in changed:
             _copy_into_place(self._work / rel, self.root / rel)  # the last one, meta/info.json, commits
-        _write_sidecar(self.root, {**self.sidecar, "episodes": [*self.sidecar["episodes"], entry]})
-        for rel in replaced:
+        for rel in backups:
             _prev(self.root / rel).unlink()
-        self._published.update((rel, signatures[rel]) for rel in changed)
+        self._published.update(signatures)
 
     def discard_episode(self) -> None:
         """Drop the frames buffered for the current episode."""
