@@ -3,12 +3,14 @@
     python benchmarks/record_speed.py [--episodes 20] [--repeats 3] [--task reach-valve]
 
 For a state-only dataset and one with a 128×128 front camera it times, on the same seeded
-episodes: (1) the env and the expert alone (camera rendering included), (2) LeRobot writing the
+episodes: (1) the env and the expert alone (camera rendering included); (2) LeRobot writing the
 very same frames alone, as `lerobot-record` does (`create`, `add_frame`, `save_episode` per
-episode, one `finalize` at the end), and (3) bc2rl's whole recording loop (`record` with
-`ExpertCommands` into `DatasetWriter`, which finalises every episode in a working copy, each in
-new parquet files, and publishes its files into the dataset, so that a crash loses at most one). Each is run ``--repeats`` times and the fastest run counts (a 2-core
-machine's background noise only ever adds time). Overhead = (3) / ((1) + (2)) − 1; target ≤ 20 %.
+episode, one `finalize` at the end), and for reference once more finalising after every episode;
+(3) bc2rl's whole recording loop (`record` with `ExpertCommands` into `DatasetWriter`, which
+finalises every episode in a working copy, each in new parquet files, and publishes its files
+into the dataset, so that a crash loses at most one). Each is run ``--repeats`` times and the
+fastest run counts (a 2-core machine's background noise only ever adds time).
+Overhead = (3) / ((1) + (2)) − 1; target ≤ 20 %.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ from pathlib import Path
 import numpy as np
 from report import machine, write_section
 
-from bc2rl.datasets.lerobot_io import (ROBOT_TYPE, DatasetWriter, _lerobot, dataset_features, lerobot_frame,
-                                      repo_id_for)
+from bc2rl.datasets.lerobot_io import (ROBOT_TYPE, DatasetWriter, _continue_after_finalize, _lerobot,
+                                      dataset_features, lerobot_frame, repo_id_for)
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.actions import from_increments, to_increments
 from bc2rl.teleop.recorder import ExpertCommands, record
@@ -54,8 +56,9 @@ def env_alone(task: str, episodes: int, camera) -> tuple[float, list[list[dict]]
     return seconds, eps
 
 
-def lerobot_alone(task: str, eps: list[list[dict]], camera, root: Path) -> float:
-    """Seconds LeRobot takes to write the frames itself (one finalize at the end)."""
+def lerobot_alone(task: str, eps: list[list[dict]], camera, root: Path, durable: bool = False) -> float:
+    """Seconds LeRobot takes to write the frames itself: one finalize at the end, or with ``durable``
+    one after every episode (each into new files, the least any crash-safe recorder must do)."""
     env = make_env(task)
     features = dataset_features(env, camera)
     env.close()
@@ -70,6 +73,9 @@ def lerobot_alone(task: str, eps: list[list[dict]], camera, root: Path) -> float
                                   description, f["image"])
             ds.add_frame(frame)
         ds.save_episode()
+        if durable:
+            ds.finalize()
+            _continue_after_finalize(ds)
     ds.finalize()
     return time.perf_counter() - t0
 
@@ -95,18 +101,23 @@ def main() -> None:
     try:
         for label, camera in (("state only", None), ("128×128 camera", (128, 128))):
             _lerobot()  # imports and settings outside the timings
-            t_env = t_write = t_rec = float("inf")
+            t_env = t_write = t_durable = t_rec = float("inf")
             for r in range(args.repeats):
                 seconds, eps = env_alone(args.task, args.episodes, camera)
                 t_env = min(t_env, seconds)
                 t_write = min(t_write, lerobot_alone(args.task, eps, camera, tmp / f"lerobot_{len(rows)}_{r}"))
+                t_durable = min(t_durable, lerobot_alone(args.task, eps, camera, tmp / f"durable_{len(rows)}_{r}",
+                                                         durable=True))
                 seconds, frames = bc2rl_record(args.task, args.episodes, camera, tmp / f"bc2rl_{len(rows)}_{r}")
                 t_rec = min(t_rec, seconds)
             assert frames == sum(len(e) for e in eps), "the recording and the timed episodes differ"
             overhead = t_rec / (t_env + t_write) - 1.0
-            rows.append((label, frames, t_env, t_write, t_rec, overhead))
+            durability = (t_durable - t_write) / (t_env + t_write)
+            rows.append((label, frames, t_env, t_write, t_durable, t_rec, overhead, durability))
             print(f"{label}: {frames} frames; env+expert {frames / t_env:,.0f} fps, LeRobot writing alone "
-                  f"{frames / t_write:,.0f} fps, bc2rl record {frames / t_rec:,.0f} fps; overhead {overhead:.0%}")
+                  f"{frames / t_write:,.0f} fps ({frames / t_durable:,.0f} finalising each episode), bc2rl record "
+                  f"{frames / t_rec:,.0f} fps; overhead {overhead:.0%}, of which LeRobot's per-episode finalize "
+                  f"{durability:.0%}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     lines = [
@@ -117,14 +128,18 @@ def main() -> None:
         "Expert source, seeded episodes. *LeRobot alone* writes the same frames as `lerobot-record` does (one `finalize` at",
         "the end); bc2rl's recorder finalises every episode (each in new files) and publishes it atomically, so a crash",
         "loses at most one.",
-        "Overhead = recording time ÷ (env-and-expert time + LeRobot-alone time) − 1. Target ≤ 20 %.",
+        "Overhead = recording time ÷ (env-and-expert time + LeRobot-alone time) − 1. Target ≤ 20 %. The part of it that",
+        "LeRobot itself spends when it finalises after every episode (timed alone, as *LeRobot alone, durable*) is shown",
+        "beside it; the rest is bc2rl's (recording loop, publishing, episode log).",
         "",
-        "| dataset | frames | env + expert, fps | LeRobot writing alone, fps | bc2rl `record`, fps | overhead | target |",
-        "|---|---:|---:|---:|---:|---:|---|",
+        "| dataset | frames | env + expert, fps | LeRobot writing alone, fps | LeRobot alone, durable, fps "
+        "| bc2rl `record`, fps | overhead | of which LeRobot's per-episode finalize | target |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for label, frames, t_env, t_write, t_rec, overhead in rows:
-        lines.append(f"| {label} | {frames} | {frames / t_env:,.0f} | {frames / t_write:,.0f} | {frames / t_rec:,.0f} "
-                     f"| {overhead:.0%} | {'met' if overhead <= 0.20 else 'missed'} |")
+    for label, frames, t_env, t_write, t_durable, t_rec, overhead, durability in rows:
+        lines.append(f"| {label} | {frames} | {frames / t_env:,.0f} | {frames / t_write:,.0f} | {frames / t_durable:,.0f} "
+                     f"| {frames / t_rec:,.0f} | {overhead:.0%} | {durability:.0%} "
+                     f"| {'met' if overhead <= 0.20 else 'missed'} |")
     print("wrote", write_section("record_speed", "\n".join(lines)))
 
 
