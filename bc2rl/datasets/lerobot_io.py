@@ -54,7 +54,12 @@ def _lerobot():
     # re-enables them on exit: only the environment variable (read at import) keeps them off.
     os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's banner: errors only
+    import av
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    # LeRobot hands FFmpeg's log back to FFmpeg's own printer after each encode, which then prints
+    # the mp4 muxer's notes ("Starting second pass") over the operator panel: warnings and up only.
+    av.logging.set_libav_level(av.logging.WARNING)
 
     warnings.filterwarnings("ignore", message="Cannot enable progress bars", category=UserWarning)
     warnings.filterwarnings("ignore", message="The video decoding and encoding capabilities of torchvision")
