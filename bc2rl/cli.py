@@ -395,7 +395,7 @@ def eval_cmd(
 @app.command()
 def compare(
     task: str = typer.Option(..., help=TASK_HELP),
-    out: Path = typer.Option(..., help="Compare folder (resumable: finished seeds are not re-run)."),
+    out: Path = typer.Option(..., help="Compare folder (resumable: finished seeds are not re-run; --seeds can grow)."),
     seeds: int = typer.Option(5, min=1, help="Seeds per method."),
     timesteps: int = typer.Option(50_000, min=1, help="PPO env steps per run."),
     variant: str = typer.Option("thesis", help=VARIANT_HELP),

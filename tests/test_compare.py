@@ -72,6 +72,10 @@ def test_compare_resumes_without_rerunning_finished_seeds(tmp_path, monkeypatch)
     assert calls == [(1, "bc_ppo_stab")]
     with pytest.raises(ValueError, match="other settings"):
         run_compare(CompareConfig(**{**TINY, "timesteps": 512}), out)
+    calls.clear()  # more seeds: only the new seed runs, and the results cover all three
+    three = run_compare(CompareConfig(**{**TINY, "seeds": 3}), out)
+    assert sorted(set(calls)) == [(2, m) for m in sorted(compare_mod.METHODS)]
+    assert len(three["methods"]["ppo"]["final_success"]["per_seed"]) == 3
 
 
 def test_pipeline_end_to_end(tmp_path):

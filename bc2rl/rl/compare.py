@@ -212,14 +212,13 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     config_path = out / "compare.json"
     mine = {k: v for k, v in cfg.__dict__.items() if k != "workers"}
-    if config_path.exists():
+    if config_path.exists():  # resuming; --seeds may differ (each seed's runs do not depend on it)
         theirs = json.loads(config_path.read_text())
-        if theirs != mine:
-            diff = sorted(k for k in mine if theirs.get(k) != mine[k])
+        diff = sorted(k for k in mine if k != "seeds" and theirs.get(k) != mine[k])
+        if diff:
             raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
                              f"pass the same settings to resume, or another --out")
-    else:
-        config_path.write_text(json.dumps(mine, indent=1))
+    config_path.write_text(json.dumps(mine, indent=1))
     env_kwargs = get_task(cfg.task).env_kwargs(cfg.variant)
     record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos)
     seeds = list(range(cfg.seeds))
