@@ -237,6 +237,13 @@ def _publish_order(rel: str) -> int:
     return 3
 
 
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:  # a file system without hard links
+        shutil.copyfile(src, dst)
+
+
 def _copy_into_place(src: Path, dst: Path) -> None:
     """Put a copy of ``src`` at ``dst`` in one rename (LeRobot may rewrite ``src`` in place later)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -290,7 +297,7 @@ def _clone_for_writing(src: Path, dst: Path) -> None:
             if rel_dir == Path("meta"):
                 shutil.copyfile(Path(dirpath, name), dst / rel_dir / name)
             else:
-                os.link(Path(dirpath, name), dst / rel_dir / name)
+                _link_or_copy(Path(dirpath, name), dst / rel_dir / name)
 
 
 def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None,
@@ -448,7 +455,7 @@ class DatasetWriter:
         backups = [rel for rel in replaced if rel != "meta/info.json"]  # once info.json is replaced, it stays
         for rel in backups:  # kept until the commit, so that _repair can roll back
             _prev(self.root / rel).unlink(missing_ok=True)
-            os.link(self.root / rel, _prev(self.root / rel))
+            _link_or_copy(self.root / rel, _prev(self.root / rel))
         for rel in changed:
             _copy_into_place(self._work / rel, self.root / rel)  # the last one, meta/info.json, commits
         for rel in backups:
