@@ -1,7 +1,7 @@
 """Which warm-start stabilisers help: BC→PPO with each setting, on a compare folder's BC runs.
 
     python benchmarks/stabiliser_sweep.py runs/compare_reach_random runs/compare_push_random \
-        [--seeds 0] [--timesteps 20000]
+        [--seeds 0 1] [--timesteps 20000]
 
 For each compare folder (its dataset and its per-seed BC policies are reused) and seed, fine-tunes
 the BC policy with each stabiliser setting below on the same budget, hyper-parameters and
@@ -75,14 +75,28 @@ def main() -> None:
     lines = ["## Stabiliser sweep (`benchmarks/stabiliser_sweep.py`)", "",
              f"Command: `python benchmarks/stabiliser_sweep.py {' '.join(args.folders)} --seeds "
              f"{' '.join(map(str, args.seeds))} --timesteps {args.timesteps}`. Machine: {machine()}.",
-             "BC→PPO from each compare folder's BC policies, same budget, hyper-parameters and evaluation episodes;",
-             "*mean* is the success rate averaged over all evaluations of the run (the area under its curve).", "",
-             "| task | seed | setting | start | steps to 95 % | lowest | mean | final |",
-             "|---|---:|---|---:|---:|---:|---:|---:|"]
-    for r in results:
-        steps = "not reached" if r["steps_to_95"] is None else f"{r['steps_to_95']:,.0f}"
-        lines.append(f"| {r['task']} ({r['variant']}) | {r['seed']} | {r['setting']} | {r['start']:.0%} | {steps} "
-                     f"| {r['lowest']:.0%} | {r['mean']:.1%} | {r['final']:.0%} |")
+             "BC→PPO from each compare folder's BC policies (one per seed), with the compare's hyper-parameters and",
+             "evaluation episodes. Per seed: steps to 95 % success, and the lowest and final success; *mean* is the",
+             "success rate averaged over every evaluation of every seed (the area under the curve). The setting with",
+             "the highest mean over both tasks is the stabilisers' default.", "",
+             "| task | setting | start | steps to 95 % (per seed) | lowest (per seed) | final (per seed) | mean |",
+             "|---|---|---:|---|---|---|---:|"]
+    by_setting: dict[str, list[float]] = {}
+    for folder in args.folders:
+        for name in SETTINGS:
+            rs = [r for r in results if r["folder"] == folder and r["setting"] == name]
+            steps = ", ".join("not reached" if r["steps_to_95"] is None else f"{r['steps_to_95']:,.0f}" for r in rs)
+            mean = sum(r["mean"] for r in rs) / len(rs)
+            by_setting.setdefault(name, []).append(mean)
+            start = sum(r["start"] for r in rs) / len(rs)
+            lowest = ", ".join(f"{r['lowest']:.0%}" for r in rs)
+            final = ", ".join(f"{r['final']:.0%}" for r in rs)
+            lines.append(f"| {rs[0]['task']} ({rs[0]['variant']}) | {name} | {start:.0%} | {steps} | {lowest} "
+                         f"| {final} | {mean:.1%} |")
+            print(lines[-1])
+    lines += ["", "| setting | mean over both tasks |", "|---|---:|"]
+    for name, means in sorted(by_setting.items(), key=lambda kv: -sum(kv[1])):
+        lines.append(f"| {name} | {sum(means) / len(means):.1%} |")
         print(lines[-1])
     print("wrote", write_section("stabiliser_sweep", "\n".join(lines), doc=DOC, header="# Results\n"))
 
