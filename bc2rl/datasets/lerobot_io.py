@@ -134,7 +134,11 @@ def _comparable_features(features: dict) -> dict:
 
 
 def _info_total(root: Path) -> int:
-    return int(json.loads((Path(root) / "meta" / "info.json").read_text())["total_episodes"])
+    """LeRobot's committed episode count (``meta/info.json``)."""
+    path = Path(root) / "meta" / "info.json"
+    if not path.exists():
+        raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    return int(json.loads(path.read_text())["total_episodes"])
 
 
 def _log_lines(root: Path) -> list[dict]:
@@ -388,7 +392,7 @@ class DatasetWriter:
         if differences:
             raise DatasetError(f"cannot resume {self.root}: " + "; ".join(differences))
         if (count := _info_total(self.root)) != len(sidecar["episodes"]):
-            raise DatasetError(f"{self.root}: LeRobot holds {count} episodes but {SIDECAR} lists "
+            raise DatasetError(f"{self.root}: LeRobot holds {count} episodes but {EPISODE_LOG} lists "
                                f"{len(sidecar['episodes'])}: the dataset was changed outside bc2rl")
         open_dataset(self.root)  # LeRobot must be able to read what we append to
         return sidecar
