@@ -152,12 +152,12 @@ import os, sys
 import bc2rl.datasets.lerobot_io as io
 from bc2rl.envs import make_env
 from bc2rl.teleop.recorder import ExpertCommands, record
-cut_after, copy = sys.argv[2], io._copy_into_place
-def dying_copy(src, dst):
-    copy(src, dst)
-    if dst.as_posix().endswith(cut_after):
+cut_after, rename = sys.argv[2], os.replace
+def dying_rename(src, dst):
+    rename(src, dst)
+    if str(dst).endswith(cut_after):
         os._exit(9)  # the process dies in the middle of publishing episode 1
-io._copy_into_place = dying_copy
+os.replace = dying_rename
 env = make_env("reach-valve")
 record(env, ExpertCommands(env), io.DatasetWriter(sys.argv[1], "reach-valve", env, {}), episodes=2)
 """
@@ -165,7 +165,7 @@ record(env, ExpertCommands(env), io.DatasetWriter(sys.argv[1], "reach-valve", en
 
 @pytest.mark.parametrize("cut_after, committed", [("meta/stats.json", False), ("meta/info.json", True)])
 def test_a_publication_cut_off_is_finished_or_rolled_back(tmp_path, make, cut_after, committed):
-    """Dying with episode 1's frames, metadata and stats copied loses episode 1; dying after its info.json keeps it."""
+    """Dying with episode 1's frames, metadata and stats in place loses episode 1; dying after its info.json keeps it."""
     root = tmp_path / "ds"
     child = subprocess.run([sys.executable, "-c", _CUT_OFF, str(root), cut_after], cwd=REPO, capture_output=True,
                            text=True)

@@ -7,9 +7,9 @@ dataset at every instant, so a crash, Ctrl-C or SIGKILL loses at most the episod
   each episode it runs ``save_episode()`` and ``finalize()`` there (without ``finalize()`` LeRobot's
   parquet files are unreadable), and the next episode goes into new parquet files
   (:func:`_continue_after_finalize`).
-- The files that episode added or changed are then published into the dataset, each one copied
-  beside its place and renamed over it, with ``meta/info.json`` (LeRobot's episode count) last:
-  its rename commits the episode. The episode's line in our episode log, appended first, names
+- The files that episode added or changed are then published into the dataset: all are copied
+  beside their places under hidden names, then renamed over them back to back, with
+  ``meta/info.json`` (LeRobot's episode count) last: its rename commits the episode. The episode's line in our episode log, appended first, names
   those files, so the next writer can finish or roll back a publication cut off (:func:`_repair`).
 - The first episode builds the whole dataset in ``.<name>.publishing`` and renames it into place,
   so a new (or ``--overwrite``) dataset appears complete or not at all.
@@ -248,11 +248,10 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copyfile(src, dst)
 
 
-def _copy_into_place(src: Path, dst: Path) -> None:
-    """Put a copy of ``src`` at ``dst`` in one rename (LeRobot may rewrite ``src`` in place later)."""
+def _copy_beside(src: Path, dst: Path) -> None:
+    """Copy ``src`` to ``dst``'s hidden ``.part`` name (LeRobot may rewrite ``src`` in place later)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, _part(dst))
-    os.replace(_part(dst), dst)
 
 
 def _repair(root: Path) -> None:
@@ -460,8 +459,10 @@ class DatasetWriter:
         for rel in backups:  # kept until the commit, so that _repair can roll back
             _prev(self.root / rel).unlink(missing_ok=True)
             _link_or_copy(self.root / rel, _prev(self.root / rel))
-        for rel in changed:
-            _copy_into_place(self._work / rel, self.root / rel)  # the last one, meta/info.json, commits
+        for rel in changed:  # the slow part first, out of LeRobot's sight
+            _copy_beside(self._work / rel, self.root / rel)
+        for rel in changed:  # then the renames back to back; the last one, meta/info.json, commits
+            os.replace(_part(self.root / rel), self.root / rel)
         for rel in backups:
             _prev(self.root / rel).unlink()
         self._published.update(signatures)
