@@ -221,6 +221,7 @@ def _print_eval(title: str, metrics: dict) -> None:
 
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "[default: the preset's]"
+STABILISER_HELP = "[default: off, the setting that measured best (docs/RESULTS.md)]"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "[default: push-valve stochastic, reach-valve deterministic].")
 
@@ -280,10 +281,10 @@ def finetune(
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " [default: the BC run's env options]"),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
-    critic_warmup: int = typer.Option(2_000, help="Env steps with the actor frozen while the critic learns."),
-    actor_lr_ramp: int = typer.Option(4_000, help="Env steps over which the actor's learning rate ramps up after the warm-up."),
-    bc_reg_weight: float = typer.Option(1.0, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off)."),
-    bc_reg_steps: int = typer.Option(20_000, help="Env steps over which the BC term decays to 0."),
+    critic_warmup: int | None = typer.Option(None, help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
+    actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
+    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off). " + STABILISER_HELP),
+    bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
@@ -302,9 +303,12 @@ def finetune(
     gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
-    """Fine-tune a BC policy with PPO (warm start, with the stabilisers)."""
-    stabilisers = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
-                   "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
+    """Fine-tune a BC policy with PPO (warm start; the stabilisers are options)."""
+    from bc2rl.rl.training import STABILISER_DEFAULTS
+
+    given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
+             "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
+    stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), stabilisers)

@@ -73,7 +73,7 @@ def _mark_done(folder: Path, result: dict) -> None:
 def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder: Path, env_kwargs: dict) -> dict:
     """One method on one seed; returns {"curve": [...], "wall_time": s} (BC: its evaluation as a flat curve)."""
     from bc2rl.bc.trainer import BCConfig, run_bc
-    from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, resolve_ppo, run_training
+    from bc2rl.rl.training import NO_STABILISERS, STABILISED, RunConfig, resolve_ppo, run_training
 
     done = _done(folder)
     if done is not None:
@@ -86,7 +86,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
                   "wall_time": report["train_seconds"]}
     else:
         init = None if method == "ppo" else str(folder.parent / "bc")
-        stabilisers = dict(STABILISER_DEFAULTS if method == "bc_ppo_stab" else NO_STABILISERS)
+        stabilisers = dict(STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
         run = RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
                         ppo=resolve_ppo(cfg.preset), stabilisers=stabilisers, init=init, n_envs=1, seed=seed,
                         eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,

@@ -54,8 +54,8 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     mode = "deterministic" if get_task(task).deterministic_eval else "stochastic"  # the curves' mode
     bc_now = metrics["bc"][mode]
     per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_now["success_rate"]}]},
-                    "bc_ppo_stab": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
-    plot = plot_curves(per_seed, f"{task} ({variant}), {mode} success: {LABELS['bc_ppo_stab']} vs {LABELS['ppo']}",
+                    "bc_ppo": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
+    plot = plot_curves(per_seed, f"{task} ({variant}), {mode} success: {LABELS['bc_ppo']} vs {LABELS['ppo']}",
                        out / "curves.png")
     summary = {"task": task, "variant": variant, "dataset": str(dataset), "timesteps": timesteps, "seed": seed,
                "eval_episodes": eval_episodes, "metrics": metrics, "stage_seconds": times,

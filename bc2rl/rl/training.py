@@ -36,10 +36,13 @@ PRESETS: dict[str, dict] = {
                 "vf_coef": 0.5, "max_grad_norm": 0.5},
 }
 
-#: Warm-start stabilisers' defaults (finetune only); all zero = weights loaded only.
-STABILISER_DEFAULTS = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0,
-                       "bc_reg_steps": 20_000}
-NO_STABILISERS = {k: 0 for k in STABILISER_DEFAULTS}
+#: The stabilised warm start that ``compare`` runs as "BC→PPO + stabilisers": critic warm-up 2,000
+#: steps, actor learning-rate ramp 4,000, BC term of weight 1.0 decaying to 0 over 20,000.
+STABILISED = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000}
+NO_STABILISERS = {k: 0 for k in STABILISED}
+#: ``finetune``'s and ``pipeline``'s defaults: the setting that measured best on both tasks
+#: (``benchmarks/stabiliser_sweep.py``, docs/RESULTS.md): the weights alone, every stabiliser off.
+STABILISER_DEFAULTS = dict(NO_STABILISERS)
 
 CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "rollout_success_rate", "wall_time")
 
