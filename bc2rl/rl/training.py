@@ -11,6 +11,7 @@ import csv
 import json
 import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -228,6 +229,9 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                 raise RunError(str(e)) from None
         config = {**asdict(cfg), "warm_start": {"loaded": loaded, "probe_checked": len(demo_obs[:512]) if bc_policy else 0}}
         (out / "config.json").write_text(json.dumps(config, indent=1))
+        # SB3 warns when the evaluation env is a DummyVecEnv and training's a SubprocVecEnv; that is
+        # on purpose here (evaluation replays fixed seeds in one process), so the warning only misleads.
+        warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
         curve = CurveCallback(eval_env, out / "curve.csv", n_eval_episodes=cfg.eval_episodes,
                               eval_freq=max(1, cfg.eval_freq // cfg.n_envs), best_model_save_path=str(out),
                               log_path=str(out), deterministic=cfg.eval_deterministic, verbose=0)
