@@ -116,7 +116,7 @@ def main() -> None:
             rows.append((label, frames, t_env, t_write, t_durable, t_rec, overhead, durability))
             print(f"{label}: {frames} frames; env+expert {frames / t_env:,.0f} fps, LeRobot writing alone "
                   f"{frames / t_write:,.0f} fps ({frames / t_durable:,.0f} finalising each episode), bc2rl record "
-                  f"{frames / t_rec:,.0f} fps; overhead {overhead:.0%}, of which LeRobot's per-episode finalize "
+                  f"{frames / t_rec:,.0f} fps; overhead {overhead:.1%}, of which LeRobot's per-episode finalize "
                   f"{durability:.0%}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -138,7 +138,7 @@ def main() -> None:
     ]
     for label, frames, t_env, t_write, t_durable, t_rec, overhead, durability in rows:
         lines.append(f"| {label} | {frames} | {frames / t_env:,.0f} | {frames / t_write:,.0f} | {frames / t_durable:,.0f} "
-                     f"| {frames / t_rec:,.0f} | {overhead:.0%} | {durability:.0%} "
+                     f"| {frames / t_rec:,.0f} | {overhead:.1%} | {durability:.1%} "
                      f"| {'met' if overhead <= 0.20 else 'missed'} |")
     print("wrote", write_section("record_speed", "\n".join(lines)))
 
