@@ -13,7 +13,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from bc2rl.bc.trainer import BCConfig, BCError, load_bc, load_demonstrations, run_bc, train_policy
-from bc2rl.datasets.lerobot_io import DatasetWriter
+from bc2rl.datasets.lerobot_io import ROBOT_TYPE, DatasetWriter, _lerobot, dataset_features, repo_id_for
 from bc2rl.envs.observations import scale_observation
 from bc2rl.rl.policy import build_policy, policy_kwargs
 
@@ -119,6 +119,11 @@ def test_bad_inputs_are_one_line_errors(expert_dataset, tmp_path, make):
     w.add_frame([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], 0.0, False, False)
     w.save_episode(0, info["configuration"])
     cases.append((["--dataset", str(tmp_path / "still"), "--task", "reach-valve"], "Discrete"))
+    # a LeRobot dataset created and finalised without any episode
+    empty = _lerobot().create(repo_id_for(tmp_path / "empty"), fps=30, features=dataset_features(env2),
+                              root=tmp_path / "empty", robot_type=ROBOT_TYPE, use_videos=False)
+    empty.finalize()
+    cases.append((["--dataset", str(tmp_path / "empty"), "--task", "reach-valve"], "holds no episodes"))
     for args, message in cases:
         out = tmp_path / "out"
         r = _cli_bc(*args, "--out", str(out))

@@ -309,8 +309,8 @@ def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[i
     root = Path(root)
     if not root.exists():
         raise DatasetError(f"no dataset at {root}: record one with `python cli.py record --dataset {root}`")
-    if not (root / "meta" / "info.json").exists():
-        raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    if _info_total(root) == 0:  # LeRobot would look for the missing files on the hub
+        raise DatasetError(f"{root} holds no episodes: record into it with `python cli.py record --dataset {root} --overwrite`")
     try:
         return _lerobot()(repo_id or repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
     except Exception as e:  # LeRobot raises many kinds; the user needs one line
