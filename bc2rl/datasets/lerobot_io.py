@@ -141,12 +141,18 @@ def _info_total(root: Path) -> int:
     return int(json.loads(path.read_text())["total_episodes"])
 
 
-def _log_lines(root: Path) -> list[dict]:
+def _parse_log(text: str) -> list[dict]:
     """The episode log's complete lines (a last line without its newline was cut off by a crash)."""
+    return [json.loads(line) for line in text.split("\n")[:-1]]
+
+
+def _log_text(lines: list[dict]) -> str:
+    return "".join(json.dumps(_jsonable(line)) + "\n" for line in lines)
+
+
+def _log_lines(root: Path) -> list[dict]:
     path = Path(root) / EPISODE_LOG
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().split("\n")[:-1]]
+    return _parse_log(path.read_text()) if path.exists() else []
 
 
 def read_sidecar(root: Path) -> dict | None:
@@ -173,12 +179,12 @@ def _write_sidecar(root: Path, header: dict, lines: list[dict]) -> None:
     """Write the header and the whole episode log (new datasets and repairs; recording only appends)."""
     _write_atomic(Path(root) / SIDECAR, json.dumps(_jsonable({k: v for k, v in header.items() if k != "episodes"}),
                                                    indent=1))
-    _write_atomic(Path(root) / EPISODE_LOG, "".join(json.dumps(_jsonable(line)) + "\n" for line in lines))
+    _write_atomic(Path(root) / EPISODE_LOG, _log_text(lines))
 
 
 def _append_log(root: Path, line: dict) -> None:
     with open(Path(root) / EPISODE_LOG, "a") as f:
-        f.write(json.dumps(_jsonable(line)) + "\n")
+        f.write(_log_text([line]))
 
 
 def _beside(root: Path, what: str) -> Path:
@@ -266,8 +272,9 @@ def _repair(root: Path) -> None:
     if not path.exists():
         return
     raw = path.read_text()
-    lines = _log_lines(root)
-    committed, cut = lines[:_info_total(root)], lines[_info_total(root):]
+    lines = _parse_log(raw)
+    total = _info_total(root)
+    committed, cut = lines[:total], lines[total:]
     for line in committed[-1:] + cut:
         for rel in line["new"] + line["replaced"]:
             _part(root / rel).unlink(missing_ok=True)
@@ -281,7 +288,7 @@ def _repair(root: Path) -> None:
             if _prev(root / rel).exists():
                 os.replace(_prev(root / rel), root / rel)
     if cut or not raw.endswith("\n") and raw:
-        _write_atomic(path, "".join(json.dumps(line) + "\n" for line in committed))
+        _write_atomic(path, _log_text(committed))
 
 
 def _clone_for_writing(src: Path, dst: Path) -> None:
@@ -289,18 +296,12 @@ def _clone_for_writing(src: Path, dst: Path) -> None:
 
     LeRobot rewrites the files directly in ``meta/`` in place, so those are copied. It never
     touches an earlier episode's data, metadata or video file again (a resumed dataset gets new
-    files), so those are hard links: no extra disk space.
+    files), so those are hard links: no extra disk space. Our hidden journal files stay behind.
     """
-    for dirpath, _, filenames in os.walk(src):
-        rel_dir = Path(dirpath).relative_to(src)
-        (dst / rel_dir).mkdir(parents=True, exist_ok=True)
-        for name in filenames:
-            if name.startswith("."):
-                continue
-            if rel_dir == Path("meta"):
-                shutil.copyfile(Path(dirpath, name), dst / rel_dir / name)
-            else:
-                _link_or_copy(Path(dirpath, name), dst / rel_dir / name)
+    def link_unless_meta(s: str, d: str) -> None:
+        (shutil.copyfile if Path(s).parent == src / "meta" else _link_or_copy)(s, d)
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(".*"), copy_function=link_unless_meta)
 
 
 def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None,
