@@ -38,23 +38,20 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
 def one(folder: str, seed: int, name: str, timesteps: int) -> dict:
     import torch
 
-    from bc2rl.rl.compare import steps_to
-    from bc2rl.rl.training import RunConfig, resolve_ppo, run_training
+    from bc2rl.envs import get_task
+    from bc2rl.rl.compare import CompareConfig, ppo_run_config, steps_to
+    from bc2rl.rl.training import run_training
 
     torch.set_num_threads(1)
-    cfg = json.loads((Path(folder) / "compare.json").read_text())
-    from bc2rl.envs import get_task
-
+    cfg = CompareConfig(**json.loads((Path(folder) / "compare.json").read_text()))
     out = Path(folder) / "sweep" / f"seed_{seed}" / name.replace(" ", "_").replace("/", "-")
     done = out / "done.json"
     if done.exists():
         return json.loads(done.read_text())
-    run = RunConfig(task=cfg["task"], timesteps=timesteps, env_kwargs=get_task(cfg["task"]).env_kwargs(cfg["variant"]),
-                    preset=cfg["preset"], ppo=resolve_ppo(cfg["preset"]), stabilisers=dict(SETTINGS[name]),
-                    init=str(Path(folder) / f"seed_{seed}" / "bc"), n_envs=1, seed=seed, eval_freq=cfg["eval_freq"],
-                    eval_episodes=cfg["eval_episodes"], checkpoint_freq=10 ** 9)
+    run = ppo_run_config(cfg, seed, get_task(cfg.task).env_kwargs(cfg.variant), str(Path(folder) / f"seed_{seed}" / "bc"),
+                         SETTINGS[name], timesteps)
     curve = run_training(run, out, overwrite=True, progress_bar=False)["curve"]
-    result = {"folder": folder, "task": cfg["task"], "variant": cfg["variant"], "seed": seed, "setting": name,
+    result = {"folder": folder, "task": cfg.task, "variant": cfg.variant, "seed": seed, "setting": name,
               "start": curve[0]["success_rate"], "steps_to_95": steps_to(curve, 0.95),
               "lowest": min(r["success_rate"] for r in curve), "final": curve[-1]["success_rate"],
               "mean": sum(r["success_rate"] for r in curve) / len(curve)}

@@ -70,10 +70,21 @@ def _mark_done(folder: Path, result: dict) -> None:
     os.replace(tmp, folder / "done.json")
 
 
+def ppo_run_config(cfg: CompareConfig, seed: int, env_kwargs: dict, init: str | None, stabilisers: dict,
+                   timesteps: int | None = None):
+    """The RunConfig of one PPO run of a compare (one env; the compare's budget, preset and evaluation)."""
+    from bc2rl.rl.training import RunConfig, resolve_ppo
+
+    return RunConfig(task=cfg.task, timesteps=timesteps or cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
+                     ppo=resolve_ppo(cfg.preset), stabilisers=dict(stabilisers), init=init, n_envs=1, seed=seed,
+                     eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
+                     eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
+
+
 def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder: Path, env_kwargs: dict) -> dict:
     """One method on one seed; returns {"curve": [...], "wall_time": s} (BC: its evaluation as a flat curve)."""
     from bc2rl.bc.trainer import BCConfig, run_bc
-    from bc2rl.rl.training import NO_STABILISERS, STABILISED, RunConfig, resolve_ppo, run_training
+    from bc2rl.rl.training import NO_STABILISERS, STABILISED, run_training
 
     done = _done(folder)
     if done is not None:
@@ -86,11 +97,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
                   "wall_time": report["train_seconds"]}
     else:
         init = None if method == "ppo" else str(folder.parent / "bc")
-        stabilisers = dict(STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
-        run = RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
-                        ppo=resolve_ppo(cfg.preset), stabilisers=stabilisers, init=init, n_envs=1, seed=seed,
-                        eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
-                        eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
+        run = ppo_run_config(cfg, seed, env_kwargs, init, STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
         summary = run_training(run, folder, overwrite=True, progress_bar=False)
         result = {"curve": summary["curve"], "wall_time": summary["wall_time"]}
     _mark_done(folder, result)
