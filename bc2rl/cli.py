@@ -510,9 +510,11 @@ def datasets_info(dataset: Path = typer.Argument(..., help="Dataset folder.")) -
     summary.add_row("env options", str(sidecar.get("env_kwargs", {})))
     console.print(summary)
     stats = Table(title="per-feature stats (LeRobot meta/stats.json)")
-    for col in ("feature", "dtype", "shape", "mean", "std", "min", "max"):
-        stats.add_column(col)
-    fmt = lambda v: np.array2string(np.asarray(v).reshape(-1)[:6], precision=3)  # noqa: E731
+    stats.add_column("feature", overflow="fold")  # folded, never cut: the names tell the features apart
+    for col in ("dtype", "shape", "mean", "std", "min", "max"):
+        stats.add_column(col, no_wrap=True, justify="right" if col not in ("dtype", "shape") else "left")
+    # One line per dimension (the first six), so that narrow terminals wrap no number.
+    fmt = lambda v: "\n".join(f"{x:.4g}" for x in np.asarray(v, dtype=float).reshape(-1)[:6])  # noqa: E731
     for key, feat in ds.features.items():
         st = (ds.meta.stats or {}).get(key)
         if st is None or key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):

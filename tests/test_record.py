@@ -222,8 +222,12 @@ def test_cli_record_errors_are_one_line(tmp_path):
     assert again.stderr.strip().count("\n") == 0 and "already exists" in again.stderr
     bad = _cli("record", "--task", "open-door", "--dataset", str(tmp_path / "x"), "--source", "expert")
     assert bad.returncode == 2 and "unknown task 'open-door'" in bad.stderr
-    info = _cli("datasets", "info", str(ds_dir))
+    info = _cli("datasets", "info", str(ds_dir), env={**os.environ, "COLUMNS": "120"})
     assert info.returncode == 0 and "success rate" in info.stdout and "100.0%" in info.stdout
+    stats = json.loads((ds_dir / "meta" / "stats.json").read_text())
+    for key in ("observation.state", "observation.environment_state", "action", "next.reward", "next.success"):
+        row = next(line for line in info.stdout.splitlines() if f" {key} " in line)  # the whole name, uncut
+        assert f"{stats[key]['mean'][0]:.4g}" in row and f"{stats[key]['max'][0]:.4g}" in row
     missing = _cli("datasets", "info", str(tmp_path / "nope"))
     assert missing.returncode == 2 and "no dataset at" in missing.stderr
 
