@@ -87,7 +87,7 @@ def record(
     noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
     camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
     camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
-    gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window [default: when a display exists]."),
+    gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window (default: when a display exists)."),
     display: bool = typer.Option(True, help="Show the live operator panel."),
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
     seed: int = typer.Option(0, help="Episode k of the dataset starts from seed + k."),
@@ -163,12 +163,12 @@ def bc(
     loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
     val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation."),
     patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
-    log_std: float | None = typer.Option(None, help="Box actions: log std of the policy [default: from the demonstrations' spread]."),
+    log_std: float | None = typer.Option(None, help="Box actions: log std of the policy (default: from the demonstrations' spread)."),
     eval_episodes: int = typer.Option(50, min=0, help="Seeded evaluation episodes after training (0: none)."),
     hidden: str = typer.Option("400,400", help="Hidden layer sizes of the actor and of the critic."),
     activation: str = typer.Option("tanh", help="tanh | relu | elu."),
     ortho_init: bool = typer.Option(True, help="SB3's orthogonal initialisation."),
-    continuous: bool | None = typer.Option(None, help="Train a Box-action policy (or --no-continuous: Discrete) [default: as recorded]."),
+    continuous: bool | None = typer.Option(None, help="Train a Box-action policy (or --no-continuous: Discrete) (default: as recorded)."),
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
     """Behaviour cloning: train the PPO actor on a dataset's demonstrations."""
@@ -220,10 +220,10 @@ def _print_eval(title: str, metrics: dict) -> None:
 
 
 # ---------------------------------------------------------------------------------------- PPO
-PPO_OPTION_HELP = "[default: the preset's]"
-STABILISER_HELP = "[default: off, the setting that measured best (docs/RESULTS.md)]"
+PPO_OPTION_HELP = "(default: the preset's)"
+STABILISER_HELP = "(default: off, the setting that measured best (docs/RESULTS.md))"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
-                  "[default: push-valve stochastic, reach-valve deterministic].")
+                  "(default: push-valve stochastic, reach-valve deterministic).")
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
@@ -279,7 +279,7 @@ def finetune(
     init: Path = typer.Option(..., help="BC run folder (from `cli.py bc`) whose actor starts PPO."),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
-    variant: str | None = typer.Option(None, help=VARIANT_HELP + " [default: the BC run's env options]"),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     critic_warmup: int | None = typer.Option(None, help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
@@ -350,9 +350,9 @@ def train(
 @app.command("eval")
 def eval_cmd(
     model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, or BC run folder."),
-    task: str | None = typer.Option(None, help=TASK_HELP + " [default: the model's]"),
+    task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's)"),
     episodes: int = typer.Option(100, min=1, help="Seeded episodes per mode."),
-    variant: str | None = typer.Option(None, help=VARIANT_HELP + " [default: the env options the model was trained with]"),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the env options the model was trained with)"),
     gui: bool = typer.Option(False, help="Watch in the PyBullet GUI (deterministic mode only)."),
     video: Path | None = typer.Option(None, help="Write the deterministic episodes to this .mp4."),
     overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
@@ -408,7 +408,7 @@ def compare(
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(30, min=1, help="Episodes per evaluation (fixed seeds)."),
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
-    workers: int = typer.Option(0, min=0, help="Parallel seed processes [default: one per core]."),
+    workers: int = typer.Option(0, min=0, show_default=False, help="Parallel seed processes (default: one per core)."),
 ) -> None:
     """PPO from scratch vs BC vs BC→PPO (weights only) vs BC→PPO with stabilisers, over seeds."""
     from bc2rl.rl.compare import CompareConfig, markdown_table, run_compare

@@ -1,0 +1,28 @@
+"""The command line's own texts."""
+
+import re
+
+import typer
+
+from bc2rl.cli import app
+
+
+def _commands(group, prefix: str = ""):
+    for name, cmd in group.commands.items():
+        if hasattr(cmd, "commands"):  # a group (typer bundles its own click)
+            yield from _commands(cmd, f"{prefix}{name} ")
+        else:
+            yield f"{prefix}{name}", cmd
+
+
+def test_help_texts_survive_rich_markup():
+    """Typer renders help through rich, which silently drops anything in square brackets that looks like a
+    markup tag ("[default: ...]" printed as nothing): no command's or option's help may contain one."""
+    root = typer.main.get_command(app)
+    commands = list(_commands(root))
+    assert {"record", "bc", "finetune", "train", "eval", "compare", "datasets info"} <= {n for n, _ in commands}
+    tag = re.compile(r"\[[A-Za-z/][^\]]*\]")
+    texts = [(name, "(the command)", cmd.help) for name, cmd in commands]
+    texts += [(name, p.name, getattr(p, "help", None)) for name, cmd in commands for p in cmd.params]
+    bad = [t for t in texts if t[2] and tag.search(t[2])]
+    assert not bad, bad
