@@ -1,16 +1,20 @@
-"""Recording speed: frames/s of `record` with the expert source, beside its two ingredients.
+"""Recording speed: frames/s of `record` with the expert source, beside its ingredients.
 
     python benchmarks/record_speed.py [--episodes 20] [--repeats 3] [--task reach-valve]
 
 For a state-only dataset and one with a 128×128 front camera it times, on the same seeded
 episodes: (1) the env and the expert alone (camera rendering included); (2) LeRobot writing the
-very same frames alone, as `lerobot-record` does (`create`, `add_frame`, `save_episode` per
-episode, one `finalize` at the end), and for reference once more finalising after every episode;
-(3) bc2rl's whole recording loop (`record` with `ExpertCommands` into `DatasetWriter`, which
-finalises every episode in a working copy, each in new parquet files, and publishes its files
-into the dataset, so that a crash loses at most one). Each is run ``--repeats`` times and the
-fastest run counts (a 2-core machine's background noise only ever adds time).
-Overhead = (3) / ((1) + (2)) − 1; target ≤ 20 %.
+very same frames alone, through the same calls bc2rl makes: `create`, `add_frame`, and after every
+episode `save_episode` and `finalize` (each episode into new files), which is the least any
+recorder must ask of LeRobot for a crash to lose at most one episode (its parquet files are
+unreadable until `finalize`); (3) bc2rl's whole recording loop (`record` with `ExpertCommands`
+into `DatasetWriter`, which also publishes each episode atomically into the dataset). Each is run
+``--repeats`` times and the fastest run counts (a 2-core machine's background noise only ever
+adds time).
+
+Overhead = (3) / ((1) + (2)) − 1; target ≤ 20 %. For reference it also times LeRobot writing as
+`lerobot-record` does (one `finalize` at the end, which a crash would leave unreadable), and shows
+what the per-episode `finalize` costs LeRobot itself over that.
 """
 
 from __future__ import annotations
@@ -57,15 +61,15 @@ def env_alone(task: str, episodes: int, camera) -> tuple[float, list[list[dict]]
 
 
 def lerobot_alone(task: str, eps: list[list[dict]], camera, root: Path, durable: bool = False) -> float:
-    """Seconds LeRobot takes to write the frames itself: one finalize at the end, or with ``durable``
-    one after every episode (each into new files, the least any crash-safe recorder must do)."""
+    """Seconds LeRobot takes to write the frames itself: with ``durable`` a finalize after every
+    episode, each into new files (the least any crash-safe recorder must do), else one at the end."""
     env = make_env(task)
-    features = dataset_features(env, camera)
+    features, fps = dataset_features(env, camera), int(env.metadata["render_fps"])
     env.close()
     description = get_task(task).description
     LeRobotDataset = _lerobot()
     t0 = time.perf_counter()
-    ds = LeRobotDataset.create(repo_id_for(root), fps=30, features=features, root=root, robot_type=ROBOT_TYPE,
+    ds = LeRobotDataset.create(repo_id_for(root), fps=fps, features=features, root=root, robot_type=ROBOT_TYPE,
                                use_videos=camera is not None)
     for frames in eps:
         for f in frames:
@@ -101,23 +105,23 @@ def main() -> None:
     try:
         for label, camera in (("state only", None), ("128×128 camera", (128, 128))):
             _lerobot()  # imports and settings outside the timings
-            t_env = t_write = t_durable = t_rec = float("inf")
+            runs = []  # per repeat: env, LeRobot finalising once, LeRobot finalising every episode, bc2rl
             for r in range(args.repeats):
-                seconds, eps = env_alone(args.task, args.episodes, camera)
-                t_env = min(t_env, seconds)
-                t_write = min(t_write, lerobot_alone(args.task, eps, camera, tmp / f"lerobot_{len(rows)}_{r}"))
-                t_durable = min(t_durable, lerobot_alone(args.task, eps, camera, tmp / f"durable_{len(rows)}_{r}",
-                                                         durable=True))
-                seconds, frames = bc2rl_record(args.task, args.episodes, camera, tmp / f"bc2rl_{len(rows)}_{r}")
-                t_rec = min(t_rec, seconds)
+                t_env, eps = env_alone(args.task, args.episodes, camera)
+                t_write = lerobot_alone(args.task, eps, camera, tmp / f"lerobot_{len(rows)}_{r}")
+                t_durable = lerobot_alone(args.task, eps, camera, tmp / f"durable_{len(rows)}_{r}", durable=True)
+                t_rec, frames = bc2rl_record(args.task, args.episodes, camera, tmp / f"bc2rl_{len(rows)}_{r}")
+                runs.append((t_env, t_write, t_durable, t_rec))
             assert frames == sum(len(e) for e in eps), "the recording and the timed episodes differ"
-            overhead = t_rec / (t_env + t_write) - 1.0
+            t_env, t_write, t_durable, t_rec = np.min(runs, axis=0)
+            overhead = t_rec / (t_env + t_durable) - 1.0
+            vs_once = t_rec / (t_env + t_write) - 1.0
             durability = (t_durable - t_write) / (t_env + t_write)
-            rows.append((label, frames, t_env, t_write, t_durable, t_rec, overhead, durability))
+            rows.append((label, frames, t_env, t_write, t_durable, t_rec, overhead, vs_once, durability))
             print(f"{label}: {frames} frames; env+expert {frames / t_env:,.0f} fps, LeRobot writing alone "
-                  f"{frames / t_write:,.0f} fps ({frames / t_durable:,.0f} finalising each episode), bc2rl record "
-                  f"{frames / t_rec:,.0f} fps; overhead {overhead:.1%}, of which LeRobot's per-episode finalize "
-                  f"{durability:.0%}")
+                  f"{frames / t_durable:,.0f} fps finalising each episode ({frames / t_write:,.0f} finalising once), "
+                  f"bc2rl record {frames / t_rec:,.0f} fps; overhead {overhead:.1%} ({vs_once:.1%} over finalising once, "
+                  f"{durability:.1%} of it LeRobot's own per-episode finalize)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     lines = [
@@ -125,21 +129,24 @@ def main() -> None:
         "",
         f"Command: `python benchmarks/record_speed.py --episodes {args.episodes} --repeats {args.repeats} --task {args.task}`."
         f" Machine: {machine()}. Fastest of {args.repeats} runs each.",
-        "Expert source, seeded episodes. *LeRobot alone* writes the same frames as `lerobot-record` does (one `finalize` at",
-        "the end); bc2rl's recorder finalises every episode (each in new files) and publishes it atomically, so a crash",
-        "loses at most one.",
-        "Overhead = recording time ÷ (env-and-expert time + LeRobot-alone time) − 1. Target ≤ 20 %. The part of it that",
-        "LeRobot itself spends when it finalises after every episode (timed alone, as *LeRobot alone, durable*) is shown",
-        "beside it; the rest is bc2rl's (recording loop, publishing, episode log).",
+        "Expert source, seeded episodes. *LeRobot alone* writes the same frames through the same calls as bc2rl's",
+        "recorder: `add_frame`, then `save_episode` and `finalize` after every episode (each episode into new files). That",
+        "is the least any recorder must ask of LeRobot for a crash to lose at most one episode, since LeRobot's parquet",
+        "files are unreadable until `finalize`. bc2rl adds the recording loop and publishing each episode atomically into",
+        "the dataset. Overhead = recording time ÷ (env-and-expert time + LeRobot-alone time) − 1. Target ≤ 20 %.",
         "",
-        "| dataset | frames | env + expert, fps | LeRobot writing alone, fps | LeRobot alone, durable, fps "
-        "| bc2rl `record`, fps | overhead | of which LeRobot's per-episode finalize | target |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "For reference, *finalising once* is LeRobot writing as `lerobot-record` does (one `finalize` at the end: a crash",
+        "before it leaves every parquet file unreadable). *Over finalising once* is bc2rl's recording time against env +",
+        "that, and the last column is the part of it LeRobot itself spends finalising after every episode.",
+        "",
+        "| dataset | frames | env + expert, fps | LeRobot alone, fps | bc2rl `record`, fps | overhead | target "
+        "| LeRobot finalising once, fps | over finalising once | of which LeRobot's per-episode finalize |",
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|",
     ]
-    for label, frames, t_env, t_write, t_durable, t_rec, overhead, durability in rows:
-        lines.append(f"| {label} | {frames} | {frames / t_env:,.0f} | {frames / t_write:,.0f} | {frames / t_durable:,.0f} "
-                     f"| {frames / t_rec:,.0f} | {overhead:.1%} | {durability:.1%} "
-                     f"| {'met' if overhead <= 0.20 else 'missed'} |")
+    for label, frames, t_env, t_write, t_durable, t_rec, overhead, vs_once, durability in rows:
+        lines.append(f"| {label} | {frames} | {frames / t_env:,.0f} | {frames / t_durable:,.0f} | {frames / t_rec:,.0f} "
+                     f"| {overhead:.1%} | {'met' if overhead <= 0.20 else 'missed'} | {frames / t_write:,.0f} "
+                     f"| {vs_once:.1%} | {durability:.1%} |")
     print("wrote", write_section("record_speed", "\n".join(lines)))
 
 
