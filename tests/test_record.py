@@ -13,7 +13,7 @@ import pytest
 
 from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task
-from bc2rl.teleop.keys import FileKeySource, KeyMap, PynputKeySource, TerminalKeySource
+from bc2rl.teleop.keys import FileKeySource, GuiKeySource, KeyMap, KeySourceError, PynputKeySource, TerminalKeySource
 from bc2rl.teleop.recorder import CommandSource, ExpertCommands, KeyboardCommands, record
 
 REPO = Path(__file__).resolve().parent.parent
@@ -98,6 +98,38 @@ def test_terminal_source_through_a_pty(tmp_path, make):
         keys.close()
         os.close(master)
         os.close(slave)
+
+
+class _FakeGuiClient:
+    """PyBullet's ``getKeyboardEvents`` replayed from a script: one dict of key code -> state per poll."""
+
+    def __init__(self, polls):
+        self.polls = list(polls)
+
+    def getKeyboardEvents(self):
+        return self.polls.pop(0) if self.polls else {}
+
+
+def test_gui_source_with_pybullet_key_events(tmp_path, make):
+    from types import SimpleNamespace
+
+    from bc2rl.envs.bullet import p
+
+    down, hit, up = p.KEY_IS_DOWN, p.KEY_WAS_TRIGGERED | p.KEY_IS_DOWN, p.KEY_WAS_RELEASED
+    polls = [{}, {ord("u"): hit}, {ord("u"): down}, {ord("u"): up},  # one press held over two polls: one key
+             {ord("U"): hit, ord("i"): hit},  # two presses between polls: both, upper case folded
+             {p.B3G_RIGHT_ARROW: hit}, {ord("j"): hit}, {27: hit}]
+    fake_env = SimpleNamespace(unwrapped=SimpleNamespace(render_mode="human", client=_FakeGuiClient(polls)))
+    keys = GuiKeySource(fake_env)
+    env = make("reach-valve")
+    stats = record(env, KeyboardCommands(keys, KeyMap.parse((2, 3), None), 0.03, poll=0.05), _writer(tmp_path, env), 5)
+    assert stats.saved == [0, 1] and stats.stopped
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    np.testing.assert_allclose(arrays["action"], [[0.03, 0], [0.03, 0], [0, 0.03], [-0.03, 0]], atol=1e-7)
+    assert arrays["episode_index"].tolist() == [0, 0, 0, 1]
+    assert keys.read(0.05) is None  # nothing more pressed
+    with pytest.raises(KeySourceError, match="--gui"):
+        GuiKeySource(SimpleNamespace(unwrapped=SimpleNamespace(render_mode=None, client=None)))
 
 
 class _InterruptAfter(CommandSource):

@@ -194,7 +194,11 @@ class PynputKeySource(KeySource):
 
 
 class GuiKeySource(KeySource):
-    """Key presses in the PyBullet GUI window (the env must run with ``render_mode='human'``)."""
+    """Key presses in the PyBullet GUI window (the env must run with ``render_mode='human'``).
+
+    PyBullet reports every key triggered since the last poll at once; all are kept, in key-code
+    order, so that two quick presses between polls are two commands.
+    """
 
     name = "gui"
 
@@ -204,19 +208,27 @@ class GuiKeySource(KeySource):
         if env.unwrapped.render_mode != "human":
             raise KeySourceError("--keyboard gui needs the PyBullet window: add --gui (and a display)")
         self.client, self._p = env.unwrapped.client, p
-        self._names = {p.B3G_RIGHT_ARROW: "right", p.B3G_LEFT_ARROW: "left", 27: "esc"}
+        self._names = {p.B3G_RIGHT_ARROW: "right", p.B3G_LEFT_ARROW: "left", p.B3G_UP_ARROW: "up",
+                       p.B3G_DOWN_ARROW: "down", 27: "esc"}
+        self._pending: list[str] = []
+
+    def _name(self, code: int) -> str | None:
+        return self._names.get(code, chr(code).lower() if 32 < code < 127 else None)
 
     def read(self, timeout: float | None = None) -> str | None:
         import time
 
         end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            for code, state in self.client.getKeyboardEvents().items():
-                if state & self._p.KEY_WAS_TRIGGERED:
-                    return self._names.get(code, chr(code).lower() if 32 < code < 127 else None)
+        while not self._pending:
+            events = self.client.getKeyboardEvents()
+            self._pending = [name for code, state in sorted(events.items())
+                             if state & self._p.KEY_WAS_TRIGGERED and (name := self._name(code))]
+            if self._pending:
+                break
             if end is not None and time.monotonic() >= end:
                 return None
             time.sleep(0.01)
+        return self._pending.pop(0)
 
 
 def has_display() -> bool:
