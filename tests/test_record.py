@@ -1,7 +1,9 @@
 """Recording into LeRobot datasets through every command source, and what survives failures."""
 
+import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -130,6 +132,40 @@ def test_gui_source_with_pybullet_key_events(tmp_path, make):
     assert keys.read(0.05) is None  # nothing more pressed
     with pytest.raises(KeySourceError, match="--gui"):
         GuiKeySource(SimpleNamespace(unwrapped=SimpleNamespace(render_mode=None, client=None)))
+
+
+def _panel_rows(text: str) -> dict[str, str]:
+    """The rows of the last panel rich printed: label -> value."""
+    last = text.split("bc2rl record — ")[-1]
+    rows = [re.match(r"│ (\S+(?: \S+)*)\s{2,}(.*?)\s*│$", line) for line in last.splitlines()]
+    return {m[1]: m[2] for m in rows if m}
+
+
+def test_operator_panel_shows_what_the_agent_sees(tmp_path, make):
+    """The live panel's last frame: the agent's observation, the joints, the task state, reward and return,
+    the step, success, the saved-episode count (after the save) and the key help."""
+    from rich.console import Console
+
+    from bc2rl.envs.actions import from_increments
+    from bc2rl.teleop.display import OperatorDisplay
+
+    env = make("reach-valve")
+    out = io.StringIO()
+    help_text = KeyMap.parse((2, 3), None).help()
+    with OperatorDisplay("reach-valve", help_text, Console(file=out, width=160, force_terminal=False)) as display:
+        stats = record(env, ExpertCommands(env), _writer(tmp_path, env), episodes=1, display=display)
+    rows = _panel_rows(out.getvalue())
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    obs, info = env.reset(seed=0)  # replay the episode to know its last observation
+    for action in arrays["action"]:
+        obs, reward, _, _, info = env.step(from_increments(action, env.unwrapped.continuous, env.unwrapped.delta))
+    assert stats.saved == [0] and info["is_success"]
+    assert rows["observation"] == np.array2string(obs, precision=3, suppress_small=True)
+    assert rows["joints (rad)"] == np.array2string(info["joint_positions"], precision=3)
+    assert rows["task state"] == np.array2string(info["environment_state"], precision=4)
+    assert rows["reward / return"] == f"{reward:+.3f} / {arrays['next.reward'].sum():+.2f}"
+    assert rows["step"] == str(stats.frames)
+    assert rows["success"] == "yes" and rows["episodes saved"] == "1 / 1" and rows["keys"] == help_text
 
 
 class _InterruptAfter(CommandSource):

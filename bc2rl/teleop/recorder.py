@@ -75,9 +75,11 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
     u = env.unwrapped
     stats = RecordingStats()
 
-    def save(ep_seed: int, configuration: dict, info: dict) -> None:
+    def save(ep_seed: int, configuration: dict, obs, info: dict, reward: float, frames: int, ret: float) -> None:
         stats.saved.append(writer.save_episode(ep_seed, configuration))
         stats.successes += bool(info.get("is_success"))
+        if display:  # the count shows the episode saved (it is on disk by now)
+            display.update(obs, info, reward, frames, len(stats.saved), episodes, ret)
 
     try:
         while len(stats.saved) < episodes and not stats.stopped:
@@ -103,7 +105,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                         continue
                     stats.stopped = cmd == "stop"
                     if frames:
-                        save(ep_seed, configuration, info)
+                        save(ep_seed, configuration, obs, info, 0.0, frames, ret)
                     break
                 image = u.camera_image(camera[1], camera[0]) if camera else None
                 action = from_increments(cmd, u.continuous, u.delta)
@@ -118,7 +120,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                 if display:
                     display.update(obs, info, reward, frames, len(stats.saved), episodes, ret)
                 if terminated or truncated:
-                    save(ep_seed, configuration, info)
+                    save(ep_seed, configuration, obs, info, reward, frames, ret)
                     break
     finally:
         writer.close()
