@@ -298,6 +298,14 @@ def test_cli_record_errors_are_one_line(tmp_path):
         assert f"{stats[key]['mean'][0]:.4g}" in row and f"{stats[key]['max'][0]:.4g}" in row
     missing = _cli("datasets", "info", str(tmp_path / "nope"))
     assert missing.returncode == 2 and "no dataset at" in missing.stderr
+    # no display and no controlling terminal: say so and name the flags, and leave no dataset behind
+    headless = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    for flags, says in (([], "no keyboard available"), (["--keyboard", "terminal"], "no controlling terminal"),
+                        (["--keyboard", "gui", "--no-gui"], "needs the PyBullet window")):
+        keys = _cli("record", "--task", "reach-valve", "--dataset", str(tmp_path / "k"), *flags, env=headless,
+                    stdin=subprocess.DEVNULL, start_new_session=True)
+        assert keys.returncode == 2 and keys.stderr.strip().count("\n") == 0 and says in keys.stderr, keys.stderr
+        assert "--" in keys.stderr.split(says)[1] and not (tmp_path / "k").exists()
 
 
 def test_camera_frames_decode(tmp_path, make):
