@@ -144,11 +144,14 @@ def test_joint_limits_hold(make):
     assert u.robot.targets[3] == pytest.approx(g.lower[3])
 
 
+@pytest.mark.parametrize("variant", ["thesis", "random"])
 @pytest.mark.parametrize("task", list(TASKS))
-def test_expert_success_rate(task, make):
-    env = make(task)
+def test_expert_success_rate(task, variant, make):
+    """The experts stand in for operators: they solve nearly every episode, also on the randomised
+    variant (seeds 1000 on: not the ones the reach expert's handle clearance was tuned on)."""
+    env = make(task, **TASKS[task].env_kwargs(variant))
     expert = make_expert(env)
-    results = [run_episode(env, expert, seed) for seed in range(200)]
+    results = [run_episode(env, expert, seed) for seed in range(1000, 1200)]
     assert sum(r.success for r in results) / len(results) >= 0.98
 
 

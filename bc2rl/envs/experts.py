@@ -28,6 +28,13 @@ PUSH_LEAD = math.radians(8.0)
 #: Reach strategy: line up this far short of the goal (m) until level with it within a tolerance (m).
 REACH_STANDOFF = 0.025
 REACH_ALIGN_TOLERANCE = 0.006
+#: The valve's shape as the reach expert keeps clear of it (valve.urdf): the handle (stem) is a
+#: cylinder of this radius and length from the axle, the axle one of this radius; the closed
+#: fingers reach this far above and below the tool point (open_manipulator_x.urdf).
+STEM_RADIUS, STEM_LENGTH, AXLE_RADIUS = 0.007, 0.04, 0.012
+FINGER_HALF_HEIGHT = 0.01
+#: Stopped by the handle, aim at its surface when that lies within this share of the goal tolerance.
+REACH_SURFACE_MAX = 0.85
 
 
 class ScriptedExpert:
@@ -89,19 +96,71 @@ class ScriptedExpert:
 
 
 class ReachExpert(ScriptedExpert):
-    """Planar IK to the grip point: first line up at its height, short of it, then move in."""
+    """Planar IK to the grip point: first line up at its height, short of it and of every part of
+    the valve at that height, then move in. A tool already past that point goes straight in only
+    if the straight path keeps the fingers clear of the valve (else the handle blocks it)."""
 
     _lined_up_in: object = None  # the episode (its configuration) in which the tool has lined up
+    _blocked_in: object = None  # the episode in which the handle has stopped the fingers
+
+    def _valve_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points along the handle's axis and the axle centre, with the clearance each needs (m)."""
+        env = self.env
+        a = env.valve.angle()
+        stem = env.valve_centre + np.linspace(0.0, STEM_LENGTH, 9)[:, None] * np.array([math.sin(a), math.cos(a)])
+        points = np.vstack([stem, env.valve_centre])
+        radii = np.r_[np.full(len(stem), STEM_RADIUS), AXLE_RADIUS]
+        return points, radii
+
+    def _approach_x(self, goal: np.ndarray) -> float:
+        """Where to line up: short of the goal and of the valve's parts within the fingers' height."""
+        points, radii = self._valve_points()
+        near = np.abs(points[:, 1] - goal[1]) <= radii + FINGER_HALF_HEIGHT
+        left = float(np.min(points[near, 0] - radii[near])) if near.any() else goal[0]
+        return min(goal[0] - REACH_STANDOFF, left - 0.5 * REACH_STANDOFF)
+
+    def _clear_path(self, tool: np.ndarray, goal: np.ndarray) -> bool:
+        """Whether the fingers keep clear of the valve along the straight line to the goal (its
+        last centimetre aside: there they touch the handle, as they may)."""
+        points, radii = self._valve_points()
+        length = float(np.hypot(*(goal - tool)))
+        for t in np.linspace(0.0, max(0.0, 1.0 - 0.01 / length) if length > 0 else 0.0, 12):
+            x = tool + t * (goal - tool)
+            if np.any(np.hypot(*(points - x).T) < radii + FINGER_HALF_HEIGHT):
+                return False
+        return True
 
     def target_xz(self) -> np.ndarray:
         goal = self.env.task.goal[[0, 2]]
         tool = self.env.robot.tool_position()[[0, 2]]
         if self._lined_up_in is not self.env.configuration:
-            level = abs(tool[1] - goal[1]) <= REACH_ALIGN_TOLERANCE or tool[0] >= goal[0] - 0.5 * REACH_STANDOFF
-            if not level:
-                return goal - np.array([REACH_STANDOFF, 0.0])
+            approach_x = self._approach_x(goal)
+            past = tool[0] >= approach_x + 0.5 * REACH_STANDOFF and self._clear_path(tool, goal)
+            if not (abs(tool[1] - goal[1]) <= REACH_ALIGN_TOLERANCE or past):
+                return np.array([approach_x, goal[1]])
             self._lined_up_in = self.env.configuration  # once lined up, stay on the approach
+        env = self.env
+        lag = np.abs(env.robot.targets - env.robot.joint_positions())[env.active_idx]
+        if self._blocked_in is env.configuration or np.max(lag) > 1.5 * env.delta:
+            # The grip point lies on the handle's axis, inside it. Fingers stopped on the handle's
+            # side aim at the surface point level with it instead, which they can reach, rather than
+            # pressing on toward a point they cannot (when that point is within the goal tolerance:
+            # against the handle's end the goal stays, as the end face lies nearer than the model).
+            surface = self._surface_point(goal)
+            if np.hypot(*(surface - goal)) <= REACH_SURFACE_MAX * env.task.goal_tolerance:
+                self._blocked_in = env.configuration
+                return surface
         return goal
+
+    def _surface_point(self, goal: np.ndarray) -> np.ndarray:
+        """The point level with ``goal`` just short of the valve's surface, approaching along +x."""
+        points, radii = self._valve_points()
+        dz = np.abs(points[:, 1] - goal[1])
+        hit = dz < radii
+        if not hit.any():
+            return goal
+        left = float(np.min(points[hit, 0] - np.sqrt(radii[hit] ** 2 - dz[hit] ** 2)))
+        return np.array([min(goal[0], left - 0.001), goal[1]])
 
     def plan(self) -> np.ndarray | None:
         return self._ik_plan(self.target_xz())
