@@ -4,7 +4,8 @@ Both experts plan in joint space with the arm's planar inverse kinematics
 (:func:`bc2rl.envs.kinematics.planar_ik`) and issue one joint increment per step, as a person on
 the keyboard does: the joint furthest from its planned angle moves first.
 
-- Reach: plan the joint angles that put the tool point on the goal; step toward them.
+- Reach: plan the joint angles that put the tool point on the goal, lining up short of the
+  handle first so that the fingers come in clear of it; step toward them.
 - Push (contact and push): aim the tool point a little past the handle's axis, ahead of the
   handle's current angle, so the closed gripper stays in contact and turns the valve.
 """
@@ -18,6 +19,7 @@ import numpy as np
 
 from bc2rl.envs.actions import from_increments
 from bc2rl.envs.kinematics import planar_ik, planar_points
+from bc2rl.envs.robot import finger_half_height, valve_shape
 from bc2rl.envs.tasks import grip_point
 
 #: Push strategy: distance along the handle at which the tool pushes (m), how far past the
@@ -28,11 +30,6 @@ PUSH_LEAD = math.radians(8.0)
 #: Reach strategy: line up this far short of the goal (m) until level with it within a tolerance (m).
 REACH_STANDOFF = 0.025
 REACH_ALIGN_TOLERANCE = 0.006
-#: The valve's shape as the reach expert keeps clear of it (valve.urdf): the handle (stem) is a
-#: cylinder of this radius and length from the axle, the axle one of this radius; the closed
-#: fingers reach this far above and below the tool point (open_manipulator_x.urdf).
-STEM_RADIUS, STEM_LENGTH, AXLE_RADIUS = 0.007, 0.04, 0.012
-FINGER_HALF_HEIGHT = 0.01
 #: Stopped by the handle, aim at its surface when that lies within this share of the goal tolerance.
 REACH_SURFACE_MAX = 0.85
 
@@ -105,17 +102,17 @@ class ReachExpert(ScriptedExpert):
 
     def _valve_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Points along the handle's axis and the axle centre, with the clearance each needs (m)."""
-        env = self.env
+        env, shape = self.env, valve_shape()
         a = env.valve.angle()
-        stem = env.valve_centre + np.linspace(0.0, STEM_LENGTH, 9)[:, None] * np.array([math.sin(a), math.cos(a)])
-        points = np.vstack([stem, env.valve_centre])
-        radii = np.r_[np.full(len(stem), STEM_RADIUS), AXLE_RADIUS]
+        along = np.linspace(0.0, shape.stem_length, 9)[:, None] * np.array([math.sin(a), math.cos(a)])
+        points = np.vstack([env.valve_centre + along, env.valve_centre])
+        radii = np.r_[np.full(len(along), shape.stem_radius), shape.axle_radius]
         return points, radii
 
     def _approach_x(self, goal: np.ndarray) -> float:
         """Where to line up: short of the goal and of the valve's parts within the fingers' height."""
         points, radii = self._valve_points()
-        near = np.abs(points[:, 1] - goal[1]) <= radii + FINGER_HALF_HEIGHT
+        near = np.abs(points[:, 1] - goal[1]) <= radii + finger_half_height()
         left = float(np.min(points[near, 0] - radii[near])) if near.any() else goal[0]
         return min(goal[0] - REACH_STANDOFF, left - 0.5 * REACH_STANDOFF)
 
@@ -126,7 +123,7 @@ class ReachExpert(ScriptedExpert):
         length = float(np.hypot(*(goal - tool)))
         for t in np.linspace(0.0, max(0.0, 1.0 - 0.01 / length) if length > 0 else 0.0, 12):
             x = tool + t * (goal - tool)
-            if np.any(np.hypot(*(points - x).T) < radii + FINGER_HALF_HEIGHT):
+            if np.any(np.hypot(*(points - x).T) < radii + finger_half_height()):
                 return False
         return True
 

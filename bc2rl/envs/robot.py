@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +78,35 @@ class OpenManipulatorX:
     def tool_position(self) -> np.ndarray:
         """World position of the tool point (end_effector_link), m."""
         return np.array(self.client.getLinkState(self.body, self.tool_link, computeForwardKinematics=1)[4])
+
+
+@dataclass(frozen=True)
+class ValveShape:
+    """The handle's collision shape (valve.urdf), m: the axle and the stem are cylinders."""
+
+    axle_radius: float
+    stem_radius: float
+    stem_length: float  # from the axle's centre line to the stem's tip
+
+
+@lru_cache(maxsize=None)
+def valve_shape() -> ValveShape:
+    """The handle's shape as valve.urdf declares it (the stem is the cylinder beside the axle)."""
+    handle = ET.parse(VALVE_URDF_PATH).getroot().find("link[@name='handle']")
+    cylinders = []
+    for collision in handle.findall("collision"):
+        cyl, origin = collision.find("geometry/cylinder"), collision.find("origin")
+        z = float(origin.get("xyz").split()[2]) if origin is not None else 0.0
+        cylinders.append((z, float(cyl.get("radius")), float(cyl.get("length"))))
+    (_, axle_r, _), (stem_z, stem_r, stem_len) = sorted(cylinders)
+    return ValveShape(axle_radius=axle_r, stem_radius=stem_r, stem_length=stem_z + stem_len / 2)
+
+
+@lru_cache(maxsize=None)
+def finger_half_height() -> float:
+    """How far the closed fingers reach above and below the tool point, m (their box's half height)."""
+    link = ET.parse(URDF_PATH).getroot().find("link[@name='gripper_link']")
+    return float(link.find("collision/geometry/box").get("size").split()[2]) / 2
 
 
 class Valve:
