@@ -221,7 +221,7 @@ def _print_eval(title: str, metrics: dict) -> None:
 
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "(default: the preset's)"
-STABILISER_HELP = "(default: off, the setting that measured best (docs/RESULTS.md))"
+STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: push-valve stochastic, reach-valve deterministic).")
 

@@ -74,8 +74,9 @@ def main() -> None:
              f"{' '.join(map(str, args.seeds))} --timesteps {args.timesteps}`. Machine: {machine()}.",
              "BC→PPO from each compare folder's BC policies (one per seed), with the compare's hyper-parameters and",
              "evaluation episodes. Per seed: steps to 95 % success, and the lowest and final success; *mean* is the",
-             "success rate averaged over every evaluation of every seed (the area under the curve). The setting with",
-             "the highest mean over both tasks is the stabilisers' default.", "",
+             "success rate averaged over every evaluation of every seed (the area under the curve). One evaluation",
+             "episode moves a task's mean by 0.15 points: gaps under a point are within what 2 seeds of 30-episode",
+             "evaluations can separate.", "",
              "| task | setting | start | steps to 95 % (per seed) | lowest (per seed) | final (per seed) | mean |",
              "|---|---|---:|---|---|---|---:|"]
     by_setting: dict[str, list[float]] = {}

@@ -41,8 +41,10 @@ PRESETS: dict[str, dict] = {
 #: steps, actor learning-rate ramp 4,000, BC term of weight 1.0 decaying to 0 over 20,000.
 STABILISED = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000}
 NO_STABILISERS = {k: 0 for k in STABILISED}
-#: ``finetune``'s and ``pipeline``'s defaults: the setting that measured best on both tasks
-#: (``benchmarks/stabiliser_sweep.py``, docs/RESULTS.md): the weights alone, every stabiliser off.
+#: ``finetune``'s and ``pipeline``'s defaults: the weights alone, every stabiliser off. In the
+#: five-seed compares (docs/RESULTS.md) the weights alone never fell more than 3 points below BC and
+#: the stabilised start once fell 37; the sweep (``benchmarks/stabiliser_sweep.py``) puts every other
+#: setting but the critic warm-up alone within a point of them, closer than its evaluations resolve.
 STABILISER_DEFAULTS = dict(NO_STABILISERS)
 
 CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "rollout_success_rate", "wall_time")
