@@ -43,7 +43,7 @@ def targets(results: dict) -> list[str]:
             verdict = (f"{'met' if every else 'missed'}: {warm['mean']:,.0f} steps{seeds}; "
                        f"PPO from scratch never reached 95 % in {cfg['timesteps']:,} steps")
         else:
-            ok = warm["reached"] == len(warm["per_seed"]) and warm["mean"] <= scratch["mean"] / 5
+            ok = every and warm["mean"] <= scratch["mean"] / 5
             verdict = (f"{'met' if ok else 'missed'}: {warm['mean']:,.0f} vs {scratch['mean']:,.0f} steps "
                        f"(ratio {warm['mean'] / max(scratch['mean'], 1):.2f}; target ≤ 0.20"
                        f"{'' if warm['reached'] == len(warm['per_seed']) else '; not every seed reached it'})")

@@ -69,13 +69,18 @@ def main() -> None:
     jobs = [(f, s, n) for f in args.folders for s in args.seeds for n in SETTINGS]
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
         results = list(pool.map(one, *zip(*jobs), [args.timesteps] * len(jobs)))
+    # what one evaluation episode moves a task's mean by: evaluations at step 0 and every eval_freq
+    configs = [json.loads((Path(f) / "compare.json").read_text()) for f in args.folders]
+    one_episode = max(1 / (len(args.seeds) * (args.timesteps // c["eval_freq"] + 1) * c["eval_episodes"])
+                      for c in configs)
     lines = ["## Stabiliser sweep (`benchmarks/stabiliser_sweep.py`)", "",
              f"Command: `python benchmarks/stabiliser_sweep.py {' '.join(args.folders)} --seeds "
              f"{' '.join(map(str, args.seeds))} --timesteps {args.timesteps}`. Machine: {machine()}.",
              "BC→PPO from each compare folder's BC policies (one per seed), with the compare's hyper-parameters and",
              "evaluation episodes. Per seed: steps to 95 % success, and the lowest and final success; *mean* is the",
              "success rate averaged over every evaluation of every seed (the area under the curve). One evaluation",
-             "episode moves a task's mean by 0.15 points: gaps under a point are within what 2 seeds of 30-episode",
+             f"episode moves a task's mean by {one_episode * 100:.2f} points: gaps under a point are within what "
+             f"{len(args.seeds)} seed{'s' if len(args.seeds) > 1 else ''} of {configs[0]['eval_episodes']}-episode",
              "evaluations can separate.", "",
              "| task | setting | start | steps to 95 % (per seed) | lowest (per seed) | final (per seed) | mean |",
              "|---|---|---:|---|---|---|---:|"]
@@ -92,7 +97,7 @@ def main() -> None:
             lines.append(f"| {rs[0]['task']} ({rs[0]['variant']}) | {name} | {start:.0%} | {steps} | {lowest} "
                          f"| {final} | {mean:.1%} |")
             print(lines[-1])
-    lines += ["", "| setting | mean over both tasks |", "|---|---:|"]
+    lines += ["", "| setting | mean over the tasks |", "|---|---:|"]
     for name, means in sorted(by_setting.items(), key=lambda kv: -sum(kv[1])):
         lines.append(f"| {name} | {sum(means) / len(means):.1%} |")
         print(lines[-1])
