@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from bc2rl.datasets.hdf5 import export_hdf5, import_hdf5
-from bc2rl.datasets.lerobot_io import EPISODE_LOG, DatasetError, load_arrays, open_dataset, read_sidecar
+from bc2rl.datasets.lerobot_io import (EPISODE_LOG, DatasetError, _log_text, _parse_log, load_arrays, open_dataset,
+                                      read_sidecar)
 from bc2rl.datasets.replay import replay_episode
 
 REPO = Path(__file__).resolve().parent.parent
@@ -32,9 +33,9 @@ def test_replay_detects_a_different_start(expert_dataset, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(expert_dataset("reach-valve", 3, noise=0.2), root)
     log = root / EPISODE_LOG
-    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    lines = _parse_log(log.read_text())
     lines[0]["configuration"]["handle_angle"] += 0.3
-    log.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    log.write_text(_log_text(lines))
     result = replay_episode(root, 0)
     assert not result.matches and result.max_env_state_error > 1e-3
 

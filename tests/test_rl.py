@@ -117,7 +117,6 @@ def test_bc_term_joins_the_optimiser_step(bc_run, make):
             assert after == before
 
 
-
 def _cli(*args, **kw):
     return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, **kw)
 

@@ -9,8 +9,9 @@ dataset at every instant, so a crash, Ctrl-C or SIGKILL loses at most the episod
   (:func:`_continue_after_finalize`).
 - The files that episode added or changed are then published into the dataset: all are copied
   beside their places under hidden names, then renamed over them back to back, with
-  ``meta/info.json`` (LeRobot's episode count) last: its rename commits the episode. The episode's line in our episode log, appended first, names
-  those files, so the next writer can finish or roll back a publication cut off (:func:`_repair`).
+  ``meta/info.json`` (LeRobot's episode count) last: its rename commits the episode. The
+  episode's line in our episode log, appended first, names those files, so the next writer can
+  finish or roll back a publication cut off (:func:`_repair`).
 - The first episode builds the whole dataset in ``.<name>.publishing`` and renames it into place,
   so a new (or ``--overwrite``) dataset appears complete or not at all.
 - A lock file (``.<name>.lock``, released by the kernel when the process dies) keeps two writers
@@ -176,7 +177,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def _write_sidecar(root: Path, header: dict, lines: list[dict]) -> None:
-    """Write the header and the whole episode log (new datasets and repairs; recording only appends)."""
+    """Write the header and the whole episode log (a new dataset; recording then only appends)."""
     _write_atomic(Path(root) / SIDECAR, json.dumps(_jsonable({k: v for k, v in header.items() if k != "episodes"}),
                                                    indent=1))
     _write_atomic(Path(root) / EPISODE_LOG, _log_text(lines))
