@@ -11,6 +11,8 @@ from rich.table import Table
 
 from bc2rl.envs import TASKS, get_task
 from bc2rl.envs.tasks import VARIANTS
+from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
 
 app = typer.Typer(
     help="From keyboard demonstrations to a fine-tuned PPO policy on OpenManipulator-X valve tasks.",
@@ -85,6 +87,8 @@ def record(
     keyboard: str = typer.Option("auto", help="Key source: auto | pynput | terminal | gui."),
     keymap: str | None = typer.Option(None, help="Remap joints, e.g. '2=w/s,3=e/d' (raise/lower keys)."),
     noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
+    expert_style: str = typer.Option("precise", help="Expert source: precise (the expert itself) | human (a "
+                                     "keyboard operator model: overshoot, slips, hesitations; see the README)."),
     camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
     camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
     gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window (default: when a display exists)."),
@@ -99,7 +103,7 @@ def record(
     from bc2rl.envs import make_env
     from bc2rl.teleop.display import OperatorDisplay
     from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
-    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands
+    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, expert_source
     from bc2rl.teleop.recorder import record as record_loop
 
     env_kwargs = _check_task(task, variant)
@@ -107,6 +111,8 @@ def record(
         raise UserError(f"unknown --source {source!r}: choose keys or expert")
     if keys_file is not None and source != "keys":
         raise UserError("--keys-file goes with --source keys")
+    if expert_style != "precise" and source != "expert":
+        raise UserError("--expert-style goes with --source expert")
     show_gui = has_display() if gui is None else gui
     if show_gui and not has_display():
         raise UserError("--gui needs a display (none found): drop --gui")
@@ -115,16 +121,18 @@ def record(
     keys = None
     try:
         try:
-            writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite)
+            who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
+            writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite,
+                                   source=who)
             keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap)
             if source == "expert":
-                commands = ExpertCommands(env, noise=noise, seed=seed)
+                commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)
             else:
                 keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
                 commands = KeyboardCommands(keys, keymap_obj, env.unwrapped.delta)
         except (DatasetError, KeySourceError, ValueError) as e:
             raise UserError(str(e)) from None
-        panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert (noise {noise})",
+        panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
                                 console) if display else None
         try:
             if panel:
@@ -164,7 +172,7 @@ def bc(
     val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation."),
     patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
     log_std: float | None = typer.Option(None, help="Box actions: log std of the policy (default: from the demonstrations' spread)."),
-    eval_episodes: int = typer.Option(50, min=0, help="Seeded evaluation episodes after training (0: none)."),
+    eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=0, help="Held-out evaluation episodes after training (0: none)."),
     hidden: str = typer.Option("400,400", help="Hidden layer sizes of the actor and of the critic."),
     activation: str = typer.Option("tanh", help="tanh | relu | elu."),
     ortho_init: bool = typer.Option(True, help="SB3's orthogonal initialisation."),
@@ -175,7 +183,7 @@ def bc(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from bc2rl.bc.trainer import BCConfig, BCError, run_bc
-    from bc2rl.rl.policy import architecture
+    from bc2rl.policy.network import architecture
 
     _check_task(task)
     try:
@@ -206,7 +214,12 @@ def bc(
 
 
 def _print_eval(title: str, metrics: dict) -> None:
-    """A rich table of deterministic / stochastic evaluation metrics."""
+    """A rich table of deterministic / stochastic evaluation metrics, with the episodes' seeds and
+    how many distinct initial configurations they covered."""
+    first = next((m for m in (metrics.get("deterministic"), metrics.get("stochastic")) if m), None)
+    if first and "first_seed" in first:
+        title += (f" (seeds {first['first_seed']:,}–{first['first_seed'] + first['episodes'] - 1:,}: "
+                  f"{first['distinct_configurations']:,} distinct initial configurations)")
     table = Table(title=title)
     for col in ("mode", "episodes", "success", "95 % CI", "mean return", "mean length"):
         table.add_column(col, justify="left" if col == "mode" else "right", no_wrap=True)
@@ -222,13 +235,14 @@ def _print_eval(title: str, metrics: dict) -> None:
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "(default: the preset's)"
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: push-valve stochastic, reach-valve deterministic).")
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
-             overwrite: bool, overrides: dict, stabilisers: dict) -> None:
+             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -246,7 +260,8 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
     else:
         env_kwargs = _check_task(task, variant or "thesis")
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
-                    stabilisers=stabilisers, init=None if init is None else str(init), n_envs=n_envs, seed=seed,
+                    stabilisers=stabilisers, warm_start=warm_start, init=None if init is None else str(init),
+                    n_envs=n_envs, seed=seed,
                     eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                     checkpoint_freq=checkpoint_freq)
     try:
@@ -285,6 +300,10 @@ def finetune(
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
     bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off). " + STABILISER_HELP),
     bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
+    target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
+                                                "the demonstration states, greedy actions unchanged (0: off). " + WARM_START_HELP),
+    value_pretrain: int | None = typer.Option(None, help="Epochs of regressing the critic on the demonstrations' "
+                                              "discounted returns before PPO starts (0: off). " + WARM_START_HELP),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
@@ -304,14 +323,16 @@ def finetune(
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options)."""
-    from bc2rl.rl.training import STABILISER_DEFAULTS
+    from bc2rl.rl.training import STABILISER_DEFAULTS, WARM_START_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
              "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
     stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
+    prep = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
+    warm_start = {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in prep.items()}
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers)
+                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start)
 
 
 @app.command()
@@ -340,27 +361,30 @@ def train(
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
     """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
-    from bc2rl.rl.training import NO_STABILISERS
+    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP
 
     _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS))
+                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP))
 
 
 @app.command("eval")
 def eval_cmd(
     model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, or BC run folder."),
     task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's)"),
-    episodes: int = typer.Option(100, min=1, help="Seeded episodes per mode."),
+    episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Seeded episodes per mode."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the env options the model was trained with)"),
     gui: bool = typer.Option(False, help="Watch in the PyBullet GUI (deterministic mode only)."),
     video: Path | None = typer.Option(None, help="Write the deterministic episodes to this .mp4."),
     overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
+    seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed (default: the first held-out seed, "
+                             "disjoint from demonstrations, curves and expert development)."),
 ) -> None:
     """Success rate (95 % CI), mean return and length, deterministic and stochastic."""
     from bc2rl.envs import make_env
     from bc2rl.envs.video import FrameRecorder, VideoWriter
-    from bc2rl.rl.evaluation import ModelError, check_spaces, evaluate, load_model
+    from bc2rl.policy.evaluation import ModelError, check_spaces, evaluate
+    from bc2rl.rl.models import load_model
     from bc2rl.teleop.keys import has_display
 
     if task is not None:
@@ -384,51 +408,73 @@ def eval_cmd(
         metrics = {}
         for mode in modes:
             wrapped = FrameRecorder(env, writer) if writer and mode == "deterministic" else env
-            metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped))
+            metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped, seed=seed))
         if writer:
             writer.close()
     finally:
         if writer:
             writer.abort()
         env.close()
-    _print_eval(f"{kind.upper()} {model} on {run_task} ({episodes} seeded episodes)", metrics)
+    _print_eval(f"{kind.upper()} {model} on {run_task}", metrics)
     if video:
         console.print(f"video: {video}")
+
+
+DEMO_NOISE_HELP = "Probability that the expert takes a random action instead (an imperfect operator)."
+DEMO_STYLE_HELP = "precise (the expert itself) | human (the keyboard operator model: overshoot, slips, hesitations)."
+BC_EPOCHS_HELP = "BC epochs (default: up to 30 with early stopping; the thesis warm-started from 1 and 10)."
 
 
 @app.command()
 def compare(
     task: str = typer.Option(..., help=TASK_HELP),
-    out: Path = typer.Option(..., help="Compare folder (resumable: finished seeds are not re-run; --seeds can grow)."),
+    out: Path = typer.Option(..., help="Compare folder (resumable: finished runs are not re-run; --seeds and --methods can grow)."),
     seeds: int = typer.Option(5, min=1, help="Seeds per method."),
     timesteps: int = typer.Option(50_000, min=1, help="PPO env steps per run."),
-    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    variant: str = typer.Option("random", help=VARIANT_HELP),
+    methods: str = typer.Option(",".join(DEFAULT_METHODS), help=f"Comma-separated, from {', '.join(METHODS)}."),
     demos: int = typer.Option(20, min=1, help="Expert demonstrations recorded for BC."),
+    demo_noise: float = typer.Option(0.0, min=0.0, max=1.0, help=DEMO_NOISE_HELP),
+    demo_style: str = typer.Option("precise", help=DEMO_STYLE_HELP),
+    bc_epochs: int | None = typer.Option(None, min=1, help=BC_EPOCHS_HELP),
+    target_entropy: float | None = typer.Option(None, help="BC→PPO: temper the loaded logits to this mean entropy, "
+                                                "nats (0: off). " + WARM_START_HELP),
+    value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
+                                              "returns (0: off). " + WARM_START_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
-    eval_freq: int = typer.Option(2_000, min=1, help="Env steps between evaluations."),
-    eval_episodes: int = typer.Option(30, min=1, help="Episodes per evaluation (fixed seeds)."),
+    eval_freq: int = typer.Option(2_000, min=1, help="Env steps between curve evaluations."),
+    eval_episodes: int = typer.Option(50, min=1, help="Curve episodes per evaluation (fixed seeds)."),
+    heldout_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out episodes per final policy and mode."),
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     workers: int = typer.Option(0, min=0, show_default=False, help="Parallel seed processes (default: one per core)."),
 ) -> None:
-    """PPO from scratch vs BC vs BC→PPO (weights only) vs BC→PPO with stabilisers, over seeds."""
-    from bc2rl.rl.compare import CompareConfig, markdown_table, run_compare
-    from bc2rl.rl.training import PRESETS
+    """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers), over seeds."""
+    from rich.progress import Progress
+
+    from bc2rl.envs.experts import EXPERT_STYLES
+    from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
+    from bc2rl.rl.training import PRESETS, WARM_START_DEFAULTS
 
     _check_task(task, variant)
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
-    cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos, preset=preset,
-                        eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
-                        workers=workers)
-    from rich.progress import Progress
-
+    prep = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
+    warm_start = {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in prep.items()}
+    if demo_style not in EXPERT_STYLES:
+        raise UserError(f"unknown --demo-style {demo_style!r}: choose {' or '.join(EXPERT_STYLES)}")
     try:
+        cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos,
+                            demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs, preset=preset,
+                            eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
+                            eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
+                            methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
+                            workers=workers)
         with Progress(console=console) as progress:
             bar = progress.add_task(f"compare {task} ({variant})", total=seeds)
             results = run_compare(cfg, out, on_seed_done=lambda s: progress.advance(bar))
     except ValueError as e:
         raise UserError(str(e)) from None
-    console.print(markdown_table(results["methods"], cfg), soft_wrap=True)
+    console.print(markdown_table(results, cfg), soft_wrap=True)
     console.print(f"wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'curves.png'}")
 
 
@@ -438,19 +484,25 @@ def pipeline(
     out: Path = typer.Option(Path("runs/pipeline"), help="Run folder for every stage's output."),
     dataset: Path | None = typer.Option(None, help="Use these demonstrations instead of recording expert ones."),
     demos: int = typer.Option(20, min=1, help="Expert demonstrations to record."),
+    demo_noise: float = typer.Option(0.0, min=0.0, max=1.0, help=DEMO_NOISE_HELP),
+    demo_style: str = typer.Option("precise", help=DEMO_STYLE_HELP),
+    bc_epochs: int | None = typer.Option(None, min=1, help=BC_EPOCHS_HELP),
     timesteps: int = typer.Option(30_000, min=1, help="PPO env steps, for fine-tuning and for PPO from scratch alike."),
-    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    variant: str = typer.Option("random", help=VARIANT_HELP),
     seed: int = typer.Option(0),
-    eval_episodes: int = typer.Option(100, min=1, help="Final evaluation episodes per policy and mode."),
+    eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out evaluation episodes per policy and mode."),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
     """The main job: demonstrations → BC → PPO fine-tuning, against PPO from scratch on the same budget."""
     from bc2rl.bc.trainer import BCError
-    from bc2rl.rl.pipeline import run_pipeline
+    from bc2rl.envs.experts import EXPERT_STYLES
+    from bc2rl.experiments.pipeline import run_pipeline
     from bc2rl.rl.training import RunError
 
     _check_task(task, variant)
+    if demo_style not in EXPERT_STYLES:
+        raise UserError(f"unknown --demo-style {demo_style!r}: choose {' or '.join(EXPERT_STYLES)}")
     stages = {"record": 1, "bc": 2, "finetune": 3, "ppo": 4, "evaluate": 5}
 
     def on_stage(stage: str, text: str) -> None:
@@ -458,13 +510,16 @@ def pipeline(
 
     try:
         summary = run_pipeline(task, out, dataset=dataset, demos=demos, timesteps=timesteps, seed=seed, variant=variant,
-                               eval_episodes=eval_episodes, n_envs=n_envs, overwrite=overwrite, on_stage=on_stage)
+                               eval_episodes=eval_episodes, n_envs=n_envs, overwrite=overwrite, on_stage=on_stage,
+                               demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs)
     except (RunError, BCError) as e:
         raise UserError(str(e)) from None
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted:[/] what finished is in {out}")
         raise typer.Exit(130) from None
-    table = Table(title=f"{task} ({variant}): {summary['eval_episodes']} seeded episodes, PPO budget {timesteps:,} env steps")
+    distinct = summary["metrics"]["bc"]["deterministic"]["distinct_configurations"]
+    table = Table(title=f"{task} ({variant}): {summary['eval_episodes']} held-out episodes ({distinct} distinct initial "
+                        f"configurations), PPO budget {timesteps:,} env steps")
     for col in ("policy", "success", "95 % CI", "stochastic", "return", "length"):
         table.add_column(col, justify="left" if col == "policy" else "right", no_wrap=True)
     for name, label in (("bc", "BC"), ("finetune", "BC→PPO"), ("ppo", "PPO from scratch")):

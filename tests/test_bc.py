@@ -14,8 +14,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from bc2rl.bc.trainer import BCConfig, BCError, load_bc, load_demonstrations, run_bc, train_policy
 from bc2rl.datasets.lerobot_io import ROBOT_TYPE, DatasetWriter, _lerobot, dataset_features, repo_id_for
-from bc2rl.envs.observations import scale_observation
-from bc2rl.rl.policy import build_policy, policy_kwargs
+from bc2rl.policy.network import build_policy, policy_kwargs
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -39,7 +38,7 @@ def test_observations_and_actions_come_from_the_env_encodings(expert_dataset):
     try:
         u = env.unwrapped
         _, info = env.reset(seed=0)  # episode 0 starts from seed 0
-        obs0 = scale_observation(u.kind, info["joint_positions"], info["environment_state"], u.active_joints)
+        obs0 = u.obs_layout.scale(info["joint_positions"], info["environment_state"])
         np.testing.assert_allclose(demos.obs[0], obs0, atol=1e-6)
         assert demos.actions.dtype == np.int64 and set(np.unique(demos.actions)) <= set(range(env.action_space.n))
     finally:

@@ -8,11 +8,14 @@ from pathlib import Path
 
 import pytest
 
-import bc2rl.rl.compare as compare_mod
-from bc2rl.rl.compare import CompareConfig, run_compare
+import bc2rl.experiments.compare as compare_mod
+from bc2rl.datasets.lerobot_io import read_sidecar
+from bc2rl.experiments.compare import CompareConfig, run_compare
+from bc2rl.policy.evaluation import HELDOUT_SEED_BASE
 
 REPO = Path(__file__).resolve().parent.parent
-TINY = dict(task="reach-valve", seeds=2, timesteps=256, demos=5, eval_freq=128, eval_episodes=4, workers=1)
+TINY = dict(task="reach-valve", seeds=2, timesteps=256, demos=5, eval_freq=128, eval_episodes=4, heldout_episodes=6,
+            workers=1)
 
 
 @pytest.fixture(autouse=True)
@@ -24,40 +27,58 @@ def _small_ppo(monkeypatch):
     monkeypatch.setitem(training.PRESETS, "default", small)
 
 
-def test_compare_writes_all_outputs_and_the_table_matches_results(tmp_path):
+def _cells(table: str, label: str) -> list[str]:
+    row = next(line for line in table.splitlines() if line.startswith(f"| {label} |"))
+    return [c.strip() for c in row.strip("|").split("|")]
+
+
+def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
+    """Noisy human-like demonstrations, 1-epoch BC, the warm start's preparations: every table cell
+    is what results.json holds."""
     out = tmp_path / "cmp"
-    results = run_compare(CompareConfig(**TINY), out)
+    cfg = CompareConfig(**TINY, demo_noise=0.3, demo_style="human", bc_epochs=1,
+                        warm_start={"target_entropy": 0.5, "value_pretrain_epochs": 2})
+    results = run_compare(cfg, out)
     for name in ("results.json", "results.md", "curves.png"):
         assert (out / name).stat().st_size > 0
     saved = json.loads((out / "results.json").read_text())
     assert saved["methods"] == json.loads(json.dumps(results["methods"]))
+    assert saved["config"]["demo_style"] == "human" and saved["config"]["bc_epochs"] == 1
+    assert read_sidecar(out / "dataset")["source"] == {"source": "expert", "noise": 0.3, "style": "human", "seed": 0}
+    assert len(json.loads((out / "seed_0" / "bc" / "bc_meta.json").read_text())["epochs"]) == 1
+    report = json.loads((out / "seed_0" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
+    assert report["entropy_after"] >= report["entropy_before"] and "value_loss_after" in report
     table = (out / "results.md").read_text()
-    for method, entry in saved["methods"].items():
-        row = next(line for line in table.splitlines() if line.startswith(f"| {entry['label']} |"))
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        assert cells[3] == f"{entry['start_success']['mean']:.0%}"
-        assert cells[4] == f"{entry['final_success']['mean']:.1%} ± {entry['final_success']['std']:.1%}"
-        assert cells[5] == f"{entry['lowest_success']['mean']:.0%} / {entry['lowest_success']['min']:.0%}"
+    assert "5 human-like expert demonstrations with 30% random actions" in table
+    assert "BC for 1 epoch" in table
+    for method, e in saved["methods"].items():
+        cells = _cells(table, e["label"])
         for col, key in ((1, "steps_to_90"), (2, "steps_to_95")):
-            s = entry[key]
-            if s["reached"] == 0:
-                assert cells[col] == "not reached"
-            else:
-                assert cells[col].startswith(f"{s['mean']:,.0f}")
-        curves = [saved["curves"][str(k)][method]["curve"] for k in range(2)]
-        finals = [c[-1]["success_rate"] for c in curves]
-        assert entry["final_success"]["per_seed"] == finals
+            s = e[key]
+            assert cells[col] == "not reached" if s["reached"] == 0 else cells[col].startswith(f"{s['mean']:,.0f}")
+        h = e["heldout"]
+        assert cells[3] == f"{h['iqm']['iqm']:.1%} [{h['iqm']['ci95'][0]:.1%}, {h['iqm']['ci95'][1]:.1%}]"
+        assert cells[4] == (f"{h['pooled']['rate']:.1%} [{h['pooled']['ci95'][0]:.1%}, {h['pooled']['ci95'][1]:.1%}] "
+                            f"({h['pooled']['episodes']:,} episodes)")
+        assert cells[5] == (f"{e['worst_drop_below_bc']['max'] * 100:.0f} points" if method == "bc_ppo" else "–")
+        assert cells[6] == f"{e['wall_time']['mean']:.0f}"
+        finals = [saved["curves"][str(k)][method]["final"][h["mode"]]["success_rate"] for k in range(2)]
+        assert h["per_seed"] == finals and h["pooled"]["episodes"] == 2 * TINY["heldout_episodes"]
+        assert h["first_seed"] == HELDOUT_SEED_BASE
+    p = saved["probability_of_improvement"]["bc_ppo>ppo"]
+    assert f"{p['probability']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]" in table
     bc = saved["methods"]["bc"]
-    assert bc["steps_to_90"]["per_seed"] == [0.0 if s >= 0.9 else None for s in bc["final_success"]["per_seed"]]
+    bc_curve = [saved["curves"][str(k)]["bc"]["curve"][0]["success_rate"] for k in range(2)]
+    assert bc["steps_to_90"]["per_seed"] == [0.0 if s >= 0.9 else None for s in bc_curve]
 
 
-def test_compare_resumes_without_rerunning_finished_seeds(tmp_path, monkeypatch):
+def test_compare_resumes_without_rerunning_finished_runs(tmp_path, monkeypatch):
     out = tmp_path / "cmp"
     cfg = CompareConfig(**TINY)
     run_compare(cfg, out)
     import shutil
 
-    shutil.rmtree(out / "seed_1" / "bc_ppo_stab")  # as if interrupted during the last run of seed 1
+    shutil.rmtree(out / "seed_1" / "bc_ppo")  # as if interrupted during the last run of seed 1
     calls = []
     real = compare_mod.run_method
 
@@ -69,13 +90,25 @@ def test_compare_resumes_without_rerunning_finished_seeds(tmp_path, monkeypatch)
 
     monkeypatch.setattr(compare_mod, "run_method", spy)
     run_compare(cfg, out)
-    assert calls == [(1, "bc_ppo_stab")]
+    assert calls == [(1, "bc_ppo")]
     with pytest.raises(ValueError, match="other settings"):
         run_compare(CompareConfig(**{**TINY, "timesteps": 512}), out)
+    with pytest.raises(ValueError, match="other settings"):
+        run_compare(CompareConfig(**{**TINY, "demo_noise": 0.1}), out)
     calls.clear()  # more seeds: only the new seed runs, and the results cover all three
     three = run_compare(CompareConfig(**{**TINY, "seeds": 3}), out)
-    assert sorted(set(calls)) == [(2, m) for m in sorted(compare_mod.METHODS)]
-    assert len(three["methods"]["ppo"]["final_success"]["per_seed"]) == 3
+    assert sorted(set(calls)) == [(2, m) for m in sorted(compare_mod.DEFAULT_METHODS)]
+    assert len(three["methods"]["ppo"]["heldout"]["per_seed"]) == 3
+
+
+def test_scratch_only_compare_records_no_demonstrations(tmp_path):
+    out = tmp_path / "scratch"
+    results = run_compare(CompareConfig(**{**TINY, "seeds": 1, "methods": ("ppo",)}), out)
+    assert list(results["methods"]) == ["ppo"] and not (out / "dataset").exists()
+    with pytest.raises(ValueError, match="add bc"):
+        CompareConfig(**{**TINY, "methods": ("ppo", "bc_ppo")})
+    with pytest.raises(ValueError, match="unknown methods"):
+        CompareConfig(**{**TINY, "methods": ("ppo", "dqn")})
 
 
 def test_pipeline_end_to_end(tmp_path):

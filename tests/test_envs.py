@@ -21,6 +21,8 @@ VARIANTS = [
     {"active_joints": (1, 2, 3, 4), "continuous": True},
     {"joint_noise": 0.05, "obs_noise": 0.01, "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0, 0.002)},
     {"valve_x_range": (-0.02, 0.02), "valve_z_range": (-0.02, 0.02), "handle_angle_range": (-1.0, 0.1)},
+    {"observe_valve": True, "observe_targets": True, "valve_x_range": (-0.02, 0.02), "handle_angle_range": (-3.1, 0.1)},
+    {"observe_valve": True, "active_joints": (2, 3, 4), "continuous": True},
 ]
 
 
@@ -181,3 +183,62 @@ def test_bad_options_are_refused():
         ValveEnv(active_joints=(3, 4))
     with pytest.raises(ValueError, match="render_mode"):
         ValveEnv(render_mode="video")
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_observed_valve_pose_and_target_lag(task, make):
+    """The extras: the handle angle as (sin, cos) and the axle's offset, then each active joint's
+    target lag, named in the same order as the datasets' feature, all scaled into [-1, 1]."""
+    env = make(task, **{**get_task(task).env_kwargs("random"), "observe_targets": True})
+    u = env.unwrapped
+    names = u.obs_layout.env_state_names
+    assert names[-6:] == ("handle_sin", "handle_cos", "valve_dx", "valve_dz", "joint2_target_lag", "joint3_target_lag")
+    assert env.observation_space.shape == (2 + len(names),)
+    obs, info = env.reset(seed=3)
+    c = info["configuration"]
+    es = info["environment_state"]
+    k = names.index("handle_sin")
+    np.testing.assert_allclose(es[k:k + 4], [math.sin(u.valve.angle()), math.cos(u.valve.angle()),
+                                             c["valve_x"] - VALVE_CENTRE[0], c["valve_z"] - VALVE_CENTRE[1]], atol=1e-6)
+    expert = make_expert(env)
+    for _ in range(40):
+        obs, _, term, trunc, info = env.step(expert(obs, info))
+        assert env.observation_space.contains(obs) and np.all(np.abs(obs) <= 1.0)
+        lag = u.robot.targets[u.active_idx] - u.robot.joint_positions()[u.active_idx]
+        np.testing.assert_allclose(info["environment_state"][-2:], lag, atol=1e-6)
+        np.testing.assert_allclose(obs, u.obs_layout.scale(info["joint_positions"], info["environment_state"]), atol=1e-6)
+        if term or trunc:
+            break
+    with pytest.raises(ValueError, match="does not fit"):
+        u.obs_layout.scale(info["joint_positions"], info["environment_state"][:-1])
+
+
+@pytest.mark.parametrize("style,noise", [("precise", 0.3), ("human", 0.0), ("human", 0.2)])
+def test_imperfect_experts_are_seeded_and_repeatable(style, noise, make):
+    env = make("reach-valve", **get_task("reach-valve").env_kwargs("random"))
+
+    def actions(seed):
+        expert = make_expert(env, epsilon=noise, seed=seed, style=style)
+        out = []
+        for ep in range(3):
+            obs, info = env.reset(seed=ep)
+            for _ in range(30):
+                a = expert(obs, info)
+                out.append(int(a))
+                obs, _, term, trunc, info = env.step(a)
+                if term or trunc:
+                    break
+        return out
+
+    precise = []
+    clean = make_expert(env)
+    for ep in range(3):
+        obs, info = env.reset(seed=ep)
+        for _ in range(30):
+            a = clean(obs, info)
+            precise.append(int(a))
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+    assert actions(0) == actions(0)
+    assert actions(0) != actions(1) and actions(0) != precise

@@ -14,11 +14,12 @@ import torch as th
 from stable_baselines3 import PPO
 
 from bc2rl.bc.trainer import BCConfig, load_bc, load_demonstrations, run_bc
-from bc2rl.rl.evaluation import evaluate
-from bc2rl.rl.policy import ACTOR_PREFIXES, deterministic_actions
+from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
+from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, deterministic_actions
 from bc2rl.rl.ppo import Stabilisers
 from bc2rl.rl.training import NO_STABILISERS, RunConfig, RunError, build_model, resolve_ppo, run_training
-from bc2rl.rl.warmstart import WarmStartError, check_compatible, load_actor
+from bc2rl.rl.warmstart import (WarmStartError, check_compatible, discounted_returns, load_actor, mean_entropy,
+                                pretrain_value, temper_actor)
 
 REPO = Path(__file__).resolve().parent.parent
 SMALL = {"n_steps": 128, "batch_size": 64, "n_epochs": 2}
@@ -52,11 +53,11 @@ def test_warm_started_ppo_acts_exactly_as_bc(bc_run, make):
 
 def test_finetune_starts_at_the_bc_policy(bc_run, tmp_path):
     summary = run_training(_cfg(init=str(bc_run), stabilisers=dict(NO_STABILISERS)), tmp_path / "ft", progress_bar=False)
-    bc_success = evaluate(load_bc(bc_run)[0], "reach-valve", {}, 5, modes=("deterministic",))
+    bc_success = evaluate(load_bc(bc_run)[0], "reach-valve", {}, 5, modes=("deterministic",), seed=CURVE_SEED_BASE)
     assert summary["curve"][0]["env_steps"] == 0
     assert summary["curve"][0]["success_rate"] == bc_success["deterministic"]["success_rate"]
-    config = json.loads((tmp_path / "ft" / "config.json").read_text())
-    assert config["warm_start"]["probe_checked"] > 0 and "action_net.weight" in config["warm_start"]["loaded"]
+    report = json.loads((tmp_path / "ft" / "config.json").read_text())["warm_start_report"]
+    assert report["probe_checked"] > 0 and "action_net.weight" in report["loaded"]
 
 
 def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):
@@ -82,6 +83,51 @@ def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):
     assert any(not th.equal(actor1[k], actor2[k]) for k in actor1)
 
 
+def test_tempering_keeps_greedy_actions_and_reaches_the_target_entropy(bc_run, make):
+    bc_policy, meta = load_bc(bc_run)
+    demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
+    denv.close()
+    model = build_model(_cfg(arch=meta["architecture"]), make("reach-valve"))
+    load_actor(model, bc_policy)
+    before = mean_entropy(model.policy, demos.obs)
+    assert before < 0.5
+    t = temper_actor(model.policy, demos.obs, 0.5)
+    assert t > 1.0 and mean_entropy(model.policy, demos.obs) == pytest.approx(0.5, abs=1e-3)
+    np.testing.assert_array_equal(deterministic_actions(model.policy, demos.obs), deterministic_actions(bc_policy, demos.obs))
+    assert temper_actor(model.policy, demos.obs, 0.3) == 1.0  # already more uncertain: left alone
+    with pytest.raises(WarmStartError, match="between 0 and log"):
+        temper_actor(model.policy, demos.obs, 2.0)
+
+
+def test_value_pretraining_changes_the_critic_not_the_actor(bc_run, make):
+    bc_policy, meta = load_bc(bc_run)
+    demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
+    denv.close()
+    returns = discounted_returns(demos.rewards, demos.episodes, 0.99)
+    last = np.flatnonzero(np.r_[demos.episodes[1:] != demos.episodes[:-1], True])
+    np.testing.assert_allclose(returns[last], demos.rewards[last])  # an episode's last frame: its own reward
+    t = last[0] - 1
+    assert returns[t] == pytest.approx(demos.rewards[t] + 0.99 * returns[t + 1])
+    model = build_model(_cfg(arch=meta["architecture"]), make("reach-valve"))
+    load_actor(model, bc_policy)
+    sd0 = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    before, after = pretrain_value(model.policy, demos.obs, returns, epochs=20)
+    sd1 = model.policy.state_dict()
+    assert after < 0.5 * before
+    assert all(th.equal(sd0[k], sd1[k]) for k in sd0 if k.startswith(ACTOR_PREFIXES))
+    assert any(not th.equal(sd0[k], sd1[k]) for k in sd0 if k.startswith(CRITIC_PREFIXES))
+
+
+def test_finetune_cli_with_the_warm_start_preparations(bc_run, tmp_path):
+    ft = _cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--timesteps", "256", "--target-entropy",
+              "0.4", "--value-pretrain", "3", "--out", str(tmp_path / "ft"), *SMALL_ARGS)
+    assert ft.returncode == 0, ft.stderr[-3000:]
+    config = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert config["warm_start"] == {"target_entropy": 0.4, "value_pretrain_epochs": 3}
+    report = config["warm_start_report"]
+    assert report["entropy_after"] == pytest.approx(0.4, abs=1e-3) and report["value_loss_after"] < report["value_loss_before"]
+
+
 def test_stabiliser_schedules():
     s = Stabilisers(critic_warmup_steps=100, actor_lr_ramp_steps=100, bc_reg_weight=2.0, bc_reg_steps=200)
     assert s.actor_factor(50) == 0.0 and s.bc_weight(50) == 0.0
@@ -92,7 +138,7 @@ def test_stabiliser_schedules():
 def test_bc_term_joins_the_optimiser_step(bc_run, make):
     """With PPO's own gradients zero, the wrapped optimiser step moves the actor toward the BC
     targets when the BC weight is on, and leaves it alone when it is off."""
-    from bc2rl.rl.policy import action_targets
+    from bc2rl.policy.network import action_targets
 
     bc_policy, meta = load_bc(bc_run)
     demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
@@ -136,7 +182,9 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path):
         for name in ("ppo.zip", "best_model.zip"):
             assert isinstance(PPO.load(str(folder / name), device="cpu"), PPO)
         rows = (folder / "curve.csv").read_text().strip().splitlines()
-        assert rows[0] == "env_steps,success_rate,mean_return,mean_length,rollout_success_rate,wall_time"
+        assert rows[0] == ("env_steps,success_rate,success_low,success_high,mean_return,mean_length,"
+                           "rollout_success_rate,wall_time")
+        assert "train/approx_kl" in (folder / "progress.csv").read_text().splitlines()[0]
         assert len(rows) >= 3
         assert list((folder / "checkpoints").glob("ppo_*_steps.zip"))
         assert list((folder / "tensorboard").rglob("events.out.tfevents.*"))

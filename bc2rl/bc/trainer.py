@@ -1,9 +1,9 @@
 """The behaviour-cloning trainer: dataset frames in, an SB3 ``ActorCriticPolicy`` actor out.
 
 Observations are rebuilt from the recorded physical quantities with the env's own
-:func:`~bc2rl.envs.observations.scale_observation`, and the recorded joint increments are mapped
+:meth:`~bc2rl.envs.observations.ObservationLayout.scale`, and the recorded joint increments are mapped
 to the task's action space with :func:`~bc2rl.envs.actions.from_increments`, so nothing about
-the task is re-implemented here. The network is :func:`~bc2rl.rl.policy.build_policy`, the very
+the task is re-implemented here. The network is :func:`~bc2rl.policy.network.build_policy`, the very
 policy PPO builds, so its weights load into PPO key for key.
 """
 
@@ -25,9 +25,8 @@ from gymnasium import spaces
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.actions import from_increments
-from bc2rl.envs.observations import scale_observation
-from bc2rl.rl.evaluation import evaluate
-from bc2rl.rl.policy import action_targets, architecture, build_policy, describe_space
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
+from bc2rl.policy.network import action_targets, architecture, build_policy, describe_space
 
 POLICY_FILE = "bc_policy.pth"
 META_FILE = "bc_meta.json"
@@ -49,7 +48,7 @@ class BCConfig:
     val_fraction: float = 0.1
     patience: int = 10  # epochs without a better validation loss before stopping
     log_std: float | None = None  # Box actions: None = from the demonstrated actions' spread
-    eval_episodes: int = 50
+    eval_episodes: int = HELDOUT_EPISODES  # on the held-out seeds
     arch: dict = field(default_factory=architecture)
 
 
@@ -63,6 +62,7 @@ class Demonstrations:
     task: str
     env_kwargs: dict
     fingerprint: dict
+    rewards: np.ndarray | None = None  # (N,) float32, the reward each frame's action earned (next.reward)
 
 
 def _fingerprint(root: Path, arrays: dict[str, np.ndarray], num_episodes: int) -> dict:
@@ -102,14 +102,15 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         if state.shape[1] != n or inc.shape[1] != n:
             raise BCError(f"{root} has {state.shape[1]}-joint states and {inc.shape[1]}-joint actions but the "
                           f"{spec.name} env drives {n} joints {u.active_joints}: pass matching env options")
-        if env_state.shape[1] != u.task.env_state_dim:
-            raise BCError(f"{root} has a {env_state.shape[1]}-d environment state; {spec.name} uses "
-                          f"{u.task.env_state_dim}")
+        if env_state.shape[1] != u.obs_layout.env_state_dim:
+            raise BCError(f"{root} has a {env_state.shape[1]}-d environment state; the {spec.name} env observes "
+                          f"{u.obs_layout.env_state_dim} ({', '.join(u.obs_layout.env_state_names)}): pass the env "
+                          f"options it was recorded with")
         for key, arr in (("observation.state", state), ("observation.environment_state", env_state), ("action", inc)):
             if not np.isfinite(arr).all():
                 bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
                 raise BCError(f"{root}: {key} is NaN or infinite at frame {bad}: re-record or drop that episode")
-        obs = scale_observation(u.kind, state, env_state, u.active_joints)
+        obs = u.obs_layout.scale(state, env_state)
         if isinstance(env.action_space, spaces.Discrete):
             try:
                 actions = np.array([from_increments(a, False, u.delta) for a in inc], dtype=np.int64)
@@ -118,8 +119,9 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
                               f"policy with --env-kwargs '{{\"continuous\": true}}'") from None
         else:
             actions = np.stack([from_increments(a, True, u.delta) for a in inc]).astype(np.float32)
+        rewards = arrays["next.reward"].reshape(-1).astype(np.float32) if "next.reward" in arrays else None
         demos = Demonstrations(obs, actions, arrays["episode_index"].astype(np.int64), spec.name, kwargs,
-                               _fingerprint(root, arrays, ds.num_episodes))
+                               _fingerprint(root, arrays, ds.num_episodes), rewards)
         return demos, env
     except BaseException:
         env.close()

@@ -74,12 +74,6 @@ def repo_id_for(root: Path) -> str:
     return f"local/{Path(root).resolve().name}"
 
 
-def env_state_names(kind: str, env_state_dim: int) -> list[str]:
-    if kind == "push":
-        return ["valve_progress"]
-    return ["goal_dx", "goal_dz"] if env_state_dim == 2 else ["goal_dx", "goal_dy", "goal_dz"]
-
-
 def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, dict]:
     """LeRobot feature dictionary for episodes of ``env`` (optionally with a front camera (h, w))."""
     u = env.unwrapped
@@ -87,8 +81,8 @@ def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, di
     features = {
         "observation.state": {"dtype": "float32", "shape": (len(joints),), "names": joints},
         "observation.environment_state": {
-            "dtype": "float32", "shape": (u.task.env_state_dim,),
-            "names": env_state_names(u.kind, u.task.env_state_dim),
+            "dtype": "float32", "shape": (u.obs_layout.env_state_dim,),
+            "names": list(u.obs_layout.env_state_names),
         },
         "action": {"dtype": "float32", "shape": (len(joints),), "names": [f"{j}.delta" for j in joints]},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
@@ -327,7 +321,7 @@ class DatasetWriter:
     """
 
     def __init__(self, root: Path | str, task: str, env, env_kwargs: dict, camera: tuple[int, int] | None = None,
-                 resume: bool = False, overwrite: bool = False) -> None:
+                 resume: bool = False, overwrite: bool = False, source: dict | None = None) -> None:
         self.root = Path(root)
         self.spec = get_task(task)
         self.fps = int(env.metadata["render_fps"])
@@ -354,6 +348,8 @@ class DatasetWriter:
             else:
                 self.sidecar = {"format": SIDECAR_FORMAT, "task": self.spec.name, "env_kwargs": self.env_kwargs,
                                 "fps": self.fps, "features": _comparable_features(self.features), "episodes": []}
+                if source is not None:  # who drove the first session (keys, or the expert and its settings)
+                    self.sidecar["source"] = _jsonable(dict(source))
         except BaseException:
             self._release_lock()
             raise

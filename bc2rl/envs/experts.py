@@ -17,7 +17,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from bc2rl.envs.actions import from_increments
+from bc2rl.envs.actions import from_increments, to_increments
 from bc2rl.envs.kinematics import planar_ik, planar_points
 from bc2rl.envs.robot import finger_half_height, valve_shape
 from bc2rl.envs.tasks import grip_point
@@ -176,7 +176,68 @@ class PushExpert(ScriptedExpert):
         return self._ik_plan(self.target_xz())
 
 
-def make_expert(env: gym.Env, epsilon: float = 0.0, seed: int | None = None) -> ScriptedExpert:
-    """The scripted expert for ``env``'s task."""
+class HumanLikeOperator:
+    """A keyboard operator modelled on a person driving the scripted expert's plan.
+
+    Each step the expert chooses a key; the operator presses it, but now and then (each with its
+    own probability, from one seeded generator):
+
+    - **overshoot** (``overshoot``): holds the key a beat too long, so it repeats once or twice
+      past what the expert wanted; the expert's next choices correct it;
+    - **slip** (``slip``): hits a neighbouring key (another joint, or the other direction) first,
+      then the intended one;
+    - **hesitation** (``hesitate``): presses the key, changes its mind and presses the opposite
+      one, then carries on — two frames with no progress, as a person unsure of the next move.
+
+    Every key still moves one joint by one increment, as on the keyboard; the recorded episode is
+    longer and less direct than the expert's, like a human session.
+    """
+
+    def __init__(self, expert: ScriptedExpert, overshoot: float = 0.15, slip: float = 0.05, hesitate: float = 0.05,
+                 seed: int | None = None) -> None:
+        self.expert = expert
+        self.env = expert.env
+        self.p = {"overshoot": overshoot, "slip": slip, "hesitate": hesitate}
+        self.rng = np.random.default_rng(seed)
+        self._queue: list[np.ndarray] = []
+        self._episode: object = None  # the configuration of the episode the queue belongs to
+
+    def _action(self, inc: np.ndarray):
+        return from_increments(inc, self.env.continuous, self.env.delta)
+
+    def __call__(self, obs: np.ndarray | None = None, info: dict | None = None):
+        if self._episode is not self.env.configuration:  # a new episode: nothing carries over
+            self._episode, self._queue = self.env.configuration, []
+        if self._queue:
+            return self._action(self._queue.pop(0))
+        env = self.env
+        n = len(env.active_idx)
+        inc = to_increments(self.expert(obs, info), n, env.continuous, env.delta)
+        u = self.rng.random()
+        if u < self.p["overshoot"]:
+            self._queue = [inc] * int(self.rng.integers(1, 3))
+        elif u < self.p["overshoot"] + self.p["slip"]:
+            wrong = np.zeros(n, dtype=np.float32)
+            wrong[int(self.rng.integers(n))] = env.delta * (1.0 if self.rng.random() < 0.5 else -1.0)
+            if not np.allclose(wrong, inc):
+                self._queue = [inc]
+                return self._action(wrong)
+        elif u < sum(self.p.values()):
+            self._queue = [-inc]
+        return self._action(inc)
+
+
+#: Operator styles of the expert source: the expert itself, or :class:`HumanLikeOperator` over it.
+EXPERT_STYLES = ("precise", "human")
+
+
+def make_expert(env: gym.Env, epsilon: float = 0.0, seed: int | None = None, style: str = "precise"):
+    """The scripted expert for ``env``'s task (``epsilon``: probability of a uniformly random
+    action), driven as it is (``style="precise"``) or by a :class:`HumanLikeOperator`."""
+    if style not in EXPERT_STYLES:
+        raise ValueError(f"unknown expert style {style!r}: choose {' or '.join(EXPERT_STYLES)}")
     cls = ReachExpert if env.unwrapped.kind == "reach" else PushExpert
-    return cls(env, epsilon=epsilon, seed=seed)
+    expert = cls(env, epsilon=epsilon, seed=seed)
+    if style == "human":
+        return HumanLikeOperator(expert, seed=None if seed is None else seed + 1)
+    return expert

@@ -1,47 +1,114 @@
-"""Observation scaling: the one place that turns physical quantities into policy inputs.
+"""Observation layout and scaling: the one place that turns physical quantities into policy inputs.
 
-An observation is the active joint positions followed by the task's environment state (the
-tool-to-goal vector for reach-valve, the normalised valve angle for push-valve), each mapped
-linearly from fixed physical bounds to [-1, 1] and clipped. The env, the BC trainer (from dataset
-frames) and evaluation all call :func:`scale_observation`, so they can never disagree.
+An observation is the active joint positions followed by the environment state, each component
+mapped linearly from fixed physical bounds to [-1, 1] and clipped. The environment state is the
+task's own quantity (the tool-to-goal vector for reach-valve, the normalised valve angle for
+push-valve), then, where the env observes them:
+
+- ``observe_valve``: the valve's pose — the handle angle as (sin, cos) and the axle's offset
+  (dx, dz, m) from its nominal place. The thesis located the valve with a camera marker; this
+  stands in for that. It tells a policy which way the handle points, which the tool-to-goal vector
+  alone does not;
+- ``observe_targets``: the lag of each active joint's commanded target behind its measured angle
+  (rad). A position-controlled arm pressed against the handle stops while its targets move on; the
+  scripted experts act on the targets, so without them such states look alike to a policy.
+
+The env, the datasets (names), the BC trainer (from dataset frames) and evaluation all use
+:class:`ObservationLayout`, so they can never disagree.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry
 
-#: Bounds of the environment-state quantities, per task (physical units).
-ENV_STATE_BOUNDS: dict[str, tuple[float, float]] = {
+#: Bounds of each task's own environment-state components (physical units).
+TASK_STATE_BOUNDS: dict[str, tuple[float, float]] = {
     "reach": (-0.4, 0.4),  # each component of the tool-to-goal vector, m
     "push": (-1.0, 2.0),  # valve angle normalised: start 0, goal 1
 }
+#: The valve-pose components (``observe_valve``): names and bounds.
+VALVE_POSE: tuple[tuple[str, float, float], ...] = (
+    ("handle_sin", -1.0, 1.0), ("handle_cos", -1.0, 1.0), ("valve_dx", -0.05, 0.05), ("valve_dz", -0.05, 0.05))
+#: Largest target lag observed (rad); beyond it the component is clipped.
+TARGET_LAG_BOUND = 0.3
 
 
-@lru_cache(maxsize=64)
-def observation_bounds(task: str, active_joints: tuple[int, ...], env_state_dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """Physical (low, high) bounds of the observation vector for ``task``."""
-    g = arm_geometry()
-    idx = [ARM_JOINTS.index(f"joint{j}") for j in active_joints]
-    lo_e, hi_e = ENV_STATE_BOUNDS[task]
-    low = np.concatenate([g.lower[idx], np.full(env_state_dim, lo_e)])
-    high = np.concatenate([g.upper[idx], np.full(env_state_dim, hi_e)])
-    low.flags.writeable = high.flags.writeable = False  # shared by the cache
-    return low, high
+@dataclass(frozen=True)
+class ObservationLayout:
+    """What an env observes: its task kind, active joints and the optional extras."""
 
+    kind: str  # "reach" / "push"
+    active_joints: tuple[int, ...]
+    observe_valve: bool = False
+    observe_targets: bool = False
 
-def scale_observation(
-    task: str, joint_positions: np.ndarray, env_state: np.ndarray, active_joints: tuple[int, ...]
-) -> np.ndarray:
-    """Scaled float32 observation in [-1, 1] from raw joint positions (rad) and env state.
+    @cached_property
+    def task_state_names(self) -> tuple[str, ...]:
+        if self.kind == "push":
+            return ("valve_progress",)
+        return ("goal_dx", "goal_dz") if 1 not in self.active_joints else ("goal_dx", "goal_dy", "goal_dz")
 
-    Works on single frames ``(n,)`` and batches ``(N, n)``.
-    """
-    joint_positions = np.asarray(joint_positions, dtype=np.float64)
-    env_state = np.asarray(env_state, dtype=np.float64)
-    raw = np.concatenate([joint_positions, env_state], axis=-1)
-    low, high = observation_bounds(task, tuple(active_joints), env_state.shape[-1])
-    return np.clip(2.0 * (raw - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)
+    @cached_property
+    def env_state_names(self) -> tuple[str, ...]:
+        """Names of the environment-state components, in order (the datasets' feature names)."""
+        names = list(self.task_state_names)
+        if self.observe_valve:
+            names += [n for n, _, _ in VALVE_POSE]
+        if self.observe_targets:
+            names += [f"joint{j}_target_lag" for j in self.active_joints]
+        return tuple(names)
+
+    @property
+    def env_state_dim(self) -> int:
+        return len(self.env_state_names)
+
+    @property
+    def dim(self) -> int:
+        return len(self.active_joints) + self.env_state_dim
+
+    @cached_property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Physical (low, high) bounds of the whole observation vector."""
+        g = arm_geometry()
+        idx = [ARM_JOINTS.index(f"joint{j}") for j in self.active_joints]
+        lo_t, hi_t = TASK_STATE_BOUNDS[self.kind]
+        n_task = len(self.task_state_names)
+        low = [g.lower[idx], np.full(n_task, lo_t)]
+        high = [g.upper[idx], np.full(n_task, hi_t)]
+        if self.observe_valve:
+            low.append(np.array([lo for _, lo, _ in VALVE_POSE]))
+            high.append(np.array([hi for _, _, hi in VALVE_POSE]))
+        if self.observe_targets:
+            low.append(np.full(len(self.active_joints), -TARGET_LAG_BOUND))
+            high.append(np.full(len(self.active_joints), TARGET_LAG_BOUND))
+        lo, hi = np.concatenate(low), np.concatenate(high)
+        lo.flags.writeable = hi.flags.writeable = False
+        return lo, hi
+
+    def env_state(self, task_state: np.ndarray, handle_angle: float, valve_offset: np.ndarray,
+                  target_lag: np.ndarray) -> np.ndarray:
+        """The raw environment state: the task's own components, then the extras observed."""
+        parts = [np.asarray(task_state, dtype=np.float64).reshape(-1)]
+        if self.observe_valve:
+            parts.append(np.array([np.sin(handle_angle), np.cos(handle_angle), *np.asarray(valve_offset).reshape(2)]))
+        if self.observe_targets:
+            parts.append(np.asarray(target_lag, dtype=np.float64).reshape(-1))
+        return np.concatenate(parts)
+
+    def scale(self, joint_positions: np.ndarray, env_state: np.ndarray) -> np.ndarray:
+        """Scaled float32 observation in [-1, 1] from raw joint positions (rad) and the raw env state.
+
+        Works on single frames ``(n,)`` and batches ``(N, n)``.
+        """
+        raw = np.concatenate([np.asarray(joint_positions, dtype=np.float64),
+                              np.asarray(env_state, dtype=np.float64)], axis=-1)
+        low, high = self.bounds
+        if raw.shape[-1] != len(low):
+            raise ValueError(f"an observation of {raw.shape[-1]} values does not fit this layout's {len(low)} "
+                             f"({', '.join(self.env_state_names)} after the joints)")
+        return np.clip(2.0 * (raw - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -18,18 +18,20 @@ class EpisodeResult:
     success: bool
     ret: float
     length: int
+    configuration: dict = field(default_factory=dict)  # the env's initial configuration, when it reports one
 
 
 def run_episode(env: gym.Env, policy: Policy, seed: int) -> EpisodeResult:
     """Roll out one episode from ``env.reset(seed=seed)`` with ``policy(obs, info) -> action``."""
     obs, info = env.reset(seed=seed)
+    configuration = dict(info.get("configuration") or {})
     ret, length, done = 0.0, 0, False
     while not done:
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
         ret += reward
         length += 1
         done = terminated or truncated
-    return EpisodeResult(seed, bool(info.get("is_success", False)), ret, length)
+    return EpisodeResult(seed, bool(info.get("is_success", False)), ret, length, configuration)
 
 
 def run_episodes(env: gym.Env, policy: Policy, seeds: Iterable[int]) -> list[EpisodeResult]:

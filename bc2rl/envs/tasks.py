@@ -58,7 +58,10 @@ class TaskSpec:
     max_episode_steps: int
     description: str  # the LeRobot task string
     #: env kwargs of the randomised variant (valve position and handle angle within ranges,
-    #: initial joint noise): the thesis configuration alone is too easy to separate methods on.
+    #: initial joint noise): the thesis configuration alone is too easy to separate methods on. The
+    #: valve then varies, so the policy observes its pose (``observe_valve``); push-valve's also
+    #: observes the joint targets' lag (``observe_targets``), without which greedy push policies
+    #: stall against the handle (docs/RESULTS.md).
     random_kwargs: dict = field(default_factory=dict)
     #: Whether learning curves evaluate the greedy policy. On push-valve greedy policies (BC's and
     #: PPO's alike) lock into repeating one action at a standstill; the stochastic policy, the one
@@ -79,14 +82,15 @@ TASKS: dict[str, TaskSpec] = {
         "reach-valve", "reach", "bc2rl/ReachValve-v0", 50,
         "Bring the gripper to the valve handle's grip point.",
         random_kwargs={"handle_angle_range": (-3.14, 0.1), "valve_x_range": (-0.02, 0.02),
-                       "valve_z_range": (-0.02, 0.02), "joint_noise": 0.05},
+                       "valve_z_range": (-0.02, 0.02), "joint_noise": 0.05, "observe_valve": True},
     ),
     "push-valve": TaskSpec(
         "push-valve", "push", "bc2rl/PushValve-v0", 100,
         "Push the T valve's handle to the goal angle with the closed gripper.",
         random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
                        "valve_z_range": (-0.015, 0.015), "joint_noise": 0.03,
-                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002)},
+                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
+                       "observe_valve": True, "observe_targets": True},
         deterministic_eval=False,
     ),
 }

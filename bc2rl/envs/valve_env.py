@@ -21,7 +21,7 @@ from gymnasium import spaces
 from bc2rl.envs.bullet import connect, p, pybullet_data
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS
-from bc2rl.envs.observations import scale_observation
+from bc2rl.envs.observations import ObservationLayout
 from bc2rl.envs.robot import OpenManipulatorX, Valve
 from bc2rl.envs.tasks import (HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT, VALVE_CENTRE, PushTask, ReachTask, grip_point,
                               in_work_area)
@@ -76,6 +76,8 @@ class ValveEnv(gym.Env):
         goal_angle_deg: float = 60.0,
         push_min_improvement: float = PUSH_MIN_IMPROVEMENT,
         reach_min_improvement: float = REACH_MIN_IMPROVEMENT,
+        observe_valve: bool = False,
+        observe_targets: bool = False,
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
@@ -110,8 +112,9 @@ class ValveEnv(gym.Env):
         else:
             self.task = PushTask(goal_angle=math.radians(goal_angle_deg), min_improvement=push_min_improvement)
         n = len(active_joints)
+        self.obs_layout = ObservationLayout(task, active_joints, bool(observe_valve), bool(observe_targets))
         self.action_space = action_space(n, continuous)
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(n + self.task.env_state_dim,), dtype=np.float32)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.obs_layout.dim,), dtype=np.float32)
 
         self.client = connect(gui=render_mode == "human")
         if render_mode == "human":
@@ -199,8 +202,10 @@ class ValveEnv(gym.Env):
 
     def _observe(self, tool: np.ndarray, angle: float) -> tuple[np.ndarray, dict[str, Any]]:
         q = self.robot.joint_positions()[self.active_idx]
-        env_state = self.task.env_state(tool) if self.kind == "reach" else self.task.env_state(angle)
-        obs = scale_observation(self.kind, q, env_state, self.active_joints)
+        task_state = self.task.env_state(tool) if self.kind == "reach" else self.task.env_state(angle)
+        env_state = self.obs_layout.env_state(task_state, angle, self.valve_centre - VALVE_CENTRE,
+                                              self.robot.targets[self.active_idx] - q)
+        obs = self.obs_layout.scale(q, env_state)
         if self.obs_noise:
             obs = np.clip(obs + self.np_random.normal(0.0, self.obs_noise, obs.shape), -1, 1).astype(np.float32)
         info = {

@@ -25,7 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import PPO
 
-from bc2rl.rl.policy import ACTOR_PREFIXES, action_targets
+from bc2rl.policy.network import ACTOR_PREFIXES, action_targets
 
 
 @dataclass

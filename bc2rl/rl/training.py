@@ -1,8 +1,10 @@
 """PPO runs: from scratch (``train``) or warm-started from a BC policy (``finetune``).
 
 A run folder holds ``config.json`` (the resolved configuration), ``curve.csv`` (env steps,
-success rate, mean return, mean length, wall time of every evaluation, the first at step 0),
-``best_model.zip``, ``ppo.zip``, ``checkpoints/`` and ``tensorboard/``.
+success rate with its 95 % interval, mean return, mean length, wall time of every evaluation, the
+first at step 0), ``progress.csv`` (what SB3 logs after each update: entropy, approx KL, clip
+fraction, explained variance, value loss, ...), ``best_model.zip``, ``ppo.zip``, ``checkpoints/``
+and ``tensorboard/``.
 """
 
 from __future__ import annotations
@@ -19,11 +21,13 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from bc2rl.envs import get_task, make_env
-from bc2rl.rl.evaluation import EVAL_SEED_BASE, SeedCycle, eval_seeds
-from bc2rl.rl.policy import architecture, policy_kwargs
+from bc2rl.envs.rollout import wilson_interval
+from bc2rl.policy.evaluation import CURVE_SEED_BASE, SeedCycle, curve_seeds
+from bc2rl.policy.network import architecture, policy_kwargs
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 
 #: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
@@ -47,7 +51,14 @@ NO_STABILISERS = {k: 0 for k in STABILISED}
 #: setting but the critic warm-up alone within a point of them, closer than its evaluations resolve.
 STABILISER_DEFAULTS = dict(NO_STABILISERS)
 
-CURVE_FIELDS = ("env_steps", "success_rate", "mean_return", "mean_length", "rollout_success_rate", "wall_time")
+#: Preparations of the loaded BC policy before PPO starts (bc2rl.rl.warmstart): the logits tempered
+#: to a mean entropy of ``target_entropy`` nats over the demonstration states (0: off), and the
+#: critic regressed on the demonstrations' discounted returns for ``value_pretrain_epochs`` epochs.
+NO_WARM_START_PREP = {"target_entropy": 0.0, "value_pretrain_epochs": 0}
+WARM_START_DEFAULTS = dict(NO_WARM_START_PREP)
+
+CURVE_FIELDS = ("env_steps", "success_rate", "success_low", "success_high", "mean_return", "mean_length",
+                "rollout_success_rate", "wall_time")
 
 
 class RunError(Exception):
@@ -74,6 +85,7 @@ class RunConfig:
     preset: str = "default"
     ppo: dict = field(default_factory=lambda: resolve_ppo("default"))
     stabilisers: dict = field(default_factory=lambda: dict(NO_STABILISERS))
+    warm_start: dict = field(default_factory=lambda: dict(WARM_START_DEFAULTS))
     init: str | None = None  # BC run folder
     n_envs: int = 2
     seed: int = 0
@@ -112,15 +124,18 @@ class CurveCallback(EvalCallback):
         self.eval_env.env_method("restart")  # the same seeded episodes every time
         before = len(self.evaluations_timesteps)
         rng = th.get_rng_state()
-        th.manual_seed(EVAL_SEED_BASE)
+        th.manual_seed(CURVE_SEED_BASE)
         try:
             keep_going = super()._on_step()
         finally:
             th.set_rng_state(rng)
         if len(self.evaluations_timesteps) > before:
             lengths = self.evaluations_length[-1]
+            wins = int(np.sum(self._is_success_buffer))
+            low, high = wilson_interval(wins, len(self._is_success_buffer))
             row = {"env_steps": self.num_timesteps,
-                   "success_rate": float(np.mean(self._is_success_buffer)) if self._is_success_buffer else 0.0,
+                   "success_rate": wins / len(self._is_success_buffer) if self._is_success_buffer else 0.0,
+                   "success_low": low, "success_high": high,
                    "mean_return": float(self.last_mean_reward), "mean_length": float(np.mean(lengths)),
                    "rollout_success_rate": float(np.mean(self.model.ep_success_buffer))
                    if len(self.model.ep_success_buffer) else float("nan"),
@@ -138,13 +153,13 @@ def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
 
 
 def _eval_vec_env(cfg: RunConfig):
-    """One env playing :func:`~bc2rl.rl.evaluation.eval_seeds` in order (the episodes `eval` plays)."""
-    seeds = eval_seeds(cfg.eval_episodes)
+    """One env playing the curve's episodes (:func:`~bc2rl.policy.evaluation.curve_seeds`) in order."""
+    seeds = curve_seeds(cfg.eval_episodes)
     return make_vec_env(lambda: SeedCycle(make_env(cfg.task, **cfg.env_kwargs), seeds), n_envs=1,
                         vec_env_cls=DummyVecEnv)
 
 
-def build_model(cfg: RunConfig, env, tensorboard_log: str | None = None, demo_obs=None, demo_targets=None) -> WarmStartPPO:
+def build_model(cfg: RunConfig, env, demo_obs=None, demo_targets=None) -> WarmStartPPO:
     """The PPO (with stabilisers) a run configuration asks for."""
     ppo = cfg.ppo
     clip = (StepDecay(ppo["clip_range"], ppo["clip_range_end"], ppo["clip_decay_steps"], cfg.timesteps)
@@ -154,7 +169,7 @@ def build_model(cfg: RunConfig, env, tensorboard_log: str | None = None, demo_ob
         n_epochs=ppo["n_epochs"], gamma=ppo["gamma"], gae_lambda=ppo["gae_lambda"], clip_range=clip,
         ent_coef=ppo["ent_coef"], vf_coef=ppo["vf_coef"], max_grad_norm=ppo["max_grad_norm"],
         policy_kwargs=policy_kwargs(cfg.arch), seed=cfg.seed, device="cpu", verbose=0,
-        tensorboard_log=tensorboard_log, stabilisers=Stabilisers(**cfg.stabilisers),
+        stabilisers=Stabilisers(**cfg.stabilisers),
         demo_obs=demo_obs, demo_targets=demo_targets,
     )
 
@@ -168,33 +183,63 @@ def prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def warm_start_inputs(cfg: RunConfig):
-    """(BC policy, its meta, probe observations, BC targets on them) for ``cfg.init``."""
+    """(BC policy, its meta, probe observations, BC targets on them, the demonstrations or None)
+    for ``cfg.init``."""
     from bc2rl.bc.trainer import BCError, load_bc, load_demonstrations
-    from bc2rl.rl.policy import action_targets
+    from bc2rl.policy.network import action_targets
 
     try:
         bc_policy, meta = load_bc(cfg.init)
     except BCError as e:
         raise RunError(str(e)) from None
     dataset = meta["dataset"]["path"]
+    demos = None
     try:
         demos, env = load_demonstrations(dataset, meta["task"], meta["env_kwargs"])
         env.close()
         obs = demos.obs
     except BCError as e:
-        if cfg.stabilisers.get("bc_reg_weight", 0) > 0:
-            raise RunError(f"the BC run's dataset cannot be read ({e}); BC regularisation needs it: "
-                           f"pass --bc-reg-weight 0") from None
+        needs = [flag for flag, on in (("--bc-reg-weight 0", cfg.stabilisers.get("bc_reg_weight", 0) > 0),
+                                       ("--target-entropy 0", cfg.warm_start.get("target_entropy", 0) > 0),
+                                       ("--value-pretrain 0", cfg.warm_start.get("value_pretrain_epochs", 0) > 0)) if on]
+        if needs:
+            raise RunError(f"the BC run's dataset cannot be read ({e}); the warm start's options need it: "
+                           f"pass {' '.join(needs)}") from None
         rng = np.random.default_rng(cfg.seed)  # no dataset: probe with uniform observations
         obs = rng.uniform(-1, 1, size=(256, int(meta["observation_space"]["shape"][0]))).astype(np.float32)
     with th.no_grad():
         targets = action_targets(bc_policy, th.as_tensor(obs)).numpy()
-    return bc_policy, meta, obs, targets
+    return bc_policy, meta, obs, targets, demos
+
+
+def prepare_warm_start(model, cfg: RunConfig, bc_policy, demos, probe_obs: np.ndarray) -> dict:
+    """Load the BC actor into ``model``, check it, and apply ``cfg.warm_start``'s preparations;
+    returns what was done (for config.json)."""
+    from bc2rl.rl.warmstart import (check_same_actions, discounted_returns, load_actor, mean_entropy, pretrain_value,
+                                    temper_actor)
+
+    loaded = load_actor(model, bc_policy)
+    check_same_actions(model, bc_policy, probe_obs[:512])
+    report = {"loaded": loaded, "probe_checked": len(probe_obs[:512]),
+              "entropy_before": mean_entropy(model.policy, probe_obs)}
+    target = cfg.warm_start.get("target_entropy", 0.0)
+    if target:
+        report["temperature"] = temper_actor(model.policy, probe_obs, target)
+        check_same_actions(model, bc_policy, probe_obs[:512])  # tempering keeps every greedy action
+    report["entropy_after"] = mean_entropy(model.policy, probe_obs)
+    epochs = cfg.warm_start.get("value_pretrain_epochs", 0)
+    if epochs:
+        if demos.rewards is None:
+            raise RunError("the BC run's dataset has no next.reward column: pass --value-pretrain 0")
+        returns = discounted_returns(demos.rewards, demos.episodes, cfg.ppo["gamma"])
+        before, after = pretrain_value(model.policy, demos.obs, returns, epochs, seed=cfg.seed)
+        report["value_loss_before"], report["value_loss_after"] = before, after
+    return report
 
 
 def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True) -> dict:
     """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary."""
-    from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_same_actions, load_actor
+    from bc2rl.rl.warmstart import WarmStartError, check_compatible
 
     out = Path(out)
     if cfg.eval_deterministic is None:
@@ -204,9 +249,9 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
         raise RunError(f"batch size {cfg.ppo['batch_size']} exceeds a rollout of n_steps × n_envs = "
                        f"{cfg.ppo['n_steps'] * cfg.n_envs}: lower --batch-size or raise --n-steps")
-    bc_policy = demo_obs = demo_targets = None
+    bc_policy = demo_obs = demo_targets = demos = None
     if cfg.init is not None:
-        bc_policy, meta, demo_obs, demo_targets = warm_start_inputs(cfg)
+        bc_policy, meta, demo_obs, demo_targets, demos = warm_start_inputs(cfg)
         cfg.arch = meta["architecture"]
         probe = make_env(cfg.task, **cfg.env_kwargs)
         try:
@@ -220,16 +265,17 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     eval_env = _eval_vec_env(cfg)
     try:
         use_bc_reg = cfg.init is not None and cfg.stabilisers.get("bc_reg_weight", 0) > 0
-        model = build_model(cfg, env, str(out / "tensorboard"), demo_obs if use_bc_reg else None,
+        model = build_model(cfg, env, demo_obs if use_bc_reg else None,
                             demo_targets if use_bc_reg else None)
-        loaded = []
+        prepared = {}
         if bc_policy is not None:
             try:
-                loaded = load_actor(model, bc_policy)
-                check_same_actions(model, bc_policy, demo_obs[:512])
+                prepared = prepare_warm_start(model, cfg, bc_policy, demos, demo_obs)
             except WarmStartError as e:
                 raise RunError(str(e)) from None
-        config = {**asdict(cfg), "warm_start": {"loaded": loaded, "probe_checked": len(demo_obs[:512]) if bc_policy else 0}}
+        model.set_logger(Logger(None, [make_output_format("csv", str(out)),
+                                       make_output_format("tensorboard", str(out / "tensorboard"))]))
+        config = {**asdict(cfg), "warm_start_report": prepared}
         (out / "config.json").write_text(json.dumps(config, indent=1))
         # SB3 warns when the evaluation env is a DummyVecEnv and training's a SubprocVecEnv; that is
         # on purpose here (evaluation replays fixed seeds in one process), so the warning only misleads.
@@ -242,11 +288,11 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         t0 = time.perf_counter()
         interrupted = False
         try:
-            model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar,
-                        tb_log_name="ppo")
+            model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar)
         except KeyboardInterrupt:
             interrupted = True
         model.save(str(out / "ppo.zip"))
+        model.logger.close()
         summary = {"env_steps": int(model.num_timesteps), "wall_time": time.perf_counter() - t0,
                    "interrupted": interrupted, "curve": curve.rows}
         config["result"] = {k: v for k, v in summary.items() if k != "curve"}

@@ -1,11 +1,21 @@
-"""Warm start: the BC actor's parameters loaded into SB3 PPO, and checked before any training."""
+"""Warm start: the BC actor's parameters loaded into SB3 PPO and checked, then prepared for PPO.
+
+Two preparations, each measured in docs/RESULTS.md ("A warm start that keeps learning"):
+
+- :func:`temper_actor`: an MSE-cloned softmax is nearly one-hot, so PPO's rollouts barely explore
+  and its policy gradient has almost nothing to work with; dividing the logits by a temperature
+  that reaches a target entropy keeps every greedy action and lets PPO explore around them;
+- :func:`pretrain_value`: PPO's critic starts untrained, so its first advantages are noise that
+  pushes the actor away from the cloned behaviour; regressing it first on the demonstrations' own
+  discounted returns gives it the value of that behaviour.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import torch as th
 
-from bc2rl.rl.policy import ACTOR_PREFIXES, actor_state_dict, deterministic_actions, space_mismatch
+from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, actor_state_dict, deterministic_actions, space_mismatch
 
 
 class WarmStartError(Exception):
@@ -53,3 +63,82 @@ def check_same_actions(model, bc_policy, probe_obs: np.ndarray) -> int:
     if not same:
         raise WarmStartError("after loading, PPO's deterministic actions differ from the BC policy's on the probe batch")
     return len(probe_obs)
+
+
+def mean_entropy(policy, obs: np.ndarray) -> float:
+    """Mean entropy (nats) of the policy's action distribution over ``obs``."""
+    with th.no_grad():
+        return float(policy.get_distribution(th.as_tensor(obs, dtype=th.float32)).entropy().mean())
+
+
+def temper_actor(policy, obs: np.ndarray, target_entropy: float) -> float:
+    """Divide a Discrete actor's logits by the temperature that gives a mean entropy of
+    ``target_entropy`` nats over ``obs`` (by scaling ``action_net``), so that PPO explores
+    around the cloned behaviour; the greedy actions stay exactly the same. Returns the
+    temperature (1.0: already at least as uncertain, left alone)."""
+    from gymnasium import spaces
+
+    if not isinstance(policy.action_space, spaces.Discrete):
+        raise WarmStartError("--target-entropy tempers Discrete policies only: a Box policy's spread is its log_std")
+    n = int(policy.action_space.n)
+    if not 0.0 < target_entropy < float(np.log(n)):
+        raise WarmStartError(f"--target-entropy must lie between 0 and log({n}) = {np.log(n):.3f} nats")
+    if mean_entropy(policy, obs) >= target_entropy:
+        return 1.0
+    net = policy.action_net
+    weight, bias = net.weight.detach().clone(), net.bias.detach().clone()
+
+    def entropy_at(t: float) -> float:
+        with th.no_grad():
+            net.weight.copy_(weight / t)
+            net.bias.copy_(bias / t)
+        return mean_entropy(policy, obs)
+
+    lo, hi = 1.0, 2.0
+    while entropy_at(hi) < target_entropy and hi < 1e6:
+        lo, hi = hi, hi * 2.0
+    for _ in range(40):  # entropy grows with the temperature: bisect
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if entropy_at(mid) < target_entropy else (lo, mid)
+    entropy_at(hi)
+    return hi
+
+
+def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) -> np.ndarray:
+    """Each frame's discounted return to the end of its episode (frames in episode order)."""
+    out = np.zeros(len(rewards), dtype=np.float64)
+    running = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        if t == len(rewards) - 1 or episodes[t + 1] != episodes[t]:
+            running = 0.0
+        running = float(rewards[t]) + gamma * running
+        out[t] = running
+    return out.astype(np.float32)
+
+
+def pretrain_value(policy, obs: np.ndarray, returns: np.ndarray, epochs: int, batch_size: int = 64,
+                   learning_rate: float = 1e-3, seed: int = 0) -> tuple[float, float]:
+    """Regress the critic (``mlp_extractor.value_net`` and ``value_net``) on the demonstrations'
+    discounted returns, so PPO's first advantages measure something; the actor is not touched.
+    Returns the value loss (MSE) before and after."""
+    params = [p for n, p in policy.named_parameters() if n.startswith(CRITIC_PREFIXES)]
+    optimizer = th.optim.Adam(params, lr=learning_rate)
+    x = th.as_tensor(obs, dtype=th.float32)
+    y = th.as_tensor(returns, dtype=th.float32)
+
+    def loss_on(idx) -> th.Tensor:
+        return th.nn.functional.mse_loss(policy.predict_values(x[idx]).flatten(), y[idx])
+
+    with th.no_grad():
+        before = float(loss_on(slice(None)))
+    gen = th.Generator().manual_seed(seed)
+    for _ in range(epochs):
+        order = th.randperm(len(x), generator=gen)
+        for start in range(0, len(x), batch_size):
+            loss = loss_on(order[start:start + batch_size])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with th.no_grad():
+        after = float(loss_on(slice(None)))
+    return before, after

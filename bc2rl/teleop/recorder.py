@@ -44,12 +44,18 @@ class KeyboardCommands(CommandSource):
         return inc
 
 
-class ExpertCommands(CommandSource):
-    """The scripted expert, with probability ``noise`` of a random action instead."""
+def expert_source(noise: float, style: str, seed: int) -> dict:
+    """What a dataset's sidecar records (``source``) of an expert-driven session."""
+    return {"source": "expert", "noise": float(noise), "style": style, "seed": int(seed)}
 
-    def __init__(self, env, noise: float = 0.0, seed: int | None = None) -> None:
+
+class ExpertCommands(CommandSource):
+    """The scripted expert, with probability ``noise`` of a random action instead, driven
+    precisely or by the human-like operator model (``style``, see :func:`make_expert`)."""
+
+    def __init__(self, env, noise: float = 0.0, seed: int | None = None, style: str = "precise") -> None:
         self.env = env.unwrapped
-        self.expert = make_expert(env, epsilon=noise, seed=seed)
+        self.expert = make_expert(env, epsilon=noise, seed=seed, style=style)
 
     def next(self, obs, info) -> Command:
         u = self.env

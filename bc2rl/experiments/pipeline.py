@@ -13,15 +13,22 @@ from pathlib import Path
 
 from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
 from bc2rl.envs import get_task
-from bc2rl.rl.compare import LABELS, plot_curves, record_demos
-from bc2rl.rl.evaluation import evaluate, load_model
-from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, prepare_out, run_training
+from bc2rl.experiments.compare import LABELS
+from bc2rl.experiments.demos import record_demos
+from bc2rl.experiments.plots import plot_curves
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
+from bc2rl.rl.models import load_model
+from bc2rl.rl.training import (NO_STABILISERS, NO_WARM_START_PREP, STABILISER_DEFAULTS, WARM_START_DEFAULTS, RunConfig,
+                               prepare_out, run_training)
+
 
 def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, demos: int = 20,
-                 timesteps: int = 30_000, seed: int = 0, variant: str = "thesis", eval_episodes: int = 100,
+                 timesteps: int = 30_000, seed: int = 0, variant: str = "random", eval_episodes: int = HELDOUT_EPISODES,
                  n_envs: int = 2, overwrite: bool = False, on_stage: Callable[[str, str], None] | None = None,
-                 progress_bar: bool = True) -> dict:
-    """Run every stage; returns the summary (also in ``out/summary.json``)."""
+                 progress_bar: bool = True, demo_noise: float = 0.0, demo_style: str = "precise",
+                 bc_epochs: int | None = None) -> dict:
+    """Run every stage; returns the summary (also in ``out/summary.json``). The final evaluation
+    plays ``eval_episodes`` held-out episodes per policy and mode."""
     out = Path(out)
     say = on_stage or (lambda stage, text: None)
     env_kwargs = get_task(task).env_kwargs(variant)
@@ -30,22 +37,26 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     times = {}
     if dataset is None:
         say("record", f"recording {demos} expert demonstrations into {out / 'dataset'}")
-        dataset = record_demos(task, env_kwargs, out / "dataset", demos, seed=seed)
+        dataset = record_demos(task, env_kwargs, out / "dataset", demos, seed=seed, noise=demo_noise, style=demo_style)
     else:
         say("record", f"using the demonstrations in {dataset}")
     times["record"] = time.perf_counter() - t0
     say("bc", "behaviour cloning")
-    run_bc(dataset, task, out / "bc", BCConfig(seed=seed, eval_episodes=0))
+    bc_cfg = BCConfig(seed=seed, eval_episodes=0)
+    if bc_epochs is not None:
+        bc_cfg.epochs = bc_epochs
+    run_bc(dataset, task, out / "bc", bc_cfg)
     times["bc"] = time.perf_counter() - t0 - sum(times.values())
     runs = {}
-    for stage, init, stabilisers in (("finetune", str(out / "bc"), STABILISER_DEFAULTS), ("ppo", None, NO_STABILISERS)):
+    for stage, init, stabilisers, prep in (("finetune", str(out / "bc"), STABILISER_DEFAULTS, WARM_START_DEFAULTS),
+                                           ("ppo", None, NO_STABILISERS, NO_WARM_START_PREP)):
         say(stage, f"{'fine-tuning the BC policy' if init else 'PPO from scratch'} for {timesteps:,} env steps")
         kwargs = load_bc(init)[1]["env_kwargs"] if init else env_kwargs
-        cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=kwargs, stabilisers=dict(stabilisers), init=init,
-                        n_envs=n_envs, seed=seed)
+        cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=kwargs, stabilisers=dict(stabilisers),
+                        warm_start=dict(prep), init=init, n_envs=n_envs, seed=seed)
         runs[stage] = run_training(cfg, out / stage, progress_bar=progress_bar)
         times[stage] = time.perf_counter() - t0 - sum(times.values())
-    say("evaluate", f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} seeded episodes")
+    say("evaluate", f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} held-out episodes")
     metrics = {}
     for name, path in (("bc", out / "bc"), ("finetune", out / "finetune" / "ppo.zip"), ("ppo", out / "ppo" / "ppo.zip")):
         policy, run_task, kwargs, _ = load_model(path, task)
@@ -55,8 +66,9 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     bc_now = metrics["bc"][mode]
     per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_now["success_rate"]}]},
                     "bc_ppo": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
-    plot = plot_curves(per_seed, f"{task} ({variant}), {mode} success: {LABELS['bc_ppo']} vs {LABELS['ppo']}",
-                       out / "curves.png")
+    plot = plot_curves(per_seed, {m: LABELS[m] for m in ("ppo", "bc", "bc_ppo")},
+                       f"{task} ({variant}): {mode} success on the curve episodes, BC's level from "
+                       f"{eval_episodes} held-out episodes", out / "curves.png")
     summary = {"task": task, "variant": variant, "dataset": str(dataset), "timesteps": timesteps, "seed": seed,
                "eval_episodes": eval_episodes, "metrics": metrics, "stage_seconds": times,
                "total_seconds": time.perf_counter() - t0, "plot": str(plot),

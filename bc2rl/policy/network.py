@@ -23,6 +23,8 @@ DEFAULT_ARCHITECTURE: dict[str, Any] = {"hidden": [400, 400], "activation": "tan
 
 #: Parameter-name prefixes of the actor (what BC trains and warm start loads).
 ACTOR_PREFIXES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
+#: Parameter-name prefixes of the critic.
+CRITIC_PREFIXES = ("mlp_extractor.value_net.", "value_net.")
 
 
 def architecture(hidden: list[int] | None = None, activation: str | None = None, ortho_init: bool | None = None) -> dict:

@@ -1,0 +1,309 @@
+"""Comparisons: PPO from scratch, BC alone and BC→PPO (and, as options, BC→PPO with the
+stabilisers) over several seeds, on the same budget, architecture, hyper-parameters and
+evaluation episodes.
+
+Every run is measured twice: its learning curve (``eval_episodes`` fixed curve episodes every
+``eval_freq`` env steps) and its final policy on ``heldout_episodes`` held-out episodes (seeds no
+demonstration, curve or expert development uses: :mod:`bc2rl.policy.evaluation`). Across seeds,
+the held-out figures are aggregated with rliable (IQM, stratified-bootstrap 95 % intervals, the
+probability of improvement of BC→PPO over PPO from scratch).
+
+Layout of ``out``: ``dataset/`` (expert demonstrations, recorded once; none when only PPO from
+scratch runs), ``seed_<k>/<method>/`` (one BC or PPO run each, with ``done.json`` once finished,
+so an interrupted compare resumes where it stopped), ``results.json``, ``results.md`` and
+``curves.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from bc2rl.envs.rollout import wilson_interval
+
+METHODS = ("ppo", "bc", "bc_ppo", "bc_ppo_stab")
+LABELS = {"ppo": "PPO from scratch", "bc": "BC alone", "bc_ppo": "BC→PPO", "bc_ppo_stab": "BC→PPO + stabilisers"}
+#: What ``compare`` runs unless told otherwise.
+DEFAULT_METHODS = ("ppo", "bc", "bc_ppo")
+WARM_METHODS = ("bc_ppo", "bc_ppo_stab")
+THRESHOLDS = (0.90, 0.95)
+#: Settings that may differ when a compare is resumed (each seed's and method's runs do not depend on them).
+RESUMABLE_CHANGES = ("seeds", "methods", "workers")
+
+
+def _default_warm_start() -> dict:
+    from bc2rl.rl.training import WARM_START_DEFAULTS
+
+    return dict(WARM_START_DEFAULTS)
+
+
+@dataclass
+class CompareConfig:
+    task: str
+    variant: str = "random"
+    seeds: int = 5
+    timesteps: int = 50_000
+    demos: int = 20
+    demo_noise: float = 0.0  # the expert's probability of a random action
+    demo_style: str = "precise"  # precise | human (bc2rl.envs.experts.HumanLikeOperator)
+    bc_epochs: int | None = None  # None: BC's default (up to 30, early stopping)
+    preset: str = "default"
+    eval_freq: int = 2_000
+    eval_episodes: int = 50  # curve episodes per evaluation
+    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
+    heldout_episodes: int = 200  # final held-out episodes per run and mode
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
+    workers: int = 0  # 0: one per core, at most one per seed
+
+    def __post_init__(self) -> None:
+        self.methods = tuple(self.methods)
+        unknown = sorted(set(self.methods) - set(METHODS))
+        if unknown:
+            raise ValueError(f"unknown methods {unknown}: choose from {', '.join(METHODS)}")
+        if set(self.methods) & set(WARM_METHODS) and "bc" not in self.methods:
+            raise ValueError("the BC→PPO methods start from BC's runs: add bc to --methods")
+        if self.heldout_episodes < 1 or self.eval_episodes < 1:
+            raise ValueError("--heldout-episodes and --eval-episodes must be positive")
+
+    @property
+    def mode(self) -> str:
+        return "deterministic" if self.eval_deterministic else "stochastic"
+
+    @property
+    def uses_demos(self) -> bool:
+        return "bc" in self.methods
+
+
+def _done(folder: Path) -> dict | None:
+    path = folder / "done.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _mark_done(folder: Path, result: dict) -> None:
+    tmp = folder / "done.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, folder / "done.json")
+
+
+def ppo_run_config(cfg: CompareConfig, seed: int, env_kwargs: dict, init: str | None, stabilisers: dict,
+                   timesteps: int | None = None, warm_start: dict | None = None):
+    """The RunConfig of one PPO run of a compare (one env; the compare's budget, preset and evaluation)."""
+    from bc2rl.rl.training import NO_WARM_START_PREP, RunConfig, resolve_ppo
+
+    prep = dict(NO_WARM_START_PREP) if init is None else dict(cfg.warm_start if warm_start is None else warm_start)
+    return RunConfig(task=cfg.task, timesteps=timesteps or cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
+                     ppo=resolve_ppo(cfg.preset), stabilisers=dict(stabilisers), warm_start=prep, init=init, n_envs=1,
+                     seed=seed, eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
+                     eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
+
+
+def _curve_point(metrics: dict, steps: int = 0) -> dict:
+    lo, hi = metrics["success_ci95"]
+    return {"env_steps": steps, "success_rate": metrics["success_rate"], "success_low": lo, "success_high": hi,
+            "mean_return": metrics["mean_return"], "mean_length": metrics["mean_length"]}
+
+
+def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder: Path, env_kwargs: dict) -> dict:
+    """One method on one seed; returns {"curve": [...], "wall_time": s, "final": {mode: held-out metrics}}
+    (BC: its curve is one point, on the curve episodes)."""
+    from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
+    from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
+    from bc2rl.rl.models import load_model
+    from bc2rl.rl.training import NO_STABILISERS, STABILISED, run_training
+
+    done = _done(folder)
+    if done is not None:
+        return done
+    if method == "bc":
+        bc_cfg = BCConfig(seed=seed, eval_episodes=0)
+        if cfg.bc_epochs is not None:
+            bc_cfg.epochs = cfg.bc_epochs
+        report = run_bc(dataset, cfg.task, folder, bc_cfg, overwrite=True, tensorboard=False)
+        policy = load_bc(folder)[0]
+        point = evaluate(policy, cfg.task, env_kwargs, cfg.eval_episodes, modes=(cfg.mode,), seed=CURVE_SEED_BASE)
+        curve, wall = [_curve_point(point[cfg.mode])], report["train_seconds"]
+    else:
+        init = None if method == "ppo" else str(folder.parent / "bc")
+        run = ppo_run_config(cfg, seed, env_kwargs, init, STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
+        summary = run_training(run, folder, overwrite=True, progress_bar=False)
+        policy = load_model(folder / "ppo.zip", cfg.task)[0]
+        curve, wall = summary["curve"], summary["wall_time"]
+    final = evaluate(policy, cfg.task, env_kwargs, cfg.heldout_episodes)
+    result = {"curve": curve, "wall_time": wall, "final": final}
+    _mark_done(folder, result)
+    return result
+
+
+def run_seed(cfg: CompareConfig, seed: int, out: Path) -> dict:
+    """Every method of ``cfg`` on one seed (BC first: the warm starts need it)."""
+    import torch
+
+    from bc2rl.envs import get_task
+
+    torch.set_num_threads(1)  # seeds run in parallel processes, one core each
+    env_kwargs = get_task(cfg.task).env_kwargs(cfg.variant)
+    order = [m for m in ("bc", "ppo", "bc_ppo", "bc_ppo_stab") if m in cfg.methods]
+    return {m: run_method(m, cfg, seed, out / "dataset", out / f"seed_{seed}" / m, env_kwargs) for m in order}
+
+
+def steps_to(curve: list[dict], threshold: float) -> float | None:
+    """First evaluated env step with success ≥ threshold (0 if the start is above), or None."""
+    for row in curve:
+        if row["success_rate"] >= threshold - 1e-9:
+            return float(row["env_steps"])
+    return None
+
+
+def summarise(per_seed: dict[int, dict], cfg: CompareConfig) -> dict:
+    """Per-method figures over seeds (the ones the markdown table prints), and the probability
+    that BC→PPO's held-out success exceeds PPO from scratch's."""
+    from bc2rl.experiments.stats import iqm_interval, probability_of_improvement
+
+    seeds = sorted(per_seed)
+    methods = [m for m in METHODS if all(m in per_seed[s] for s in seeds)]
+    out: dict = {}
+    for method in methods:
+        runs = [per_seed[s][method] for s in seeds]
+        curves = [r["curve"] for r in runs]
+        entry: dict = {"label": LABELS[method], "seeds": len(runs)}
+        for thr in THRESHOLDS:
+            steps = [steps_to(c, thr) for c in curves]
+            reached = [x for x in steps if x is not None]
+            entry[f"steps_to_{int(thr * 100)}"] = {"per_seed": steps, "reached": len(reached),
+                                                  "mean": float(np.mean(reached)) if reached else None}
+        finals = [r["final"][cfg.mode] for r in runs]
+        wins = sum(int(round(f["success_rate"] * f["episodes"])) for f in finals)
+        episodes = sum(f["episodes"] for f in finals)
+        per_seed_rates = [f["success_rate"] for f in finals]
+        entry["heldout"] = {"mode": cfg.mode, "episodes_per_seed": finals[0]["episodes"],
+                            "first_seed": finals[0].get("first_seed"),
+                            "distinct_configurations": finals[0].get("distinct_configurations"),
+                            "per_seed": per_seed_rates, "mean": float(np.mean(per_seed_rates)),
+                            "pooled": {"successes": wins, "episodes": episodes, "rate": wins / episodes,
+                                       "ci95": list(wilson_interval(wins, episodes))},
+                            "iqm": iqm_interval(per_seed_rates)}
+        entry["start_success"] = {"mean": float(np.mean([c[0]["success_rate"] for c in curves]))}
+        entry["lowest_success"] = {"per_seed": [min(r["success_rate"] for r in c) for c in curves]}
+        if method in WARM_METHODS and "bc" in methods:
+            drops = [per_seed[s]["bc"]["curve"][0]["success_rate"] - low
+                     for s, low in zip(seeds, entry["lowest_success"]["per_seed"])]
+            entry["worst_drop_below_bc"] = {"per_seed": drops, "max": float(max(drops))}
+        entry["wall_time"] = {"mean": float(np.mean([r["wall_time"] for r in runs]))}
+        out[method] = entry
+    comparisons = {}
+    for warm in (m for m in WARM_METHODS if m in out):
+        for base in ("ppo", "bc"):
+            if base in out:
+                comparisons[f"{warm}>{base}"] = probability_of_improvement(out[warm]["heldout"]["per_seed"],
+                                                                         out[base]["heldout"]["per_seed"])
+    return {"methods": out, "probability_of_improvement": comparisons}
+
+
+def _fmt_steps(v: dict) -> str:
+    n = len(v["per_seed"])
+    if v["reached"] == 0:
+        return "not reached"
+    text = f"{v['mean']:,.0f}"
+    return text if v["reached"] == n else f"{text} ({v['reached']}/{n} seeds; others not reached)"
+
+
+def _fmt_interval(rate: float, ci: list[float]) -> str:
+    return f"{rate:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]"
+
+
+def describe(cfg: CompareConfig, summary: dict) -> str:
+    """One sentence: what was compared, on what, and how it was measured."""
+    h = next(iter(summary["methods"].values()))["heldout"]
+    demos = "" if not cfg.uses_demos else (
+        f"{cfg.demos} {'human-like ' if cfg.demo_style == 'human' else ''}expert demonstrations"
+        f"{f' with {cfg.demo_noise:.0%} random actions' if cfg.demo_noise else ''}, "
+        f"BC {'for ' + str(cfg.bc_epochs) + ' epoch' + ('s' if cfg.bc_epochs != 1 else '') if cfg.bc_epochs else 'to early stopping'}, ")
+    configs = f" ({h['distinct_configurations']:,} distinct initial configurations)" if h.get("distinct_configurations") else ""
+    return (f"**{cfg.task}**, {cfg.variant} variant: {next(iter(summary['methods'].values()))['seeds']} seeds, "
+            f"{cfg.timesteps:,} PPO env steps, {demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} "
+            f"episodes every {cfg.eval_freq:,} steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed "
+            f"from seed {h['first_seed']:,}{configs}.")
+
+
+def markdown_table(summary: dict, cfg: CompareConfig) -> str:
+    lines = [describe(cfg, summary), "",
+             "| method | steps to 90 % | steps to 95 % | held-out success, IQM over seeds [95 % CI] "
+             "| held-out success, all episodes [95 % CI] | worst drop below BC (curve) | wall time, s |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for method, e in summary["methods"].items():
+        h = e["heldout"]
+        drop = f"{e['worst_drop_below_bc']['max'] * 100:.0f} points" if "worst_drop_below_bc" in e else "–"
+        lines.append(f"| {e['label']} | {_fmt_steps(e['steps_to_90'])} | {_fmt_steps(e['steps_to_95'])} "
+                     f"| {_fmt_interval(h['iqm']['iqm'], h['iqm']['ci95'])} "
+                     f"| {_fmt_interval(h['pooled']['rate'], h['pooled']['ci95'])} ({h['pooled']['episodes']:,} episodes) "
+                     f"| {drop} | {e['wall_time']['mean']:.0f} |")
+    for key, p in summary["probability_of_improvement"].items():
+        warm, base = key.split(">")
+        lines += ["", f"Probability that {LABELS[warm]} ends above {LABELS[base]} (held-out success, over seeds): "
+                      f"{p['probability']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]."]
+    return "\n".join(lines) + "\n"
+
+
+def _config_record(cfg: CompareConfig) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items() if k != "workers"}
+
+
+def check_resumable(cfg: CompareConfig, out: Path) -> dict:
+    """The compare.json to write, or a ValueError if ``out`` holds a compare with other settings."""
+    mine = _config_record(cfg)
+    path = out / "compare.json"
+    if path.exists():
+        theirs = json.loads(path.read_text())
+        diff = sorted(k for k in mine if k not in RESUMABLE_CHANGES and theirs.get(k) != mine[k])
+        if diff:
+            raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
+                             f"pass the same settings to resume, or another --out")
+    return mine
+
+
+def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
+    """Run (or resume) a comparison and write results.json, results.md and curves.png."""
+    from bc2rl.envs import get_task
+    from bc2rl.experiments.demos import record_demos
+    from bc2rl.experiments.plots import plot_curves
+
+    out = Path(out)
+    if cfg.eval_deterministic is None:
+        cfg.eval_deterministic = get_task(cfg.task).deterministic_eval
+    out.mkdir(parents=True, exist_ok=True)
+    mine = check_resumable(cfg, out)
+    (out / "compare.json").write_text(json.dumps(mine, indent=1))
+    env_kwargs = get_task(cfg.task).env_kwargs(cfg.variant)
+    if cfg.uses_demos:
+        record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
+    seeds = list(range(cfg.seeds))
+    workers = cfg.workers or min(len(seeds), os.cpu_count() or 1)
+    per_seed: dict[int, dict] = {}
+    if workers <= 1:
+        for s in seeds:
+            per_seed[s] = run_seed(cfg, s, out)
+            if on_seed_done:
+                on_seed_done(s)
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(run_seed, cfg, s, out): s for s in seeds}
+            for fut in as_completed(futures):
+                per_seed[futures[fut]] = fut.result()
+                if on_seed_done:
+                    on_seed_done(futures[fut])
+    per_seed = dict(sorted(per_seed.items()))
+    summary = summarise(per_seed, cfg)
+    results = {"config": mine, **summary, "curves": {str(s): per_seed[s] for s in seeds}}
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    (out / "results.md").write_text(markdown_table(summary, cfg))
+    title = (f"{cfg.task} ({cfg.variant}): {cfg.mode} success on the curve episodes, "
+             f"{'IQM' if len(seeds) > 1 else 'one seed'} over {len(seeds)} seed{'s' if len(seeds) > 1 else ''}")
+    plot_curves(per_seed, {m: LABELS[m] for m in cfg.methods}, title, out / "curves.png")
+    return results

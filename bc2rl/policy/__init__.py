@@ -1,0 +1,1 @@
+"""What behaviour cloning and PPO share: the policy network's one definition and evaluation."""

@@ -1,0 +1,129 @@
+"""Evaluating a policy on fixed seeded episodes, and the one home of bc2rl's seed ranges.
+
+Seed ranges (episode k of a range uses seed ``base + k``):
+
+=====================  ===================  ============================================
+range                  seeds                used by
+=====================  ===================  ============================================
+demonstrations         0 – 99,999           ``record`` (``--seed``, default 0), compare's demos
+expert development     0 – 199, 1,000 – 1,999  the seeds the scripted experts were tuned on
+curves                 100,000 – 199,999    learning curves (``curve.csv``)
+held out               1,000,000 and up     final figures: ``eval``, BC's report, compare's finals
+=====================  ===================  ============================================
+
+Final figures come from the held-out range, which no demonstration, curve or expert development
+ever touches (a test checks the ranges are disjoint).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+
+from bc2rl.envs import make_env
+from bc2rl.envs.rollout import EpisodeResult, run_episodes, summarise
+
+#: (first, last) seed of each range, inclusive.
+SEED_RANGES: dict[str, tuple[tuple[int, int], ...]] = {
+    "demonstrations": ((0, 99_999),),
+    "expert development": ((0, 199), (1_000, 1_999)),
+    "curves": ((100_000, 199_999),),
+    "held out": ((1_000_000, 2**31 - 1),),
+}
+#: First seed of the learning curves' episodes.
+CURVE_SEED_BASE = 100_000
+#: First seed of the held-out episodes that final figures use.
+HELDOUT_SEED_BASE = 1_000_000
+#: Episodes of a final figure (at least 200).
+HELDOUT_EPISODES = 200
+
+
+def curve_seeds(n: int) -> list[int]:
+    """The seeds of a learning curve's ``n`` evaluation episodes."""
+    return list(range(CURVE_SEED_BASE, CURVE_SEED_BASE + n))
+
+
+def seed_range(name: str, first: int, n: int) -> None:
+    """Refuse ``n`` episodes from seed ``first`` that leave the range called ``name``."""
+    if not any(lo <= first and first + n - 1 <= hi for lo, hi in SEED_RANGES[name]):
+        spans = ", ".join(f"{lo:,}–{hi:,}" for lo, hi in SEED_RANGES[name])
+        raise ValueError(f"seeds {first:,}–{first + n - 1:,} leave the {name} range ({spans})")
+
+
+class SeedCycle(gym.Wrapper):
+    """Resets without a seed take the next of ``seeds`` (from the start again after :meth:`restart`),
+    so SB3's EvalCallback, whose vec env resets unseeded, plays exactly the episodes of :func:`evaluate`."""
+
+    def __init__(self, env: gym.Env, seeds: list[int]) -> None:
+        super().__init__(env)
+        self.seeds, self._next = list(seeds), 0
+
+    def restart(self) -> None:
+        self._next = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = self.seeds[self._next % len(self.seeds)]
+            self._next += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+def predictor(policy, deterministic: bool) -> Callable[[np.ndarray, dict], object]:
+    """``policy(obs, info) -> action`` from anything with SB3's ``predict`` (a policy or a PPO model)."""
+
+    def act(obs: np.ndarray, info: dict):
+        action, _ = policy.predict(obs, deterministic=deterministic)
+        return action
+
+    return act
+
+
+def distinct_configurations(results: list[EpisodeResult]) -> int:
+    """How many different initial configurations (valve pose, handle angle, joint noise, ...) the
+    episodes started from: the thesis variants have only a handful, whatever the episode count."""
+    return len({json.dumps(r.configuration, sort_keys=True) for r in results})
+
+
+def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[str, ...] = ("deterministic", "stochastic"),
+             env=None, seed: int = HELDOUT_SEED_BASE) -> dict[str, dict]:
+    """Success rate (95 % Wilson interval), mean return and length per mode on episodes seeded
+    ``seed``, ``seed + 1``, ... (default: the held-out range), with the seeds and the number of
+    distinct initial configurations they covered.
+
+    ``policy`` needs SB3's ``predict``. Torch's global generator is seeded before each mode, so
+    stochastic evaluations repeat exactly.
+    """
+    import torch as th
+
+    own = env is None
+    env = env or make_env(task, **env_kwargs)
+    seeds = list(range(seed, seed + episodes))
+    try:
+        out = {}
+        for mode in modes:
+            th.manual_seed(seed)
+            results = run_episodes(env, predictor(policy, mode == "deterministic"), seeds)
+            out[mode] = {**summarise(results), "first_seed": seed,
+                         "distinct_configurations": distinct_configurations(results)}
+        return out
+    finally:
+        if own:
+            env.close()
+
+
+class ModelError(Exception):
+    """A model path that cannot be evaluated as asked."""
+
+
+def check_spaces(policy, env) -> None:
+    """Refuse a model whose observation or action space does not fit ``env``."""
+    from bc2rl.policy.network import describe_space, space_mismatch
+
+    mismatch = space_mismatch({f"{n}_space": describe_space(getattr(policy, f"{n}_space"))
+                               for n in ("observation", "action")}, env)
+    if mismatch:
+        name, theirs, mine = mismatch
+        raise ModelError(f"the model's {name} space {theirs} does not fit the env's {mine}")

@@ -1,0 +1,118 @@
+"""Why PPO leaves a good BC policy where it was, and what makes the warm start keep learning.
+
+    python benchmarks/warm_start.py [--task reach-valve] [--seeds 5] [--timesteps 40000]
+
+For a good BC policy (20 expert demonstrations, BC to early stopping) and a poor one (the same, 1
+epoch), fine-tunes with each warm-start preparation below (``cli.py compare`` folders under
+``runs/warm_start/<task>/``, resumable), and reports held-out success (IQM over seeds with 95 %
+intervals) and what SB3 logs over PPO's first updates (entropy, approx KL, clip fraction,
+explained variance, value loss; from each run's ``progress.csv``), beside PPO from scratch. The
+tables go into docs/RESULTS.md between this script's markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from report import machine, write_section
+
+REPO = Path(__file__).resolve().parent.parent
+DOC = REPO / "docs" / "RESULTS.md"
+SETTINGS: dict[str, dict] = {
+    "weights only": {"target_entropy": 0, "value_pretrain": 0},
+    "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0},
+    "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20},
+    "tempered + critic pre-trained": {"target_entropy": 0.5, "value_pretrain": 20},
+}
+STARTS: dict[str, dict] = {"good BC (to early stopping)": {}, "poor BC (1 epoch)": {"bc_epochs": 1}}
+#: SB3's logged quantities (progress.csv columns) and how the table names them.
+DIAGNOSTICS = {"train/entropy_loss": "entropy", "train/approx_kl": "approx KL", "train/clip_fraction": "clip fraction",
+               "train/explained_variance": "explained variance", "train/value_loss": "value loss"}
+FIRST_UPDATES = 5
+
+
+def slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in name).strip("_")
+
+
+def run(cmd: list[str]) -> dict:
+    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+    return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
+
+
+def first_updates(folder: Path) -> dict[str, float]:
+    """Mean of each diagnostic over the run's first updates (entropy as a positive number)."""
+    with (folder / "progress.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get("train/value_loss")]
+    out = {}
+    for key, name in DIAGNOSTICS.items():
+        vals = [float(r[key]) for r in rows[:FIRST_UPDATES] if r.get(key)]
+        out[name] = float(np.mean(vals)) * (-1 if key == "train/entropy_loss" else 1) if vals else float("nan")
+    return out
+
+
+def fmt(h: dict) -> str:
+    i = h["iqm"]
+    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="reach-valve")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--timesteps", type=int, default=40_000)
+    ap.add_argument("--out", type=Path, default=Path("runs/warm_start"))
+    args = ap.parse_args()
+    root = args.out / args.task
+    base = ["compare", "--task", args.task, "--variant", "random", "--seeds", str(args.seeds),
+            "--timesteps", str(args.timesteps)]
+    scratch_cmd = base + ["--methods", "ppo", "--out", str(root / "scratch")]
+    scratch = run(scratch_cmd)
+    diag = {"PPO from scratch": [first_updates(root / "scratch" / f"seed_{s}" / "ppo") for s in range(args.seeds)]}
+    h = scratch["methods"]["ppo"]["heldout"]
+    lines = [f"Command: `python benchmarks/warm_start.py --task {args.task} --seeds {args.seeds} --timesteps "
+             f"{args.timesteps} --out {args.out}`. Machine: {machine()}.", "",
+             f"{args.task}, random variant, 20 expert demonstrations, {args.seeds} seeds, {args.timesteps:,} PPO env "
+             f"steps, held-out success on {h['episodes_per_seed']} {h['mode']} episodes per seed (IQM over seeds, "
+             f"95 % interval). PPO from scratch: {fmt(h)} (`python cli.py {' '.join(scratch_cmd)}`).", "",
+             "| start | preparation | entropy after loading, nats | BC held-out | BC→PPO held-out "
+             "| P(BC→PPO > BC) | worst drop below BC | steps to 90 % |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    commands = []
+    for start, start_opts in STARTS.items():
+        for name, opts in SETTINGS.items():
+            folder = root / slug(start) / slug(name)
+            cmd = base + ["--methods", "bc,bc_ppo", "--target-entropy", str(opts["target_entropy"]),
+                          "--value-pretrain", str(opts["value_pretrain"]), "--out", str(folder)]
+            for k, v in start_opts.items():
+                cmd += [f"--{k.replace('_', '-')}", str(v)]
+            res = run(cmd)
+            m = res["methods"]
+            reports = [json.loads((folder / f"seed_{s}" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
+                       for s in range(args.seeds)]
+            ent = np.mean([r["entropy_before"] for r in reports]), np.mean([r["entropy_after"] for r in reports])
+            diag[f"BC→PPO, {start}, {name}"] = [first_updates(folder / f"seed_{s}" / "bc_ppo") for s in range(args.seeds)]
+            s90 = m["bc_ppo"]["steps_to_90"]
+            s90_text = f"{s90['mean']:,.0f} ({s90['reached']}/{args.seeds})" if s90["reached"] else "not reached"
+            lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {fmt(m['bc']['heldout'])} "
+                         f"| {fmt(m['bc_ppo']['heldout'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
+                         f"| {m['bc_ppo']['worst_drop_below_bc']['max'] * 100:.0f} points "
+                         f"| {s90_text} |")
+            commands.append(f"- {start}, {name}: `python cli.py {' '.join(cmd)}`")
+    lines += ["", f"What SB3 logged over the first {FIRST_UPDATES} PPO updates (mean over seeds):", "",
+              "| run | " + " | ".join(DIAGNOSTICS.values()) + " |", "|---|" + "---:|" * len(DIAGNOSTICS)]
+    for run_name, rows in diag.items():
+        lines.append(f"| {run_name} | " + " | ".join(f"{np.nanmean([r[d] for r in rows]):.3g}" for d in DIAGNOSTICS.values()) + " |")
+    lines += ["", "Commands:", "", *commands, ""]
+    write_section("warm_start", "\n".join(lines), doc=DOC)
+    print("wrote", DOC)
+
+
+if __name__ == "__main__":
+    main()
