@@ -152,6 +152,27 @@ def record(
                   f"{dataset}; it now holds {writer.num_episodes} episodes")
 
 
+def _parse_env_kwargs(text: str | None, task: str, variant: str) -> dict:
+    """``--env-kwargs`` JSON, checked by building the task's env with it once."""
+    import json
+
+    from bc2rl.envs import make_env
+
+    if not text:
+        return {}
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UserError(f"--env-kwargs is not JSON ({e.msg}): pass an object such as '{{\"observe_valve\": false}}'") from None
+    if not isinstance(kwargs, dict):
+        raise UserError("--env-kwargs must be a JSON object of env options, e.g. '{\"observe_valve\": false}'")
+    try:
+        make_env(task, **{**_check_task(task, variant), **kwargs}).close()
+    except (TypeError, ValueError) as e:
+        raise UserError(f"--env-kwargs {text}: {str(e).split(' was raised')[0]} (the README lists the env options)") from None
+    return kwargs
+
+
 def _parse_hidden(hidden: str) -> list[int]:
     try:
         return [int(h) for h in hidden.split(",")]
@@ -307,7 +328,7 @@ def finetune(
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
-    eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -345,7 +366,7 @@ def train(
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
-    eval_episodes: int = typer.Option(30, help="Episodes per evaluation (fixed seeds)."),
+    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
     learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
@@ -432,6 +453,8 @@ def compare(
     seeds: int = typer.Option(5, min=1, help="Seeds per method."),
     timesteps: int = typer.Option(50_000, min=1, help="PPO env steps per run."),
     variant: str = typer.Option("random", help=VARIANT_HELP),
+    env_kwargs: str | None = typer.Option(None, help="Env options on top of the variant's, as JSON, e.g. "
+                                          "'{\"observe_valve\": false}'."),
     methods: str = typer.Option(",".join(DEFAULT_METHODS), help=f"Comma-separated, from {', '.join(METHODS)}."),
     demos: int = typer.Option(20, min=1, help="Expert demonstrations recorded for BC."),
     demo_noise: float = typer.Option(0.0, min=0.0, max=1.0, help=DEMO_NOISE_HELP),
@@ -463,7 +486,9 @@ def compare(
     if demo_style not in EXPERT_STYLES:
         raise UserError(f"unknown --demo-style {demo_style!r}: choose {' or '.join(EXPERT_STYLES)}")
     try:
-        cfg = CompareConfig(task=task, variant=variant, seeds=seeds, timesteps=timesteps, demos=demos,
+        cfg = CompareConfig(task=task, variant=variant, env_kwargs=_parse_env_kwargs(env_kwargs, task, variant),
+                            seeds=seeds,
+                            timesteps=timesteps, demos=demos,
                             demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs, preset=preset,
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,

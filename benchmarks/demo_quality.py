@@ -2,13 +2,15 @@
 against PPO from scratch, on both tasks' random variants (the thesis's 1- and 10-epoch warm
 starts, generalised).
 
-    python benchmarks/demo_quality.py [--tasks reach-valve push-valve] [--seeds 5] [--timesteps 50000]
+    python benchmarks/demo_quality.py --tasks reach-valve --seeds 5 --timesteps 80000
+    python benchmarks/demo_quality.py --tasks push-valve --seeds 5 --timesteps 40000
 
 Each cell is one ``cli.py compare`` folder (``runs/quality/<task>/<cell>``, methods bc and
 bc_ppo); PPO from scratch, which uses no demonstrations, runs once per task
 (``runs/quality/<task>/scratch``) and is shared by every cell. Everything is resumable: rerun the
 same command and finished runs are kept. The table goes into docs/RESULTS.md between this script's
-markers, with the commands, the thesis's figures and the issue's targets checked.
+markers (one section per task), with the commands, the thesis's figures and the issue's targets
+checked.
 """
 
 from __future__ import annotations
@@ -106,8 +108,8 @@ def main() -> None:
     command = (f"python benchmarks/demo_quality.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
                f"--timesteps {args.timesteps} --eval-freq {args.eval_freq} --eval-episodes {args.eval_episodes} "
                f"--out {args.out}")
-    lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
     for task in args.tasks:
+        lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
         root = args.out / task
         scratch_cmd = compare_args(task, root / "scratch", {}, args, "ppo")
         scratch = run(scratch_cmd)["methods"]["ppo"]
@@ -135,8 +137,8 @@ def main() -> None:
                          f"| {p['bc_ppo>bc']['probability']:.2f} | {'; '.join(targets(cell, scratch, m))} |")
             commands.append(f"- {cell}: `python cli.py {' '.join(cmd)}`")
         lines += ["", "Each cell's command:", "", *commands, ""]
-    write_section("demo_quality", "\n".join(lines), doc=DOC)
-    print("wrote", DOC)
+        write_section(f"demo_quality {task}", "\n".join(lines), doc=DOC)
+        print("wrote", DOC)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ def one(tmp: str, min_improvement: float, method: str, timesteps: int, seed: int
 
     from bc2rl.bc.trainer import BCConfig, run_bc
     from bc2rl.envs import get_task
-    from bc2rl.rl.compare import record_demos
+    from bc2rl.experiments.demos import record_demos
     from bc2rl.rl.training import NO_STABILISERS, RunConfig, run_training
 
     torch.set_num_threads(1)

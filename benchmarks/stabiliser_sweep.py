@@ -39,7 +39,7 @@ def one(folder: str, seed: int, name: str, timesteps: int) -> dict:
     import torch
 
     from bc2rl.envs import get_task
-    from bc2rl.rl.compare import CompareConfig, ppo_run_config, steps_to
+    from bc2rl.experiments.compare import CompareConfig, ppo_run_config, steps_to
     from bc2rl.rl.training import run_training
 
     torch.set_num_threads(1)

@@ -125,3 +125,14 @@ def test_pipeline_end_to_end(tmp_path):
     for sub in ("dataset/meta/info.json", "bc/bc_policy.pth", "finetune/ppo.zip", "ppo/ppo.zip"):
         assert (out / sub).exists(), sub
     assert re.search(r"BC→PPO", r.stdout)
+
+
+def test_compare_cli_refuses_bad_options_in_one_line(tmp_path):
+    for flags, says in ((["--methods", "ppo,bc_ppo"], "add bc to --methods"),
+                        (["--env-kwargs", '{"observe_vale": false}'], "unexpected keyword argument 'observe_vale'"),
+                        (["--env-kwargs", "[1]"], "must be a JSON object"),
+                        (["--demo-style", "sloppy"], "unknown --demo-style 'sloppy'")):
+        r = subprocess.run([sys.executable, str(REPO / "cli.py"), "compare", "--task", "reach-valve", "--out",
+                            str(tmp_path / "c"), *flags], capture_output=True, text=True)
+        assert r.returncode == 2 and says in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+        assert not (tmp_path / "c").exists()

@@ -217,8 +217,7 @@ def test_observed_valve_pose_and_target_lag(task, make):
 def test_imperfect_experts_are_seeded_and_repeatable(style, noise, make):
     env = make("reach-valve", **get_task("reach-valve").env_kwargs("random"))
 
-    def actions(seed):
-        expert = make_expert(env, epsilon=noise, seed=seed, style=style)
+    def actions(expert):
         out = []
         for ep in range(3):
             obs, info = env.reset(seed=ep)
@@ -230,15 +229,9 @@ def test_imperfect_experts_are_seeded_and_repeatable(style, noise, make):
                     break
         return out
 
-    precise = []
-    clean = make_expert(env)
-    for ep in range(3):
-        obs, info = env.reset(seed=ep)
-        for _ in range(30):
-            a = clean(obs, info)
-            precise.append(int(a))
-            obs, _, term, trunc, info = env.step(a)
-            if term or trunc:
-                break
-    assert actions(0) == actions(0)
-    assert actions(0) != actions(1) and actions(0) != precise
+    def operator(seed):
+        return actions(make_expert(env, epsilon=noise, seed=seed, style=style))
+
+    precise = actions(make_expert(env))
+    assert operator(0) == operator(0)
+    assert operator(0) != operator(1) and operator(0) != precise

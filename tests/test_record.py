@@ -308,6 +308,24 @@ def test_cli_record_errors_are_one_line(tmp_path):
         assert "--" in keys.stderr.split(says)[1] and not (tmp_path / "k").exists()
 
 
+def test_cli_records_a_human_like_operator_with_its_source(tmp_path):
+    ds_dir = tmp_path / "human"
+    ok = _cli("record", "--task", "reach-valve", "--variant", "random", "--dataset", str(ds_dir), "--episodes", "2",
+              "--source", "expert", "--expert-style", "human", "--seed", "5", "--no-display")
+    assert ok.returncode == 0, ok.stderr
+    sidecar = read_sidecar(ds_dir)
+    assert sidecar["source"] == {"source": "expert", "noise": 0.0, "style": "human", "seed": 5}
+    assert [e["seed"] for e in sidecar["episodes"]] == [5, 6]
+    names = json.loads((ds_dir / "meta" / "info.json").read_text())["features"]["observation.environment_state"]["names"]
+    assert names == ["goal_dx", "goal_dz", "handle_sin", "handle_cos", "valve_dx", "valve_dz"]
+    bad = _cli("record", "--task", "reach-valve", "--dataset", str(tmp_path / "b"), "--expert-style", "human",
+               "--keys-file", str(tmp_path / "none"))
+    assert bad.returncode == 2 and "--expert-style goes with --source expert" in bad.stderr
+    bad = _cli("record", "--task", "reach-valve", "--dataset", str(tmp_path / "c"), "--source", "expert",
+               "--expert-style", "sloppy", "--no-display")
+    assert bad.returncode == 2 and "unknown expert style 'sloppy'" in bad.stderr and not (tmp_path / "c").exists()
+
+
 def test_camera_frames_decode(tmp_path, make):
     """Each episode's video frames decode to the images the camera saw at those steps."""
     from bc2rl.envs.actions import from_increments

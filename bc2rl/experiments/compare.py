@@ -47,6 +47,7 @@ def _default_warm_start() -> dict:
 class CompareConfig:
     task: str
     variant: str = "random"
+    env_kwargs: dict = field(default_factory=dict)  # env options on top of the variant's
     seeds: int = 5
     timesteps: int = 50_000
     demos: int = 20
@@ -71,6 +72,12 @@ class CompareConfig:
             raise ValueError("the BC→PPO methods start from BC's runs: add bc to --methods")
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
+
+    def env_options(self) -> dict:
+        """The env kwargs every run of this compare uses: the variant's, updated by ``env_kwargs``."""
+        from bc2rl.envs import get_task
+
+        return {**get_task(self.task).env_kwargs(self.variant), **self.env_kwargs}
 
     @property
     def mode(self) -> str:
@@ -145,10 +152,8 @@ def run_seed(cfg: CompareConfig, seed: int, out: Path) -> dict:
     """Every method of ``cfg`` on one seed (BC first: the warm starts need it)."""
     import torch
 
-    from bc2rl.envs import get_task
-
     torch.set_num_threads(1)  # seeds run in parallel processes, one core each
-    env_kwargs = get_task(cfg.task).env_kwargs(cfg.variant)
+    env_kwargs = cfg.env_options()
     order = [m for m in ("bc", "ppo", "bc_ppo", "bc_ppo_stab") if m in cfg.methods]
     return {m: run_method(m, cfg, seed, out / "dataset", out / f"seed_{seed}" / m, env_kwargs) for m in order}
 
@@ -226,7 +231,8 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
         f"{f' with {cfg.demo_noise:.0%} random actions' if cfg.demo_noise else ''}, "
         f"BC {'for ' + str(cfg.bc_epochs) + ' epoch' + ('s' if cfg.bc_epochs != 1 else '') if cfg.bc_epochs else 'to early stopping'}, ")
     configs = f" ({h['distinct_configurations']:,} distinct initial configurations)" if h.get("distinct_configurations") else ""
-    return (f"**{cfg.task}**, {cfg.variant} variant: {next(iter(summary['methods'].values()))['seeds']} seeds, "
+    options = f" with {json.dumps(cfg.env_kwargs)}" if cfg.env_kwargs else ""
+    return (f"**{cfg.task}**, {cfg.variant} variant{options}: {next(iter(summary['methods'].values()))['seeds']} seeds, "
             f"{cfg.timesteps:,} PPO env steps, {demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} "
             f"episodes every {cfg.eval_freq:,} steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed "
             f"from seed {h['first_seed']:,}{configs}.")
@@ -280,7 +286,7 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     mine = check_resumable(cfg, out)
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
-    env_kwargs = get_task(cfg.task).env_kwargs(cfg.variant)
+    env_kwargs = cfg.env_options()
     if cfg.uses_demos:
         record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
     seeds = list(range(cfg.seeds))

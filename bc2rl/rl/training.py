@@ -90,7 +90,7 @@ class RunConfig:
     n_envs: int = 2
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
-    eval_episodes: int = 30
+    eval_episodes: int = 50  # curve episodes per evaluation
     eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
     checkpoint_freq: int = 20_000
     arch: dict = field(default_factory=architecture)
@@ -229,8 +229,6 @@ def prepare_warm_start(model, cfg: RunConfig, bc_policy, demos, probe_obs: np.nd
     report["entropy_after"] = mean_entropy(model.policy, probe_obs)
     epochs = cfg.warm_start.get("value_pretrain_epochs", 0)
     if epochs:
-        if demos.rewards is None:
-            raise RunError("the BC run's dataset has no next.reward column: pass --value-pretrain 0")
         returns = discounted_returns(demos.rewards, demos.episodes, cfg.ppo["gamma"])
         before, after = pretrain_value(model.policy, demos.obs, returns, epochs, seed=cfg.seed)
         report["value_loss_before"], report["value_loss_after"] = before, after
@@ -253,6 +251,16 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     if cfg.init is not None:
         bc_policy, meta, demo_obs, demo_targets, demos = warm_start_inputs(cfg)
         cfg.arch = meta["architecture"]
+        target = cfg.warm_start.get("target_entropy", 0.0)
+        if target:
+            space = meta["action_space"]
+            if space["type"] != "Discrete":
+                raise RunError("--target-entropy tempers Discrete policies only: pass --target-entropy 0")
+            if not 0.0 < target < float(np.log(space["n"])):
+                raise RunError(f"--target-entropy must lie between 0 and log({space['n']}) = {np.log(space['n']):.3f} nats")
+        if cfg.warm_start.get("value_pretrain_epochs", 0) and (demos is None or demos.rewards is None):
+            raise RunError("the BC run's dataset has no next.reward column to pre-train the critic on: "
+                           "pass --value-pretrain 0")
         probe = make_env(cfg.task, **cfg.env_kwargs)
         try:
             check_compatible(meta, cfg.task, probe)
