@@ -258,7 +258,7 @@ PPO_OPTION_HELP = "(default: the preset's)"
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
-                  "(default: push-valve stochastic, reach-valve deterministic).")
+                  "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,

@@ -3,7 +3,7 @@ against PPO from scratch, on both tasks' random variants (the thesis's 1- and 10
 starts, generalised).
 
     python benchmarks/demo_quality.py --tasks reach-valve --seeds 5 --timesteps 80000
-    python benchmarks/demo_quality.py --tasks push-valve --seeds 5 --timesteps 40000
+    python benchmarks/demo_quality.py --tasks push-valve --seeds 5 --timesteps 30000
 
 Each cell is one ``cli.py compare`` folder (``runs/quality/<task>/<cell>``, methods bc and
 bc_ppo); PPO from scratch, which uses no demonstrations, runs once per task
@@ -62,6 +62,14 @@ def run(cmd: list[str]) -> dict:
     return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
 
 
+def mode_iqm(results: dict, method: str, mode: str) -> str:
+    """IQM [95 % CI] of the held-out success in ``mode`` (the compare's own mode is in its summary)."""
+    from bc2rl.experiments.stats import iqm_interval
+
+    i = iqm_interval([seed[method]["final"][mode]["success_rate"] for seed in results["curves"].values()])
+    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
+
+
 def fmt(h: dict) -> str:
     i = h["iqm"]
     return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
@@ -112,17 +120,21 @@ def main() -> None:
         lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
         root = args.out / task
         scratch_cmd = compare_args(task, root / "scratch", {}, args, "ppo")
-        scratch = run(scratch_cmd)["methods"]["ppo"]
+        scratch_results = run(scratch_cmd)
+        scratch = scratch_results["methods"]["ppo"]
         h = scratch["heldout"]
+        other = "stochastic" if h["mode"] == "deterministic" else "deterministic"
         lines += [f"### {task}, random variant", "",
                   f"{args.seeds} seeds per method, {args.timesteps:,} PPO env steps, the default warm start, curves on "
                   f"{args.eval_episodes} {h['mode']} episodes every {args.eval_freq:,} steps, held-out success on "
                   f"{h['episodes_per_seed']} {h['mode']} episodes per seed from seed {h['first_seed']:,} (IQM over seeds, "
                   f"stratified-bootstrap 95 % interval). PPO from scratch (`python cli.py {' '.join(scratch_cmd)}`): "
-                  f"held-out {fmt(h)}, 90 % at {steps(scratch['steps_to_90'])} steps. Thesis: {THESIS[task]}.", "",
+                  f"held-out {fmt(h)} ({mode_iqm(scratch_results, 'ppo', other)} {other}), 90 % at "
+                  f"{steps(scratch['steps_to_90'])} steps. Thesis: {THESIS[task]}.", "",
                   "| demonstrations | BC held-out | BC→PPO held-out | BC→PPO steps to 90 % (scratch: "
-                  f"{steps(scratch['steps_to_90'])}) | P(BC→PPO > scratch) | P(BC→PPO > BC) | targets |",
-                  "|---|---:|---:|---:|---:|---:|---|"]
+                  f"{steps(scratch['steps_to_90'])}) | P(BC→PPO > scratch) | P(BC→PPO > BC) | targets "
+                  f"| BC held-out, {other} | BC→PPO held-out, {other} |",
+                  "|---|---:|---:|---:|---:|---:|---|---:|---:|"]
         commands = []
         for cell, options in CELLS.items():
             cmd = compare_args(task, root / slug(cell), options, args, "bc,bc_ppo")
@@ -134,7 +146,8 @@ def main() -> None:
             vs = probability_of_improvement(m["bc_ppo"]["heldout"]["per_seed"], h["per_seed"])
             lines.append(f"| {cell} | {fmt(m['bc']['heldout'])} | {fmt(m['bc_ppo']['heldout'])} "
                          f"| {steps(m['bc_ppo']['steps_to_90'])} | {vs['probability']:.2f} "
-                         f"| {p['bc_ppo>bc']['probability']:.2f} | {'; '.join(targets(cell, scratch, m))} |")
+                         f"| {p['bc_ppo>bc']['probability']:.2f} | {'; '.join(targets(cell, scratch, m))} "
+                         f"| {mode_iqm(res, 'bc', other)} | {mode_iqm(res, 'bc_ppo', other)} |")
             commands.append(f"- {cell}: `python cli.py {' '.join(cmd)}`")
         lines += ["", "Each cell's command:", "", *commands, ""]
         write_section(f"demo_quality {task}", "\n".join(lines), doc=DOC)

@@ -58,6 +58,14 @@ def first_updates(folder: Path) -> dict[str, float]:
     return out
 
 
+def other_mode(results: dict, method: str) -> str:
+    """IQM [95 % CI] of the held-out success in the stochastic mode (the tables' own is greedy)."""
+    from bc2rl.experiments.stats import iqm_interval
+
+    i = iqm_interval([seed[method]["final"]["stochastic"]["success_rate"] for seed in results["curves"].values()])
+    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
+
+
 def fmt(h: dict) -> str:
     i = h["iqm"]
     return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
@@ -83,7 +91,8 @@ def main() -> None:
              f"steps, held-out success on {h['episodes_per_seed']} {h['mode']} episodes per seed (IQM over seeds, "
              f"95 % interval). PPO from scratch: {fmt(h)} (`python cli.py {' '.join(scratch_cmd)}`).", "",
              "| start | preparation | entropy after loading, nats | BC held-out | BC→PPO held-out "
-             "| P(BC→PPO > BC) | worst drop below BC | steps to 90 % |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+             "| P(BC→PPO > BC) | worst drop below BC | steps to 90 % | BC held-out, stochastic "
+             "| BC→PPO held-out, stochastic |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     commands = []
     for start, start_opts in STARTS.items():
         for name, opts in SETTINGS.items():
@@ -103,7 +112,7 @@ def main() -> None:
             lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {fmt(m['bc']['heldout'])} "
                          f"| {fmt(m['bc_ppo']['heldout'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
                          f"| {m['bc_ppo']['worst_drop_below_bc']['max'] * 100:.0f} points "
-                         f"| {s90_text} |")
+                         f"| {s90_text} | {other_mode(res, 'bc')} | {other_mode(res, 'bc_ppo')} |")
             commands.append(f"- {start}, {name}: `python cli.py {' '.join(cmd)}`")
     lines += ["", f"What SB3 logged over the first {FIRST_UPDATES} PPO updates (mean over seeds):", "",
               "| run | " + " | ".join(DIAGNOSTICS.values()) + " |", "|---|" + "---:|" * len(DIAGNOSTICS)]

@@ -105,6 +105,13 @@ def test_scratch_only_compare_records_no_demonstrations(tmp_path):
     out = tmp_path / "scratch"
     results = run_compare(CompareConfig(**{**TINY, "seeds": 1, "methods": ("ppo",)}), out)
     assert list(results["methods"]) == ["ppo"] and not (out / "dataset").exists()
+    # settings no finished run used (demonstrations, the warm start) may differ when methods are added
+    more = run_compare(CompareConfig(**{**TINY, "seeds": 1, "demos": 3, "warm_start": {"target_entropy": 0.0,
+                                                                                        "value_pretrain_epochs": 1}}), out)
+    assert set(more["methods"]) == {"ppo", "bc", "bc_ppo"}
+    assert more["methods"]["ppo"]["heldout"] == results["methods"]["ppo"]["heldout"]  # reused, not rerun
+    with pytest.raises(ValueError, match="other settings"):
+        run_compare(CompareConfig(**{**TINY, "seeds": 1, "demos": 4}), out)
     with pytest.raises(ValueError, match="add bc"):
         CompareConfig(**{**TINY, "methods": ("ppo", "bc_ppo")})
     with pytest.raises(ValueError, match="unknown methods"):

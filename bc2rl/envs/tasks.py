@@ -63,10 +63,15 @@ class TaskSpec:
     #: observes the joint targets' lag (``observe_targets``), without which greedy push policies
     #: stall against the handle (docs/RESULTS.md).
     random_kwargs: dict = field(default_factory=dict)
-    #: Whether learning curves evaluate the greedy policy. On push-valve greedy policies (BC's and
-    #: PPO's alike) lock into repeating one action at a standstill; the stochastic policy, the one
-    #: PPO trains, is what solves it, so its curves evaluate that.
+    #: Whether learning curves evaluate the greedy policy even when the policy does not observe the
+    #: joint targets. Without them, greedy push policies (BC's and PPO's alike) lock into repeating
+    #: one action at a standstill against the handle, and only the stochastic policy solves push.
     deterministic_eval: bool = True
+
+    def evaluates_greedily(self, env_kwargs: dict) -> bool:
+        """Whether this task's curves evaluate the greedy policy (the one a robot would run) with these
+        env options: always on reach-valve; on push-valve once the policy observes the joint targets."""
+        return self.deterministic_eval or bool(env_kwargs.get("observe_targets", False))
 
     def env_kwargs(self, variant: str = "thesis") -> dict:
         """gymnasium.make kwargs of a variant: ``thesis`` (the defaults) or ``random``."""

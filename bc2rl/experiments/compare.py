@@ -57,7 +57,7 @@ class CompareConfig:
     preset: str = "default"
     eval_freq: int = 2_000
     eval_episodes: int = 50  # curve episodes per evaluation
-    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
+    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.evaluates_greedily)
     heldout_episodes: int = 200  # final held-out episodes per run and mode
     methods: tuple[str, ...] = DEFAULT_METHODS
     warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
@@ -223,19 +223,26 @@ def _fmt_interval(rate: float, ci: list[float]) -> str:
     return f"{rate:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]"
 
 
+def describe_demos(cfg: CompareConfig) -> str:
+    """The demonstrations and BC's training, in words ("20 expert demonstrations, BC to early stopping")."""
+    who = f"{cfg.demos} {'human-like ' if cfg.demo_style == 'human' else ''}expert demonstrations"
+    if cfg.demo_noise:
+        who += f" with {cfg.demo_noise:.0%} random actions"
+    if cfg.bc_epochs is None:
+        return f"{who}, BC to early stopping"
+    return f"{who}, BC for {cfg.bc_epochs} epoch{'s' if cfg.bc_epochs != 1 else ''}"
+
+
 def describe(cfg: CompareConfig, summary: dict) -> str:
     """One sentence: what was compared, on what, and how it was measured."""
-    h = next(iter(summary["methods"].values()))["heldout"]
-    demos = "" if not cfg.uses_demos else (
-        f"{cfg.demos} {'human-like ' if cfg.demo_style == 'human' else ''}expert demonstrations"
-        f"{f' with {cfg.demo_noise:.0%} random actions' if cfg.demo_noise else ''}, "
-        f"BC {'for ' + str(cfg.bc_epochs) + ' epoch' + ('s' if cfg.bc_epochs != 1 else '') if cfg.bc_epochs else 'to early stopping'}, ")
-    configs = f" ({h['distinct_configurations']:,} distinct initial configurations)" if h.get("distinct_configurations") else ""
+    first = next(iter(summary["methods"].values()))
+    h = first["heldout"]
     options = f" with {json.dumps(cfg.env_kwargs)}" if cfg.env_kwargs else ""
-    return (f"**{cfg.task}**, {cfg.variant} variant{options}: {next(iter(summary['methods'].values()))['seeds']} seeds, "
-            f"{cfg.timesteps:,} PPO env steps, {demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} "
-            f"episodes every {cfg.eval_freq:,} steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed "
-            f"from seed {h['first_seed']:,}{configs}.")
+    demos = f"{describe_demos(cfg)}, " if cfg.uses_demos else ""
+    configs = f" ({h['distinct_configurations']:,} distinct initial configurations)" if h.get("distinct_configurations") else ""
+    return (f"**{cfg.task}**, {cfg.variant} variant{options}: {first['seeds']} seeds, {cfg.timesteps:,} PPO env steps, "
+            f"{demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
+            f"steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed from seed {h['first_seed']:,}{configs}.")
 
 
 def markdown_table(summary: dict, cfg: CompareConfig) -> str:
@@ -261,13 +268,26 @@ def _config_record(cfg: CompareConfig) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items() if k != "workers"}
 
 
+#: Settings only some methods use: a compare whose finished runs used none of those methods may
+#: be resumed with other values for them.
+DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "bc_epochs")
+WARM_SETTINGS = ("warm_start",)
+
+
 def check_resumable(cfg: CompareConfig, out: Path) -> dict:
-    """The compare.json to write, or a ValueError if ``out`` holds a compare with other settings."""
+    """The compare.json to write, or a ValueError if ``out`` holds a compare with other settings
+    (other than those no run of it used: a PPO-from-scratch-only compare used no demonstrations)."""
     mine = _config_record(cfg)
     path = out / "compare.json"
     if path.exists():
         theirs = json.loads(path.read_text())
-        diff = sorted(k for k in mine if k not in RESUMABLE_CHANGES and theirs.get(k) != mine[k])
+        ran = set(theirs.get("methods", METHODS))
+        unused = set(RESUMABLE_CHANGES)
+        if "bc" not in ran:
+            unused |= set(DEMO_SETTINGS)
+        if not ran & set(WARM_METHODS):
+            unused |= set(WARM_SETTINGS)
+        diff = sorted(k for k in mine if k not in unused and theirs.get(k) != mine[k])
         if diff:
             raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
                              f"pass the same settings to resume, or another --out")
@@ -282,7 +302,7 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
 
     out = Path(out)
     if cfg.eval_deterministic is None:
-        cfg.eval_deterministic = get_task(cfg.task).deterministic_eval
+        cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(cfg.env_options())
     out.mkdir(parents=True, exist_ok=True)
     mine = check_resumable(cfg, out)
     (out / "compare.json").write_text(json.dumps(mine, indent=1))

@@ -62,7 +62,7 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         policy, run_task, kwargs, _ = load_model(path, task)
         metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
-    mode = "deterministic" if get_task(task).deterministic_eval else "stochastic"  # the curves' mode
+    mode = "deterministic" if get_task(task).evaluates_greedily(env_kwargs) else "stochastic"  # the curves' mode
     bc_now = metrics["bc"][mode]
     per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_now["success_rate"]}]},
                     "bc_ppo": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}

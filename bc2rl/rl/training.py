@@ -55,7 +55,11 @@ STABILISER_DEFAULTS = dict(NO_STABILISERS)
 #: to a mean entropy of ``target_entropy`` nats over the demonstration states (0: off), and the
 #: critic regressed on the demonstrations' discounted returns for ``value_pretrain_epochs`` epochs.
 NO_WARM_START_PREP = {"target_entropy": 0.0, "value_pretrain_epochs": 0}
-WARM_START_DEFAULTS = dict(NO_WARM_START_PREP)
+#: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults: the critic pre-trained, the logits as
+#: cloned. On reach random (benchmarks/warm_start.py, 5 seeds) it was the only preparation that
+#: both raised the held-out IQM above BC's and kept every curve within 2 points of BC; tempering
+#: (alone or with it) dipped 10–16 points below BC.
+WARM_START_DEFAULTS = {"target_entropy": 0.0, "value_pretrain_epochs": 20}
 
 CURVE_FIELDS = ("env_steps", "success_rate", "success_low", "success_high", "mean_return", "mean_length",
                 "rollout_success_rate", "wall_time")
@@ -91,7 +95,7 @@ class RunConfig:
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 50  # curve episodes per evaluation
-    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.deterministic_eval)
+    eval_deterministic: bool | None = None  # None: the task's choice (TaskSpec.evaluates_greedily)
     checkpoint_freq: int = 20_000
     arch: dict = field(default_factory=architecture)
 
@@ -241,7 +245,7 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
 
     out = Path(out)
     if cfg.eval_deterministic is None:
-        cfg.eval_deterministic = get_task(cfg.task).deterministic_eval
+        cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(cfg.env_kwargs)
     if cfg.timesteps < 1 or cfg.n_envs < 1:
         raise RunError("--timesteps and --n-envs must be positive")
     if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
