@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -128,7 +129,7 @@ def main() -> None:
                   f"{args.seeds} seeds per method, {args.timesteps:,} PPO env steps, the default warm start, curves on "
                   f"{args.eval_episodes} {h['mode']} episodes every {args.eval_freq:,} steps, held-out success on "
                   f"{h['episodes_per_seed']} {h['mode']} episodes per seed from seed {h['first_seed']:,} (IQM over seeds, "
-                  f"stratified-bootstrap 95 % interval). PPO from scratch (`python cli.py {' '.join(scratch_cmd)}`): "
+                  f"stratified-bootstrap 95 % interval). PPO from scratch (`python cli.py {shlex.join(scratch_cmd)}`): "
                   f"held-out {fmt(h)} ({mode_iqm(scratch_results, 'ppo', other)} {other}), 90 % at "
                   f"{steps(scratch['steps_to_90'])} steps. Thesis: {THESIS[task]}.", "",
                   "| demonstrations | BC held-out | BC→PPO held-out | BC→PPO steps to 90 % (scratch: "
@@ -148,7 +149,7 @@ def main() -> None:
                          f"| {steps(m['bc_ppo']['steps_to_90'])} | {vs['probability']:.2f} "
                          f"| {p['bc_ppo>bc']['probability']:.2f} | {'; '.join(targets(cell, scratch, m))} "
                          f"| {mode_iqm(res, 'bc', other)} | {mode_iqm(res, 'bc_ppo', other)} |")
-            commands.append(f"- {cell}: `python cli.py {' '.join(cmd)}`")
+            commands.append(f"- {cell}: `python cli.py {shlex.join(cmd)}`")
         lines += ["", "Each cell's command:", "", *commands, ""]
         write_section(f"demo_quality {task}", "\n".join(lines), doc=DOC)
         print("wrote", DOC)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -40,6 +41,51 @@ def run(cmd: list[str]) -> dict:
     return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
 
 
+#: Failure kinds of :func:`greedy_failures`, in the order the table gives them.
+FAILURE_KINDS = ("cycle", "held by the valve", "left the work area", "other time-out")
+
+
+def greedy_failures(folder: Path, method: str, seeds: int, episodes: int = 200) -> dict[str, int]:
+    """How the greedy policies of a compare's runs fail on the held-out episodes: a *cycle* (the
+    last commanded joint targets repeat ones from up to 12 steps before: the policy goes round
+    the same few keys), *held by the valve* (a joint's target runs more than 1.5 increments ahead
+    of the joint: the arm presses on something), leaving the work area, or another time-out."""
+    import numpy as np
+
+    from bc2rl.envs import make_env
+    from bc2rl.policy.evaluation import HELDOUT_SEED_BASE
+    from bc2rl.rl.models import load_model
+
+    kinds = dict.fromkeys(("episodes", *FAILURE_KINDS), 0)
+    for seed in range(seeds):
+        path = folder / f"seed_{seed}" / method
+        policy, task, env_kwargs, _ = load_model(path / "ppo.zip" if method != "bc" else path)
+        env = make_env(task, **env_kwargs)
+        u = env.unwrapped
+        for ep in range(HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + episodes):
+            obs, info = env.reset(seed=ep)
+            targets, done = [], False
+            while not done:
+                a, _ = policy.predict(obs, deterministic=True)
+                obs, _, term, trunc, info = env.step(a)
+                targets.append(u.robot.targets[u.active_idx].copy())
+                done = term or trunc
+            kinds["episodes"] += 1
+            if info["is_success"]:
+                continue
+            lag = np.abs(u.robot.targets - u.robot.joint_positions())[u.active_idx]
+            if info.get("out_of_work_area"):
+                kinds["left the work area"] += 1
+            elif any(np.allclose(targets[-1], t) for t in targets[-13:-2]):
+                kinds["cycle"] += 1
+            elif lag.max() > 1.5 * u.delta:
+                kinds["held by the valve"] += 1
+            else:
+                kinds["other time-out"] += 1
+        env.close()
+    return kinds
+
+
 def iqm(results: dict, method: str, mode: str) -> str:
     from bc2rl.experiments.stats import iqm_interval
 
@@ -61,7 +107,7 @@ def main() -> None:
              "seed and mode, IQM over seeds [95 % interval].", "",
              "| task | observation | BC greedy | BC stochastic | PPO from scratch greedy | PPO from scratch stochastic |",
              "|---|---|---:|---:|---:|---:|"]
-    commands = []
+    commands, failures = [], []
     for task in args.tasks:
         for name, options in SETTINGS[task].items():
             base = ["compare", "--task", task, "--variant", "random", "--seeds", str(args.seeds)]
@@ -69,7 +115,7 @@ def main() -> None:
                 base += ["--env-kwargs", json.dumps(options)]
             bc_cmd = base + ["--methods", "bc", "--out", str(Path("runs/observation") / task / slug(name))]
             bc = run(bc_cmd)
-            commands.append(f"- {task}, {name}, BC: `python cli.py {' '.join(bc_cmd)}`")
+            commands.append(f"- {task}, {name}, BC: `python cli.py {shlex.join(bc_cmd)}`")
             ppo_cells = ["–", "–"]
             if name in PPO_ROWS.get(task, ()):
                 folder = Path("runs/quality") / task / "scratch" if not options else Path("runs/observation") / task / f"{slug(name)}_ppo"
@@ -77,9 +123,24 @@ def main() -> None:
                                   "--eval-episodes", "50", "--out", str(folder)]
                 ppo = run(ppo_cmd)
                 ppo_cells = [iqm(ppo, "ppo", "deterministic"), iqm(ppo, "ppo", "stochastic")]
-                commands.append(f"- {task}, {name}, PPO from scratch: `python cli.py {' '.join(ppo_cmd)}`")
+                commands.append(f"- {task}, {name}, PPO from scratch: `python cli.py {shlex.join(ppo_cmd)}`")
             lines.append(f"| {task} | {name} | {iqm(bc, 'bc', 'deterministic')} | {iqm(bc, 'bc', 'stochastic')} "
                          f"| {' | '.join(ppo_cells)} |")
+            if task == "reach-valve":
+                runs = [("BC", Path(bc_cmd[-1]), "bc")]
+                if name in PPO_ROWS.get(task, ()):
+                    runs.append(("PPO from scratch", folder, "ppo"))
+                for label, where, method in runs:
+                    k = greedy_failures(where, method, args.seeds)
+                    failed = sum(k[kind] for kind in FAILURE_KINDS)
+                    failures.append(f"| {task} | {name} | {label} | {failed} of {k['episodes']:,} | "
+                                    + " | ".join(str(k[kind]) for kind in FAILURE_KINDS) + " |")
+    if failures:
+        lines += ["", "How the greedy policies above fail on reach-valve's held-out episodes (all seeds' runs, 200 "
+                  "episodes each; *cycle*: the last commanded joint position repeats one of the 12 before it; *held "
+                  "by the valve*: a joint's target runs more than 1.5 increments ahead of the joint):",
+                  "", "| task | observation | policy | failures | " + " | ".join(FAILURE_KINDS) + " |",
+                  "|---|---|---|---:|" + "---:|" * len(FAILURE_KINDS), *failures]
     lines += ["", "Commands:", "", *commands, ""]
     write_section("observation", "\n".join(lines), doc=DOC)
     print("wrote", DOC)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -89,7 +90,7 @@ def main() -> None:
              f"{args.timesteps} --out {args.out}`. Machine: {machine()}.", "",
              f"{args.task}, random variant, 20 expert demonstrations, {args.seeds} seeds, {args.timesteps:,} PPO env "
              f"steps, held-out success on {h['episodes_per_seed']} {h['mode']} episodes per seed (IQM over seeds, "
-             f"95 % interval). PPO from scratch: {fmt(h)} (`python cli.py {' '.join(scratch_cmd)}`).", "",
+             f"95 % interval). PPO from scratch: {fmt(h)} (`python cli.py {shlex.join(scratch_cmd)}`).", "",
              "| start | preparation | entropy after loading, nats | BC held-out | BC→PPO held-out "
              "| P(BC→PPO > BC) | worst drop below BC | steps to 90 % | BC held-out, stochastic "
              "| BC→PPO held-out, stochastic |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -113,7 +114,7 @@ def main() -> None:
                          f"| {fmt(m['bc_ppo']['heldout'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
                          f"| {m['bc_ppo']['worst_drop_below_bc']['max'] * 100:.0f} points "
                          f"| {s90_text} | {other_mode(res, 'bc')} | {other_mode(res, 'bc_ppo')} |")
-            commands.append(f"- {start}, {name}: `python cli.py {' '.join(cmd)}`")
+            commands.append(f"- {start}, {name}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", f"What SB3 logged over the first {FIRST_UPDATES} PPO updates (mean over seeds):", "",
               "| run | " + " | ".join(DIAGNOSTICS.values()) + " |", "|---|" + "---:|" * len(DIAGNOSTICS)]
     for run_name, rows in diag.items():
