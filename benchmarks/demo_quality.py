@@ -3,7 +3,7 @@ against PPO from scratch, on both tasks' random variants (the thesis's 1- and 10
 starts, generalised).
 
     python benchmarks/demo_quality.py --tasks reach-valve --seeds 5 --timesteps 80000
-    python benchmarks/demo_quality.py --tasks push-valve --seeds 5 --timesteps 30000
+    python benchmarks/demo_quality.py --tasks push-valve --seeds 5 --timesteps 20000
 
 Each cell is one ``cli.py compare`` folder (``runs/quality/<task>/<cell>``, methods bc and
 bc_ppo); PPO from scratch, which uses no demonstrations, runs once per task

@@ -287,7 +287,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(DEMO_SETTINGS)
         if not ran & set(WARM_METHODS):
             unused |= set(WARM_SETTINGS)
-        diff = sorted(k for k in mine if k not in unused and theirs.get(k) != mine[k])
+        defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
+        diff = sorted(k for k in mine if k not in unused and theirs.get(k, defaults[k]) != mine[k])
         if diff:
             raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
                              f"pass the same settings to resume, or another --out")
