@@ -43,7 +43,8 @@ def expert_dataset(tmp_path_factory):
             root = tmp_path_factory.mktemp("datasets") / f"{task}_{episodes}"
             env = make_env(task, **kwargs)
             try:
-                writer = DatasetWriter(root, task, env, kwargs, camera=camera)
+                writer = DatasetWriter(root, task, env, kwargs, camera=camera,
+                                       source={"source": "expert", "noise": noise, "style": "precise", "seed": 0})
                 record(env, ExpertCommands(env, noise=noise, seed=0), writer, episodes, seed=0, camera=camera)
             finally:
                 env.close()

@@ -20,9 +20,10 @@ REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.parametrize("variant", ["thesis", "random"])
 @pytest.mark.parametrize("task", ["reach-valve", "push-valve"])
-def test_replay_reproduces_recorded_trajectories(expert_dataset, task):
-    root = expert_dataset(task, 3, noise=0.2)
+def test_replay_reproduces_recorded_trajectories(expert_dataset, task, variant):
+    root = expert_dataset(task, 3, noise=0.2, variant=variant)
     for episode in range(3):
         result = replay_episode(root, episode)
         assert result.matches, result
@@ -60,8 +61,9 @@ def test_replay_cli_video_and_errors(expert_dataset, tmp_path):
     assert missing.returncode == 2 and "--episode 9" in missing.stderr and len(missing.stderr.strip().splitlines()) == 1
 
 
-def test_hdf5_layout_and_lossless_round_trip(expert_dataset, tmp_path):
-    root = expert_dataset("push-valve", 3, noise=0.2)
+@pytest.mark.parametrize("variant", ["thesis", "random"])
+def test_hdf5_layout_and_lossless_round_trip(expert_dataset, tmp_path, variant):
+    root = expert_dataset("push-valve", 3, noise=0.2, variant=variant)
     h5 = tmp_path / "demos.hdf5"
     export_hdf5(root, h5, valid_fraction=0.34)
     src = load_arrays(open_dataset(root))

@@ -57,7 +57,8 @@ def export_hdf5(root: Path | str, out: Path | str, overwrite: bool = False, vali
     has_images = IMAGE_FEATURE in ds.features
     ep_index = arrays["episode_index"]
     env_args = {"env_name": spec.env_id, "type": GYM_ENV_TYPE, "env_kwargs": sidecar["env_kwargs"],
-                "bc2rl": {"task": spec.name, "fps": int(ds.fps), "format": 1}}
+                "bc2rl": {"task": spec.name, "fps": int(ds.fps), "format": 1,
+                          **({"source": sidecar["source"]} if "source" in sidecar else {})}}
     tmp = out.with_name(out.name + ".part")
     out.parent.mkdir(parents=True, exist_ok=True)
     names = []
@@ -137,7 +138,8 @@ def import_hdf5(path: Path | str, root: Path | str, overwrite: bool = False) -> 
                 raise DatasetError(f"{path} was recorded at {info['fps']} fps; the {task} env runs at "
                                    f"{env.metadata['render_fps']} fps")
             building = root.with_name(f".{root.name}.importing")
-            writer = DatasetWriter(building, task, env, env_kwargs, camera=camera, overwrite=True)
+            writer = DatasetWriter(building, task, env, env_kwargs, camera=camera, overwrite=True,
+                                   source=info.get("source"))
             try:
                 frames = 0
                 for name in names:

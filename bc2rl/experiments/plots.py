@@ -21,7 +21,7 @@ def plot_curves(per_seed: dict[int, dict], labels: dict[str, str], title: str, p
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bc2rl.experiments.stats import iqm_curve
+    from bc2rl.experiments.stats import iqm_curve, iqm_interval
 
     fig, ax = plt.subplots(figsize=(7, 4.4))
     seeds = sorted(per_seed)
@@ -30,7 +30,8 @@ def plot_curves(per_seed: dict[int, dict], labels: dict[str, str], title: str, p
             continue
         curves = [per_seed[s][method]["curve"] for s in seeds]
         if method == "bc":
-            level = float(np.mean([c[0]["success_rate"] for c in curves]))
+            levels = [c[0]["success_rate"] for c in curves]
+            level = iqm_interval(levels)["iqm"] if len(levels) > 1 else levels[0]
             ax.axhline(level, ls="--", color="grey", label=f"{label} ({level:.0%})")
             continue
         n = min(len(c) for c in curves)
