@@ -184,8 +184,8 @@ class HumanLikeOperator:
 
     - **overshoot** (``overshoot``): holds the key a beat too long, so it repeats once or twice
       past what the expert wanted; the expert's next choices correct it;
-    - **slip** (``slip``): hits a neighbouring key (another joint, or the other direction) first,
-      then the intended one;
+    - **slip** (``slip``): hits a wrong key first (a random other joint's or direction's), then
+      the intended one;
     - **hesitation** (``hesitate``): presses the key, changes its mind and presses the opposite
       one, then carries on — two frames with no progress, as a person unsure of the next move.
 
