@@ -103,7 +103,7 @@ def record(
     from bc2rl.envs import make_env
     from bc2rl.teleop.display import OperatorDisplay
     from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
-    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, expert_source
+    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, RecordingStats, expert_source
     from bc2rl.teleop.recorder import record as record_loop
 
     env_kwargs = _check_task(task, variant)
@@ -134,22 +134,40 @@ def record(
             raise UserError(str(e)) from None
         panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
                                 console) if display else None
+        stats = RecordingStats()
         try:
             if panel:
                 with panel:
-                    stats = record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel)
+                    record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel, stats=stats)
             else:
-                stats = record_loop(env, commands, writer, episodes, seed=seed, camera=cam)
+                record_loop(env, commands, writer, episodes, seed=seed, camera=cam, stats=stats)
         except KeyboardInterrupt:
-            console.print(f"[yellow]interrupted:[/] the current episode was discarded; {writer.num_episodes} "
-                          f"episodes are in {dataset}")
+            console.print("[yellow]interrupted:[/] the current episode was discarded")
+            _session_summary(stats, writer.num_episodes, dataset)
             raise typer.Exit(130) from None
     finally:
         if keys is not None:
             keys.close()
         env.close()
-    console.print(f"saved {len(stats.saved)} episodes ({stats.frames} frames, {stats.successes} successful) to "
-                  f"{dataset}; it now holds {writer.num_episodes} episodes")
+    _session_summary(stats, writer.num_episodes, dataset)
+
+
+def _session_summary(stats, total: int, dataset: Path) -> None:
+    """The table a recording session ends with: what it saved, and how to look at it."""
+    import numpy as np
+
+    n = len(stats.saved)
+    table = Table(title="recording session", show_header=False)
+    table.add_row("episodes saved", f"{n} (the dataset now holds {total})")
+    table.add_row("episodes discarded", str(stats.discarded))
+    table.add_row("success rate", f"{stats.successes / n:.0%} ({stats.successes} of {n})" if n else "–")
+    table.add_row("mean length", f"{np.mean(stats.lengths):.1f} frames" if n else "–")
+    table.add_row("mean time per episode", f"{np.mean(stats.seconds):.1f} s" if n else "–")
+    table.add_row("dataset", str(dataset))
+    table.add_row("look at it", f"python cli.py datasets info {dataset}\n"
+                                f"lerobot-dataset-viz --repo-id local/{dataset.resolve().name} --root {dataset} "
+                                f"--episode-index 0 --save 1 --output-dir viz/")
+    console.print(table)
 
 
 def _parse_env_kwargs(text: str | None, task: str, variant: str) -> dict:

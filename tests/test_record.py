@@ -16,7 +16,7 @@ import pytest
 from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task
 from bc2rl.teleop.keys import FileKeySource, GuiKeySource, KeyMap, KeySourceError, PynputKeySource, TerminalKeySource
-from bc2rl.teleop.recorder import CommandSource, ExpertCommands, KeyboardCommands, record
+from bc2rl.teleop.recorder import CommandSource, ExpertCommands, KeyboardCommands, RecordingStats, record
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -181,10 +181,12 @@ class _InterruptAfter(CommandSource):
 
 def test_interrupt_keeps_finished_episodes(tmp_path, make):
     env = make("push-valve")  # expert episodes last 13 steps: interrupt in the middle of the second
+    stats = RecordingStats()
     with pytest.raises(KeyboardInterrupt):
-        record(env, _InterruptAfter(env, 20), _writer(tmp_path, env, task="push-valve"), episodes=5)
+        record(env, _InterruptAfter(env, 20), _writer(tmp_path, env, task="push-valve"), episodes=5, stats=stats)
     ds = open_dataset(tmp_path / "ds")
     assert ds.num_episodes == 1 and ds.num_frames == 13
+    assert stats.saved == [0] and stats.lengths == [13] and len(stats.seconds) == 1  # what the session summary shows
     # and recording resumes where it stopped
     w = DatasetWriter(tmp_path / "ds", "push-valve", env, {}, resume=True)
     record(env, ExpertCommands(env), w, episodes=1, seed=0)
@@ -311,10 +313,18 @@ def test_cli_record_errors_are_one_line(tmp_path):
 def test_cli_records_a_human_like_operator_with_its_source(tmp_path):
     ds_dir = tmp_path / "human"
     ok = _cli("record", "--task", "reach-valve", "--variant", "random", "--dataset", str(ds_dir), "--episodes", "2",
-              "--source", "expert", "--expert-style", "human", "--seed", "5", "--no-display")
+              "--source", "expert", "--expert-style", "human", "--seed", "5", "--no-display",
+              env={**os.environ, "COLUMNS": "250"})  # wide enough that no path in the summary wraps
     assert ok.returncode == 0, ok.stderr
     sidecar = read_sidecar(ds_dir)
     assert sidecar["source"] == {"source": "expert", "noise": 0.0, "style": "human", "seed": 5}
+    summary = " ".join(ok.stdout.split())  # the session's summary table
+    mean = len(load_arrays(open_dataset(ds_dir))["episode_index"]) / 2
+    successes = sum(bool(x) for x in load_arrays(open_dataset(ds_dir))["next.success"])
+    for text in ("episodes saved │ 2 (the dataset now holds 2)", "episodes discarded │ 0",
+                 f"success rate │ {successes / 2:.0%} ({successes} of 2)", f"mean length │ {mean:.1f} frames",
+                 f"python cli.py datasets info {ds_dir}", f"lerobot-dataset-viz --repo-id local/human --root {ds_dir}"):
+        assert text in summary, (text, summary)
     assert [e["seed"] for e in sidecar["episodes"]] == [5, 6]
     names = json.loads((ds_dir / "meta" / "info.json").read_text())["features"]["observation.environment_state"]["names"]
     assert names == ["goal_dx", "goal_dz", "handle_sin", "handle_cos", "valve_dx", "valve_dz"]

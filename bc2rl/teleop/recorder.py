@@ -7,6 +7,7 @@ done and stop). Keyboard, scripted keys and the scripted expert all go through t
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,21 +70,27 @@ class RecordingStats:
     frames: int = 0
     successes: int = 0
     stopped: bool = False
+    lengths: list[int] = field(default_factory=list)  # frames of each saved episode
+    seconds: list[float] = field(default_factory=list)  # wall time of each saved episode, from its reset
 
 
 def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, seed: int = 0,
-           camera: tuple[int, int] | None = None, display=None) -> RecordingStats:
-    """Record ``episodes`` episodes into ``writer``; returns what was saved.
+           camera: tuple[int, int] | None = None, display=None, stats: RecordingStats | None = None) -> RecordingStats:
+    """Record ``episodes`` episodes into ``writer``; returns what was saved (into ``stats`` if
+    given, so that a caller still has it when Ctrl-C interrupts the session).
 
     Episode k of the dataset starts from ``env.reset(seed=seed + k)``. On Ctrl-C or any exception
     the current episode is discarded and the saved ones stay on disk; the exception propagates.
     """
     u = env.unwrapped
-    stats = RecordingStats()
+    stats = RecordingStats() if stats is None else stats
+    started = time.perf_counter()
 
     def save(ep_seed: int, configuration: dict, obs, info: dict, reward: float, frames: int, ret: float) -> None:
         stats.saved.append(writer.save_episode(ep_seed, configuration))
         stats.successes += bool(info.get("is_success"))
+        stats.lengths.append(frames)
+        stats.seconds.append(time.perf_counter() - started)
         if display:  # the count shows the episode saved (it is on disk by now)
             display.update(obs, info, reward, frames, len(stats.saved), episodes, ret)
 
@@ -91,6 +98,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
         while len(stats.saved) < episodes and not stats.stopped:
             ep_seed = seed + writer.num_episodes
             obs, info = env.reset(seed=ep_seed)
+            started = time.perf_counter()
             configuration = info["configuration"]
             frames = 0
             ret = 0.0
@@ -105,6 +113,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                         writer.discard_episode()
                         stats.discarded += 1
                         obs, info = env.reset(seed=ep_seed)
+                        started = time.perf_counter()
                         frames, ret = 0, 0.0
                         if display:
                             display.update(obs, info, 0.0, frames, len(stats.saved), episodes, ret)
