@@ -63,12 +63,12 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
     mode = "deterministic" if get_task(task).evaluates_greedily(env_kwargs) else "stochastic"  # the curves' mode
-    bc_now = metrics["bc"][mode]
-    per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_now["success_rate"]}]},
+    # BC's level on the curve episodes is BC→PPO's first point (the default warm start leaves the actor as BC's).
+    bc_curve = runs["finetune"]["curve"][0]["success_rate"]
+    per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_curve}]},
                     "bc_ppo": {"curve": runs["finetune"]["curve"]}, "ppo": {"curve": runs["ppo"]["curve"]}}}
     plot = plot_curves(per_seed, {m: LABELS[m] for m in ("ppo", "bc", "bc_ppo")},
-                       f"{task} ({variant}): {mode} success on the curve episodes, BC's level from "
-                       f"{eval_episodes} held-out episodes", out / "curves.png")
+                       f"{task} ({variant}): {mode} success on the curve episodes", out / "curves.png")
     summary = {"task": task, "variant": variant, "dataset": str(dataset), "timesteps": timesteps, "seed": seed,
                "eval_episodes": eval_episodes, "metrics": metrics, "stage_seconds": times,
                "total_seconds": time.perf_counter() - t0, "plot": str(plot),
