@@ -49,21 +49,28 @@ def experts(
     task: list[str] = typer.Option(list(TASKS), help=TASK_HELP),
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
     seed: int = typer.Option(0, help="First episode seed."),
+    noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Probability of a random action instead of the expert's."),
+    style: str = typer.Option("precise", help="precise (the expert itself) | human (the keyboard operator model)."),
 ) -> None:
-    """Roll out the scripted experts and print their success table."""
+    """Roll out the scripted experts (or an imperfect operator driving them) and print their success table."""
     from rich.progress import Progress
 
     from bc2rl.envs import make_env
     from bc2rl.envs.experts import make_expert
     from bc2rl.envs.rollout import run_episode, summarise
 
-    table = Table(title=f"Scripted experts ({variant} variant, {episodes} seeded episodes each)")
+    from bc2rl.envs.experts import EXPERT_STYLES
+
+    if style not in EXPERT_STYLES:
+        raise UserError(f"unknown --style {style!r}: choose {' or '.join(EXPERT_STYLES)}")
+    who = "Scripted experts" if style == "precise" and not noise else f"Expert, {style}, noise {noise:g}"
+    table = Table(title=f"{who} ({variant} variant, {episodes} seeded episodes each)")
     for col in ("task", "success", "95 % CI", "mean return", "mean length"):
         table.add_column(col, justify="left" if col == "task" else "right")
     with Progress(console=console, transient=True) as progress:
         for name in task:
             env = make_env(name, **_check_task(name, variant))
-            expert = make_expert(env)
+            expert = make_expert(env, epsilon=noise, seed=seed, style=style)
             bar = progress.add_task(name, total=episodes)
             results = []
             for s in range(seed, seed + episodes):

@@ -31,6 +31,7 @@ SETTINGS: dict[str, dict] = {
     "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0},
     "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20},
     "tempered + critic pre-trained": {"target_entropy": 0.5, "value_pretrain": 20},
+    "sharpened to 0.05 nats + critic pre-trained": {"target_entropy": 0.05, "value_pretrain": 20},
 }
 STARTS: dict[str, dict] = {"good BC (to early stopping)": {}, "poor BC (1 epoch)": {"bc_epochs": 1}}
 #: SB3's logged quantities (progress.csv columns) and how the table names them.

@@ -1,10 +1,15 @@
 """The command line's own texts."""
 
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import typer
 
 from bc2rl.cli import app
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def _commands(group, prefix: str = ""):
@@ -26,3 +31,16 @@ def test_help_texts_survive_rich_markup():
     texts += [(name, p.name, getattr(p, "help", None)) for name, cmd in commands for p in cmd.params]
     bad = [t for t in texts if t[2] and tag.search(t[2])]
     assert not bad, bad
+
+
+def test_experts_command_drives_imperfect_operators():
+    import os
+
+    def run(*flags):
+        return subprocess.run([sys.executable, str(REPO / "cli.py"), "experts", "--episodes", "2", "--task", "reach-valve",
+                               *flags], capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"})
+
+    ok = run("--style", "human", "--noise", "0.1")
+    assert ok.returncode == 0 and "Expert, human, noise 0.1" in ok.stdout, ok.stderr
+    bad = run("--style", "sloppy")
+    assert bad.returncode == 2 and "unknown --style 'sloppy'" in bad.stderr and bad.stderr.strip().count("\n") == 0

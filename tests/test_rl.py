@@ -94,7 +94,9 @@ def test_tempering_keeps_greedy_actions_and_reaches_the_target_entropy(bc_run, m
     t = temper_actor(model.policy, demos.obs, 0.5)
     assert t > 1.0 and mean_entropy(model.policy, demos.obs) == pytest.approx(0.5, abs=1e-3)
     np.testing.assert_array_equal(deterministic_actions(model.policy, demos.obs), deterministic_actions(bc_policy, demos.obs))
-    assert temper_actor(model.policy, demos.obs, 0.3) == 1.0  # already more uncertain: left alone
+    assert temper_actor(model.policy, demos.obs, 0.05) < 1.0  # and down: sharper than cloned
+    assert mean_entropy(model.policy, demos.obs) == pytest.approx(0.05, abs=1e-3)
+    np.testing.assert_array_equal(deterministic_actions(model.policy, demos.obs), deterministic_actions(bc_policy, demos.obs))
     with pytest.raises(WarmStartError, match="between 0 and log"):
         temper_actor(model.policy, demos.obs, 2.0)
 

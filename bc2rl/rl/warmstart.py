@@ -2,9 +2,9 @@
 
 Two preparations, each measured in docs/RESULTS.md ("A warm start that keeps learning"):
 
-- :func:`temper_actor`: an MSE-cloned softmax is nearly one-hot, so PPO's rollouts barely explore
-  and its policy gradient has almost nothing to work with; dividing the logits by a temperature
-  that reaches a target entropy keeps every greedy action and lets PPO explore around them;
+- :func:`temper_actor`: an MSE-cloned softmax is nearly one-hot, so PPO's rollouts barely explore;
+  dividing the logits by a temperature that reaches a target entropy keeps every greedy action and
+  sets how far PPO's rollouts stray from them;
 - :func:`pretrain_value`: PPO's critic starts untrained, so its first advantages are noise that
   pushes the actor away from the cloned behaviour; regressing it first on the demonstrations' own
   discounted returns gives it the value of that behaviour.
@@ -73,9 +73,9 @@ def mean_entropy(policy, obs: np.ndarray) -> float:
 
 def temper_actor(policy, obs: np.ndarray, target_entropy: float) -> float:
     """Divide a Discrete actor's logits by the temperature that gives a mean entropy of
-    ``target_entropy`` nats over ``obs`` (by scaling ``action_net``), so that PPO explores
-    around the cloned behaviour; the greedy actions stay exactly the same. Returns the
-    temperature (1.0: already at least as uncertain, left alone)."""
+    ``target_entropy`` nats over ``obs`` (by scaling ``action_net``): above the cloned entropy
+    PPO explores more around the cloned behaviour, below it PPO's rollouts come closer to the
+    greedy policy's. The greedy actions stay exactly the same. Returns the temperature."""
     from gymnasium import spaces
 
     if not isinstance(policy.action_space, spaces.Discrete):
@@ -83,8 +83,6 @@ def temper_actor(policy, obs: np.ndarray, target_entropy: float) -> float:
     n = int(policy.action_space.n)
     if not 0.0 < target_entropy < float(np.log(n)):
         raise WarmStartError(f"--target-entropy must lie between 0 and log({n}) = {np.log(n):.3f} nats")
-    if mean_entropy(policy, obs) >= target_entropy:
-        return 1.0
     net = policy.action_net
     weight, bias = net.weight.detach().clone(), net.bias.detach().clone()
 
@@ -94,14 +92,13 @@ def temper_actor(policy, obs: np.ndarray, target_entropy: float) -> float:
             net.bias.copy_(bias / t)
         return mean_entropy(policy, obs)
 
-    lo, hi = 1.0, 2.0
-    while entropy_at(hi) < target_entropy and hi < 1e6:
-        lo, hi = hi, hi * 2.0
-    for _ in range(40):  # entropy grows with the temperature: bisect
+    lo, hi = -12.0, 12.0  # log-temperatures; the mean entropy grows with the temperature: bisect
+    for _ in range(60):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if entropy_at(mid) < target_entropy else (lo, mid)
-    entropy_at(hi)
-    return hi
+        lo, hi = (mid, hi) if entropy_at(float(np.exp(mid))) < target_entropy else (lo, mid)
+    t = float(np.exp(hi))
+    entropy_at(t)
+    return t
 
 
 def discounted_returns(rewards: np.ndarray, episodes: np.ndarray, gamma: float) -> np.ndarray:
