@@ -47,7 +47,7 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
     assert read_sidecar(out / "dataset")["source"] == {"source": "expert", "noise": 0.3, "style": "human", "seed": 0}
     assert len(json.loads((out / "seed_0" / "bc" / "bc_meta.json").read_text())["epochs"]) == 1
     report = json.loads((out / "seed_0" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
-    assert report["entropy_after"] >= report["entropy_before"] and "value_loss_after" in report
+    assert report["entropy_after"] == pytest.approx(0.5, abs=1e-3) and "value_loss_after" in report
     table = (out / "results.md").read_text()
     assert "5 human-like expert demonstrations with 30% random actions" in table
     assert "BC for 1 epoch" in table

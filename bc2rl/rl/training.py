@@ -56,9 +56,9 @@ STABILISER_DEFAULTS = dict(NO_STABILISERS)
 #: critic regressed on the demonstrations' discounted returns for ``value_pretrain_epochs`` epochs.
 NO_WARM_START_PREP = {"target_entropy": 0.0, "value_pretrain_epochs": 0}
 #: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults: the critic pre-trained, the logits as
-#: cloned. On reach random (benchmarks/warm_start.py, 5 seeds) it was the only preparation that
-#: both raised the held-out IQM above BC's and kept every curve within 2 points of BC; tempering
-#: (alone or with it) dipped 10–16 points below BC.
+#: cloned. On reach random (benchmarks/warm_start.py, 5 seeds) it raised the held-out IQM above
+#: BC's and kept every curve within 2 points of BC; tempering up to 0.5 nats dipped 10–16 points
+#: below BC, and sharpening to 0.05 nats measured within the critic alone's interval.
 WARM_START_DEFAULTS = {"target_entropy": 0.0, "value_pretrain_epochs": 20}
 
 CURVE_FIELDS = ("env_steps", "success_rate", "success_low", "success_high", "mean_return", "mean_length",
