@@ -223,13 +223,13 @@ def prepare_warm_start(model, cfg: RunConfig, bc_policy, demos, probe_obs: np.nd
                                     temper_actor)
 
     loaded = load_actor(model, bc_policy)
-    check_same_actions(model, bc_policy, probe_obs[:512])
-    report = {"loaded": loaded, "probe_checked": len(probe_obs[:512]),
-              "entropy_before": mean_entropy(model.policy, probe_obs)}
+    probe = probe_obs[:512]
+    check_same_actions(model, bc_policy, probe)
+    report = {"loaded": loaded, "probe_checked": len(probe), "entropy_before": mean_entropy(model.policy, probe_obs)}
     target = cfg.warm_start.get("target_entropy", 0.0)
     if target:
         report["temperature"] = temper_actor(model.policy, probe_obs, target)
-        check_same_actions(model, bc_policy, probe_obs[:512])  # tempering keeps every greedy action
+        check_same_actions(model, bc_policy, probe)  # tempering keeps every greedy action
     report["entropy_after"] = mean_entropy(model.policy, probe_obs)
     epochs = cfg.warm_start.get("value_pretrain_epochs", 0)
     if epochs:
@@ -241,7 +241,7 @@ def prepare_warm_start(model, cfg: RunConfig, bc_policy, demos, probe_obs: np.nd
 
 def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True) -> dict:
     """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary."""
-    from bc2rl.rl.warmstart import WarmStartError, check_compatible
+    from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_target_entropy
 
     out = Path(out)
     if cfg.eval_deterministic is None:
@@ -255,13 +255,11 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     if cfg.init is not None:
         bc_policy, meta, demo_obs, demo_targets, demos = warm_start_inputs(cfg)
         cfg.arch = meta["architecture"]
-        target = cfg.warm_start.get("target_entropy", 0.0)
-        if target:
-            space = meta["action_space"]
-            if space["type"] != "Discrete":
-                raise RunError("--target-entropy tempers Discrete policies only: pass --target-entropy 0")
-            if not 0.0 < target < float(np.log(space["n"])):
-                raise RunError(f"--target-entropy must lie between 0 and log({space['n']}) = {np.log(space['n']):.3f} nats")
+        if cfg.warm_start.get("target_entropy", 0.0):
+            try:
+                check_target_entropy(cfg.warm_start["target_entropy"], meta["action_space"])
+            except WarmStartError as e:
+                raise RunError(str(e)) from None
         if cfg.warm_start.get("value_pretrain_epochs", 0) and (demos is None or demos.rewards is None):
             raise RunError("the BC run's dataset has no next.reward column to pre-train the critic on: "
                            "pass --value-pretrain 0")

@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 
-from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, actor_state_dict, deterministic_actions, space_mismatch
+from bc2rl.policy.network import (ACTOR_PREFIXES, CRITIC_PREFIXES, actor_state_dict, describe_space,
+                                  deterministic_actions, space_mismatch)
 
 
 class WarmStartError(Exception):
@@ -71,18 +72,23 @@ def mean_entropy(policy, obs: np.ndarray) -> float:
         return float(policy.get_distribution(th.as_tensor(obs, dtype=th.float32)).entropy().mean())
 
 
+def check_target_entropy(target_entropy: float, action_space: dict) -> None:
+    """Refuse a target entropy that cannot be reached on this action space (a
+    :func:`~bc2rl.policy.network.describe_space` description): Discrete only, 0 < H < log n."""
+    if action_space["type"] != "Discrete":
+        raise WarmStartError("--target-entropy tempers Discrete policies only (a Box policy's spread is its "
+                             "log_std): pass --target-entropy 0")
+    n = int(action_space["n"])
+    if not 0.0 < target_entropy < float(np.log(n)):
+        raise WarmStartError(f"--target-entropy must lie between 0 and log({n}) = {np.log(n):.3f} nats")
+
+
 def temper_actor(policy, obs: np.ndarray, target_entropy: float) -> float:
     """Divide a Discrete actor's logits by the temperature that gives a mean entropy of
     ``target_entropy`` nats over ``obs`` (by scaling ``action_net``): above the cloned entropy
     PPO explores more around the cloned behaviour, below it PPO's rollouts come closer to the
     greedy policy's. The greedy actions stay exactly the same. Returns the temperature."""
-    from gymnasium import spaces
-
-    if not isinstance(policy.action_space, spaces.Discrete):
-        raise WarmStartError("--target-entropy tempers Discrete policies only: a Box policy's spread is its log_std")
-    n = int(policy.action_space.n)
-    if not 0.0 < target_entropy < float(np.log(n)):
-        raise WarmStartError(f"--target-entropy must lie between 0 and log({n}) = {np.log(n):.3f} nats")
+    check_target_entropy(target_entropy, describe_space(policy.action_space))
     net = policy.action_net
     weight, bias = net.weight.detach().clone(), net.bias.detach().clone()
 
