@@ -11,7 +11,7 @@ import pytest
 from bc2rl.envs import get_task
 from bc2rl.experiments.stats import iqm_interval, probability_of_improvement
 from bc2rl.policy.evaluation import (CURVE_SEED_BASE, HELDOUT_EPISODES, HELDOUT_SEED_BASE, SEED_RANGES, curve_seeds,
-                                     evaluate, seed_range)
+                                     evaluate)
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -35,11 +35,13 @@ def test_held_out_seeds_are_disjoint_from_every_other_range():
             continue
         for (lo, hi), (hlo, hhi) in itertools.product(spans, held):
             assert hi < hlo or lo > hhi, name
-    seed_range("held out", HELDOUT_SEED_BASE, HELDOUT_EPISODES)
-    seed_range("curves", CURVE_SEED_BASE, 1000)
+    def inside(name, first, n):
+        return any(lo <= first and first + n - 1 <= hi for lo, hi in SEED_RANGES[name])
+
+    assert inside("held out", HELDOUT_SEED_BASE, HELDOUT_EPISODES)
+    assert inside("curves", CURVE_SEED_BASE, 1000)
     assert curve_seeds(3) == [CURVE_SEED_BASE, CURVE_SEED_BASE + 1, CURVE_SEED_BASE + 2]
-    with pytest.raises(ValueError, match="leave the curves range"):
-        seed_range("curves", CURVE_SEED_BASE - 1, 5)
+    assert not inside("curves", CURVE_SEED_BASE - 1, 5)
     assert HELDOUT_EPISODES >= 200
 
 

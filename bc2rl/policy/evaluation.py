@@ -26,31 +26,24 @@ import numpy as np
 from bc2rl.envs import make_env
 from bc2rl.envs.rollout import EpisodeResult, run_episodes, summarise
 
-#: (first, last) seed of each range, inclusive.
-SEED_RANGES: dict[str, tuple[tuple[int, int], ...]] = {
-    "demonstrations": ((0, 99_999),),
-    "expert development": ((0, 199), (1_000, 1_999)),
-    "curves": ((100_000, 199_999),),
-    "held out": ((1_000_000, 2**31 - 1),),
-}
 #: First seed of the learning curves' episodes.
 CURVE_SEED_BASE = 100_000
 #: First seed of the held-out episodes that final figures use.
 HELDOUT_SEED_BASE = 1_000_000
 #: Episodes of a final figure (at least 200).
 HELDOUT_EPISODES = 200
+#: (first, last) seed of each range, inclusive.
+SEED_RANGES: dict[str, tuple[tuple[int, int], ...]] = {
+    "demonstrations": ((0, CURVE_SEED_BASE - 1),),
+    "expert development": ((0, 199), (1_000, 1_999)),
+    "curves": ((CURVE_SEED_BASE, 2 * CURVE_SEED_BASE - 1),),
+    "held out": ((HELDOUT_SEED_BASE, 2**31 - 1),),
+}
 
 
 def curve_seeds(n: int) -> list[int]:
     """The seeds of a learning curve's ``n`` evaluation episodes."""
     return list(range(CURVE_SEED_BASE, CURVE_SEED_BASE + n))
-
-
-def seed_range(name: str, first: int, n: int) -> None:
-    """Refuse ``n`` episodes from seed ``first`` that leave the range called ``name``."""
-    if not any(lo <= first and first + n - 1 <= hi for lo, hi in SEED_RANGES[name]):
-        spans = ", ".join(f"{lo:,}–{hi:,}" for lo, hi in SEED_RANGES[name])
-        raise ValueError(f"seeds {first:,}–{first + n - 1:,} leave the {name} range ({spans})")
 
 
 class SeedCycle(gym.Wrapper):
