@@ -111,6 +111,17 @@ def ppo_run_config(cfg: CompareConfig, seed: int, env_kwargs: dict, init: str | 
                      eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
 
 
+def bc_run_config(seed: int, epochs: int | None = None):
+    """The BCConfig of an experiment's BC run: BC's defaults (``epochs`` None: up to 30, early
+    stopping), no evaluation of its own (the experiment evaluates)."""
+    from bc2rl.bc.trainer import BCConfig
+
+    cfg = BCConfig(seed=seed, eval_episodes=0)
+    if epochs is not None:
+        cfg.epochs = epochs
+    return cfg
+
+
 def _curve_point(metrics: dict, steps: int = 0) -> dict:
     lo, hi = metrics["success_ci95"]
     return {"env_steps": steps, "success_rate": metrics["success_rate"], "success_low": lo, "success_high": hi,
@@ -120,7 +131,7 @@ def _curve_point(metrics: dict, steps: int = 0) -> dict:
 def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder: Path, env_kwargs: dict) -> dict:
     """One method on one seed; returns {"curve": [...], "wall_time": s, "final": {mode: held-out metrics}}
     (BC: its curve is one point, on the curve episodes)."""
-    from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
+    from bc2rl.bc.trainer import load_bc, run_bc
     from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
     from bc2rl.rl.models import load_model
     from bc2rl.rl.training import NO_STABILISERS, STABILISED, run_training
@@ -129,10 +140,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
     if done is not None:
         return done
     if method == "bc":
-        bc_cfg = BCConfig(seed=seed, eval_episodes=0)
-        if cfg.bc_epochs is not None:
-            bc_cfg.epochs = cfg.bc_epochs
-        report = run_bc(dataset, cfg.task, folder, bc_cfg, overwrite=True, tensorboard=False)
+        report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs), overwrite=True, tensorboard=False)
         policy = load_bc(folder)[0]
         point = evaluate(policy, cfg.task, env_kwargs, cfg.eval_episodes, modes=(cfg.mode,), seed=CURVE_SEED_BASE)
         curve, wall = [_curve_point(point[cfg.mode])], report["train_seconds"]
@@ -219,7 +227,8 @@ def _fmt_steps(v: dict) -> str:
     return text if v["reached"] == n else f"{text} ({v['reached']}/{n} seeds; others not reached)"
 
 
-def _fmt_interval(rate: float, ci: list[float]) -> str:
+def fmt_interval(rate: float, ci: list[float]) -> str:
+    """A rate with its 95 % interval: ``91.2% [82.5%, 93.5%]``."""
     return f"{rate:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]"
 
 
@@ -254,8 +263,8 @@ def markdown_table(summary: dict, cfg: CompareConfig) -> str:
         h = e["heldout"]
         drop = f"{e['worst_drop_below_bc']['max'] * 100:.0f} points" if "worst_drop_below_bc" in e else "–"
         lines.append(f"| {e['label']} | {_fmt_steps(e['steps_to_90'])} | {_fmt_steps(e['steps_to_95'])} "
-                     f"| {_fmt_interval(h['iqm']['iqm'], h['iqm']['ci95'])} "
-                     f"| {_fmt_interval(h['pooled']['rate'], h['pooled']['ci95'])} ({h['pooled']['episodes']:,} episodes) "
+                     f"| {fmt_interval(h['iqm']['iqm'], h['iqm']['ci95'])} "
+                     f"| {fmt_interval(h['pooled']['rate'], h['pooled']['ci95'])} ({h['pooled']['episodes']:,} episodes) "
                      f"| {drop} | {e['wall_time']['mean']:.0f} |")
     for key, p in summary["probability_of_improvement"].items():
         warm, base = key.split(">")
@@ -302,12 +311,12 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     from bc2rl.experiments.plots import plot_curves
 
     out = Path(out)
+    env_kwargs = cfg.env_options()
     if cfg.eval_deterministic is None:
-        cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(cfg.env_options())
+        cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(env_kwargs)
     out.mkdir(parents=True, exist_ok=True)
     mine = check_resumable(cfg, out)
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
-    env_kwargs = cfg.env_options()
     if cfg.uses_demos:
         record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
     seeds = list(range(cfg.seeds))

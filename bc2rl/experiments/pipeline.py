@@ -11,9 +11,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
+from bc2rl.bc.trainer import load_bc, run_bc
 from bc2rl.envs import get_task
-from bc2rl.experiments.compare import LABELS
+from bc2rl.experiments.compare import LABELS, bc_run_config
 from bc2rl.experiments.demos import record_demos
 from bc2rl.experiments.plots import plot_curves
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
@@ -42,19 +42,16 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         say("record", f"using the demonstrations in {dataset}")
     times["record"] = time.perf_counter() - t0
     say("bc", "behaviour cloning")
-    bc_cfg = BCConfig(seed=seed, eval_episodes=0)
-    if bc_epochs is not None:
-        bc_cfg.epochs = bc_epochs
-    run_bc(dataset, task, out / "bc", bc_cfg)
+    run_bc(dataset, task, out / "bc", bc_run_config(seed, bc_epochs))
     times["bc"] = time.perf_counter() - t0 - sum(times.values())
-    runs = {}
+    runs, configs = {}, {}
     for stage, init, stabilisers, prep in (("finetune", str(out / "bc"), STABILISER_DEFAULTS, WARM_START_DEFAULTS),
                                            ("ppo", None, NO_STABILISERS, NO_WARM_START_PREP)):
         say(stage, f"{'fine-tuning the BC policy' if init else 'PPO from scratch'} for {timesteps:,} env steps")
         kwargs = load_bc(init)[1]["env_kwargs"] if init else env_kwargs
         cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=kwargs, stabilisers=dict(stabilisers),
                         warm_start=dict(prep), init=init, n_envs=n_envs, seed=seed)
-        runs[stage] = run_training(cfg, out / stage, progress_bar=progress_bar)
+        runs[stage], configs[stage] = run_training(cfg, out / stage, progress_bar=progress_bar), cfg
         times[stage] = time.perf_counter() - t0 - sum(times.values())
     say("evaluate", f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} held-out episodes")
     metrics = {}
@@ -62,7 +59,7 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         policy, run_task, kwargs, _ = load_model(path, task)
         metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
-    mode = "deterministic" if get_task(task).evaluates_greedily(env_kwargs) else "stochastic"  # the curves' mode
+    mode = "deterministic" if configs["finetune"].eval_deterministic else "stochastic"  # as the run resolved it
     # BC's level on the curve episodes is BC→PPO's first point (the default warm start leaves the actor as BC's).
     bc_curve = runs["finetune"]["curve"][0]["success_rate"]
     per_seed = {0: {"bc": {"curve": [{"env_steps": 0, "success_rate": bc_curve}]},
