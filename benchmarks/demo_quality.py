@@ -16,15 +16,11 @@ checked.
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
-import subprocess
-import sys
 from pathlib import Path
 
-from report import machine, write_section
+from report import REPO, heldout_iqm, machine, run_compare, write_section
 
-REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "RESULTS.md"
 #: The cells: name → compare options (the demonstrations and BC's epochs).
 CELLS: dict[str, dict] = {
@@ -56,24 +52,6 @@ def compare_args(task: str, folder: Path, options: dict, args, methods: str) -> 
     for key, value in options.items():
         cmd += [f"--{key.replace('_', '-')}", str(value)]
     return cmd
-
-
-def run(cmd: list[str]) -> dict:
-    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
-    return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
-
-
-def mode_iqm(results: dict, method: str, mode: str) -> str:
-    """IQM [95 % CI] of the held-out success in ``mode`` (the compare's own mode is in its summary)."""
-    from bc2rl.experiments.stats import iqm_interval
-
-    i = iqm_interval([seed[method]["final"][mode]["success_rate"] for seed in results["curves"].values()])
-    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
-
-
-def fmt(h: dict) -> str:
-    i = h["iqm"]
-    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
 
 
 def steps(v: dict) -> str:
@@ -121,7 +99,7 @@ def main() -> None:
         lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
         root = args.out / task
         scratch_cmd = compare_args(task, root / "scratch", {}, args, "ppo")
-        scratch_results = run(scratch_cmd)
+        scratch_results = run_compare(scratch_cmd)
         scratch = scratch_results["methods"]["ppo"]
         h = scratch["heldout"]
         other = "stochastic" if h["mode"] == "deterministic" else "deterministic"
@@ -130,7 +108,7 @@ def main() -> None:
                   f"{args.eval_episodes} {h['mode']} episodes every {args.eval_freq:,} steps, held-out success on "
                   f"{h['episodes_per_seed']} {h['mode']} episodes per seed from seed {h['first_seed']:,} (IQM over seeds, "
                   f"stratified-bootstrap 95 % interval). PPO from scratch (`python cli.py {shlex.join(scratch_cmd)}`): "
-                  f"held-out {fmt(h)} ({mode_iqm(scratch_results, 'ppo', other)} {other}), 90 % at "
+                  f"held-out {heldout_iqm(scratch_results, 'ppo', h['mode'])} ({heldout_iqm(scratch_results, 'ppo', other)} {other}), 90 % at "
                   f"{steps(scratch['steps_to_90'])} steps. Thesis: {THESIS[task]}.", "",
                   "| demonstrations | BC held-out | BC→PPO held-out | BC→PPO steps to 90 % (scratch: "
                   f"{steps(scratch['steps_to_90'])}) | P(BC→PPO > scratch) | P(BC→PPO > BC) | targets "
@@ -139,16 +117,16 @@ def main() -> None:
         commands = []
         for cell, options in CELLS.items():
             cmd = compare_args(task, root / slug(cell), options, args, "bc,bc_ppo")
-            res = run(cmd)
+            res = run_compare(cmd)
             m, p = res["methods"], res["probability_of_improvement"]
             # PPO from scratch's held-out scores are shared: P(BC→PPO > scratch) is computed against them.
             from bc2rl.experiments.stats import probability_of_improvement
 
             vs = probability_of_improvement(m["bc_ppo"]["heldout"]["per_seed"], h["per_seed"])
-            lines.append(f"| {cell} | {fmt(m['bc']['heldout'])} | {fmt(m['bc_ppo']['heldout'])} "
+            lines.append(f"| {cell} | {heldout_iqm(res, 'bc', h['mode'])} | {heldout_iqm(res, 'bc_ppo', h['mode'])} "
                          f"| {steps(m['bc_ppo']['steps_to_90'])} | {vs['probability']:.2f} "
                          f"| {p['bc_ppo>bc']['probability']:.2f} | {'; '.join(targets(cell, scratch, m))} "
-                         f"| {mode_iqm(res, 'bc', other)} | {mode_iqm(res, 'bc_ppo', other)} |")
+                         f"| {heldout_iqm(res, 'bc', other)} | {heldout_iqm(res, 'bc_ppo', other)} |")
             commands.append(f"- {cell}: `python cli.py {shlex.join(cmd)}`")
         lines += ["", "Each cell's command:", "", *commands, ""]
         write_section(f"demo_quality {task}", "\n".join(lines), doc=DOC)

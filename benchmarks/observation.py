@@ -14,13 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
-import subprocess
-import sys
 from pathlib import Path
 
-from report import machine, write_section
+from report import REPO, heldout_iqm, machine, run_compare, write_section
 
-REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "RESULTS.md"
 SETTINGS: dict[str, dict[str, dict]] = {
     "reach-valve": {"valve pose (the random variant's)": {}, "no valve pose": {"observe_valve": False},
@@ -34,11 +31,6 @@ PPO_ROWS = {"reach-valve": ("valve pose (the random variant's)", "no valve pose"
 
 def slug(name: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in name.split(" (")[0]).strip("_")
-
-
-def run(cmd: list[str]) -> dict:
-    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
-    return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
 
 
 #: Failure kinds of :func:`greedy_failures`, in the order the table gives them.
@@ -86,14 +78,6 @@ def greedy_failures(folder: Path, method: str, seeds: int, episodes: int = 200) 
     return kinds
 
 
-def iqm(results: dict, method: str, mode: str) -> str:
-    from bc2rl.experiments.stats import iqm_interval
-
-    rates = [seed[method]["final"][mode]["success_rate"] for seed in results["curves"].values()]
-    i = iqm_interval(rates)
-    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=list(SETTINGS))
@@ -114,17 +98,17 @@ def main() -> None:
             if options:
                 base += ["--env-kwargs", json.dumps(options)]
             bc_cmd = base + ["--methods", "bc", "--out", str(Path("runs/observation") / task / slug(name))]
-            bc = run(bc_cmd)
+            bc = run_compare(bc_cmd)
             commands.append(f"- {task}, {name}, BC: `python cli.py {shlex.join(bc_cmd)}`")
             ppo_cells = ["–", "–"]
             if name in PPO_ROWS.get(task, ()):
                 folder = Path("runs/quality") / task / "scratch" if not options else Path("runs/observation") / task / f"{slug(name)}_ppo"
                 ppo_cmd = base + ["--methods", "ppo", "--timesteps", str(args.timesteps), "--eval-freq", "2000",
                                   "--eval-episodes", "50", "--out", str(folder)]
-                ppo = run(ppo_cmd)
-                ppo_cells = [iqm(ppo, "ppo", "deterministic"), iqm(ppo, "ppo", "stochastic")]
+                ppo = run_compare(ppo_cmd)
+                ppo_cells = [heldout_iqm(ppo, "ppo", "deterministic"), heldout_iqm(ppo, "ppo", "stochastic")]
                 commands.append(f"- {task}, {name}, PPO from scratch: `python cli.py {shlex.join(ppo_cmd)}`")
-            lines.append(f"| {task} | {name} | {iqm(bc, 'bc', 'deterministic')} | {iqm(bc, 'bc', 'stochastic')} "
+            lines.append(f"| {task} | {name} | {heldout_iqm(bc, 'bc', 'deterministic')} | {heldout_iqm(bc, 'bc', 'stochastic')} "
                          f"| {' | '.join(ppo_cells)} |")
             if task == "reach-valve":
                 runs = [("BC", Path(bc_cmd[-1]), "bc")]

@@ -16,15 +16,12 @@ import argparse
 import csv
 import json
 import shlex
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from report import machine, write_section
+from report import REPO, heldout_iqm, machine, run_compare, write_section
 
-REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "RESULTS.md"
 SETTINGS: dict[str, dict] = {
     "weights only": {"target_entropy": 0, "value_pretrain": 0},
@@ -44,11 +41,6 @@ def slug(name: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in name).strip("_")
 
 
-def run(cmd: list[str]) -> dict:
-    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
-    return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
-
-
 def first_updates(folder: Path) -> dict[str, float]:
     """Mean of each diagnostic over the run's first updates (entropy as a positive number)."""
     with (folder / "progress.csv").open() as f:
@@ -58,19 +50,6 @@ def first_updates(folder: Path) -> dict[str, float]:
         vals = [float(r[key]) for r in rows[:FIRST_UPDATES] if r.get(key)]
         out[name] = float(np.mean(vals)) * (-1 if key == "train/entropy_loss" else 1) if vals else float("nan")
     return out
-
-
-def other_mode(results: dict, method: str) -> str:
-    """IQM [95 % CI] of the held-out success in the stochastic mode (the tables' own is greedy)."""
-    from bc2rl.experiments.stats import iqm_interval
-
-    i = iqm_interval([seed[method]["final"]["stochastic"]["success_rate"] for seed in results["curves"].values()])
-    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
-
-
-def fmt(h: dict) -> str:
-    i = h["iqm"]
-    return f"{i['iqm']:.1%} [{i['ci95'][0]:.1%}, {i['ci95'][1]:.1%}]"
 
 
 def main() -> None:
@@ -84,14 +63,14 @@ def main() -> None:
     base = ["compare", "--task", args.task, "--variant", "random", "--seeds", str(args.seeds),
             "--timesteps", str(args.timesteps)]
     scratch_cmd = base + ["--methods", "ppo", "--out", str(root / "scratch")]
-    scratch = run(scratch_cmd)
+    scratch = run_compare(scratch_cmd)
     diag = {"PPO from scratch": [first_updates(root / "scratch" / f"seed_{s}" / "ppo") for s in range(args.seeds)]}
     h = scratch["methods"]["ppo"]["heldout"]
     lines = [f"Command: `python benchmarks/warm_start.py --task {args.task} --seeds {args.seeds} --timesteps "
              f"{args.timesteps} --out {args.out}`. Machine: {machine()}.", "",
              f"{args.task}, random variant, 20 expert demonstrations, {args.seeds} seeds, {args.timesteps:,} PPO env "
              f"steps, held-out success on {h['episodes_per_seed']} {h['mode']} episodes per seed (IQM over seeds, "
-             f"95 % interval). PPO from scratch: {fmt(h)} (`python cli.py {shlex.join(scratch_cmd)}`).", "",
+             f"95 % interval). PPO from scratch: {heldout_iqm(scratch, 'ppo', h['mode'])} (`python cli.py {shlex.join(scratch_cmd)}`).", "",
              "| start | preparation | entropy after loading, nats | BC held-out | BC→PPO held-out "
              "| P(BC→PPO > BC) | worst drop below BC | steps to 90 % | BC held-out, stochastic "
              "| BC→PPO held-out, stochastic |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -103,7 +82,7 @@ def main() -> None:
                           "--value-pretrain", str(opts["value_pretrain"]), "--out", str(folder)]
             for k, v in start_opts.items():
                 cmd += [f"--{k.replace('_', '-')}", str(v)]
-            res = run(cmd)
+            res = run_compare(cmd)
             m = res["methods"]
             reports = [json.loads((folder / f"seed_{s}" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
                        for s in range(args.seeds)]
@@ -111,10 +90,10 @@ def main() -> None:
             diag[f"BC→PPO, {start}, {name}"] = [first_updates(folder / f"seed_{s}" / "bc_ppo") for s in range(args.seeds)]
             s90 = m["bc_ppo"]["steps_to_90"]
             s90_text = f"{s90['mean']:,.0f} ({s90['reached']}/{args.seeds})" if s90["reached"] else "not reached"
-            lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {fmt(m['bc']['heldout'])} "
-                         f"| {fmt(m['bc_ppo']['heldout'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
+            lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
+                         f"| {heldout_iqm(res, 'bc_ppo', h['mode'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
                          f"| {m['bc_ppo']['worst_drop_below_bc']['max'] * 100:.0f} points "
-                         f"| {s90_text} | {other_mode(res, 'bc')} | {other_mode(res, 'bc_ppo')} |")
+                         f"| {s90_text} | {heldout_iqm(res, 'bc', 'stochastic')} | {heldout_iqm(res, 'bc_ppo', 'stochastic')} |")
             commands.append(f"- {start}, {name}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", f"What SB3 logged over the first {FIRST_UPDATES} PPO updates (mean over seeds):", "",
               "| run | " + " | ".join(DIAGNOSTICS.values()) + " |", "|---|" + "---:|" * len(DIAGNOSTICS)]
