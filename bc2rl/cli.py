@@ -36,6 +36,22 @@ def _root() -> None:
     """From keyboard demonstrations to a fine-tuned PPO policy on OpenManipulator-X valve tasks."""
 
 
+def _check_style(style: str, flag: str) -> None:
+    """Refuse an unknown expert operator style, naming the flag it came from."""
+    from bc2rl.envs.experts import EXPERT_STYLES
+
+    if style not in EXPERT_STYLES:
+        raise UserError(f"unknown {flag} {style!r}: choose {' or '.join(EXPERT_STYLES)}")
+
+
+def _warm_start(target_entropy: float | None, value_pretrain: int | None) -> dict:
+    """The warm-start preparations asked for, each unset one at its default (WARM_START_DEFAULTS)."""
+    from bc2rl.rl.training import WARM_START_DEFAULTS
+
+    given = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
+    return {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in given.items()}
+
+
 def _check_task(task: str, variant: str = "thesis") -> dict:
     try:
         return get_task(task).env_kwargs(variant)
@@ -59,10 +75,7 @@ def experts(
     from bc2rl.envs.experts import make_expert
     from bc2rl.envs.rollout import run_episode, summarise
 
-    from bc2rl.envs.experts import EXPERT_STYLES
-
-    if style not in EXPERT_STYLES:
-        raise UserError(f"unknown --style {style!r}: choose {' or '.join(EXPERT_STYLES)}")
+    _check_style(style, "--style")
     who = "Scripted experts" if style == "precise" and not noise else f"Expert, {style}, noise {noise:g}"
     table = Table(title=f"{who} ({variant} variant, {episodes} seeded episodes each)")
     for col in ("task", "success", "95 % CI", "mean return", "mean length"):
@@ -369,13 +382,12 @@ def finetune(
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options)."""
-    from bc2rl.rl.training import STABILISER_DEFAULTS, WARM_START_DEFAULTS
+    from bc2rl.rl.training import STABILISER_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
              "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
     stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
-    prep = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
-    warm_start = {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in prep.items()}
+    warm_start = _warm_start(target_entropy, value_pretrain)
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start)
@@ -499,17 +511,14 @@ def compare(
     """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers), over seeds."""
     from rich.progress import Progress
 
-    from bc2rl.envs.experts import EXPERT_STYLES
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
-    from bc2rl.rl.training import PRESETS, WARM_START_DEFAULTS
+    from bc2rl.rl.training import PRESETS
 
     _check_task(task, variant)
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
-    prep = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
-    warm_start = {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in prep.items()}
-    if demo_style not in EXPERT_STYLES:
-        raise UserError(f"unknown --demo-style {demo_style!r}: choose {' or '.join(EXPERT_STYLES)}")
+    warm_start = _warm_start(target_entropy, value_pretrain)
+    _check_style(demo_style, "--demo-style")
     try:
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=_parse_env_kwargs(env_kwargs, task, variant),
                             seeds=seeds,
@@ -546,13 +555,11 @@ def pipeline(
 ) -> None:
     """The main job: demonstrations → BC → PPO fine-tuning, against PPO from scratch on the same budget."""
     from bc2rl.bc.trainer import BCError
-    from bc2rl.envs.experts import EXPERT_STYLES
     from bc2rl.experiments.pipeline import run_pipeline
     from bc2rl.rl.training import RunError
 
     _check_task(task, variant)
-    if demo_style not in EXPERT_STYLES:
-        raise UserError(f"unknown --demo-style {demo_style!r}: choose {' or '.join(EXPERT_STYLES)}")
+    _check_style(demo_style, "--demo-style")
     stages = {"record": 1, "bc": 2, "finetune": 3, "ppo": 4, "evaluate": 5}
 
     def on_stage(stage: str, text: str) -> None:
