@@ -136,10 +136,6 @@ class ReachTask:
         self.goal = np.zeros(3)
         self.prev_distance = 0.0
 
-    @property
-    def env_state_dim(self) -> int:
-        return 2 if self.planar else 3
-
     def reset(self, goal_xz: np.ndarray, tool_xyz: np.ndarray) -> None:
         self.goal = np.array([goal_xz[0], 0.0, goal_xz[1]])
         self.prev_distance = float(np.linalg.norm(self.goal - tool_xyz))
@@ -183,7 +179,6 @@ class PushTask:
     """
 
     kind = "push"
-    env_state_dim = 1
 
     def __init__(self, goal_angle: float = math.radians(60.0), success_bonus: float = 10.0,
                  out_of_area_penalty: float = -10.0, min_improvement: float = PUSH_MIN_IMPROVEMENT) -> None:
