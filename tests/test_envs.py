@@ -193,7 +193,7 @@ def test_observed_valve_pose_and_target_lag(task, make):
     u = env.unwrapped
     names = u.obs_layout.env_state_names
     assert names[-6:] == ("handle_sin", "handle_cos", "valve_dx", "valve_dz", "joint2_target_lag", "joint3_target_lag")
-    assert env.observation_space.shape == (2 + len(names),)
+    assert env.observation_space.shape == (len(u.obs_layout.state_names) + len(names),)
     obs, info = env.reset(seed=3)
     c = info["configuration"]
     es = info["environment_state"]
@@ -206,11 +206,11 @@ def test_observed_valve_pose_and_target_lag(task, make):
         assert env.observation_space.contains(obs) and np.all(np.abs(obs) <= 1.0)
         lag = u.robot.targets[u.active_idx] - u.robot.joint_positions()[u.active_idx]
         np.testing.assert_allclose(info["environment_state"][-2:], lag, atol=1e-6)
-        np.testing.assert_allclose(obs, u.obs_layout.scale(info["joint_positions"], info["environment_state"]), atol=1e-6)
+        np.testing.assert_allclose(obs, u.obs_layout.scale(info["robot_state"], info["environment_state"]), atol=1e-6)
         if term or trunc:
             break
     with pytest.raises(ValueError, match="does not fit"):
-        u.obs_layout.scale(info["joint_positions"], info["environment_state"][:-1])
+        u.obs_layout.scale(info["robot_state"], info["environment_state"][:-1])
 
 
 @pytest.mark.parametrize("style,noise", [("precise", 0.3), ("human", 0.0), ("human", 0.2)])

@@ -8,6 +8,10 @@ the keyboard does: the joint furthest from its planned angle moves first.
   handle first so that the fingers come in clear of it; step toward them.
 - Push (contact and push): aim the tool point a little past the handle's axis, ahead of the
   handle's current angle, so the closed gripper stays in contact and turns the valve.
+- Turn (grip and turn): move the pinch point round the axle, a little ahead of the handle's
+  grip point, so the gripped handle follows (it pivots between the pads as the hand's angle changes).
+- Reach-turn: open the gripper, bring the pinch point to the grip point (lined up at its height
+  first), close, and once the grip holds, turn as above; a grasp that closes on nothing reopens.
 """
 
 from __future__ import annotations
@@ -17,9 +21,9 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from bc2rl.envs.actions import from_increments, to_increments
-from bc2rl.envs.kinematics import planar_ik, planar_points
-from bc2rl.envs.robot import finger_half_height, valve_shape
+from bc2rl.envs.actions import GRIPPER_CLOSE_COMMAND, GRIPPER_OPEN_COMMAND, command_size, from_increments, to_increments
+from bc2rl.envs.kinematics import arm_geometry, planar_ik, planar_points
+from bc2rl.envs.robot import GRIPPER_CLOSED, finger_half_height, valve_shape
 from bc2rl.envs.tasks import grip_point
 
 #: Push strategy: distance along the handle at which the tool pushes (m), how far past the
@@ -32,10 +36,27 @@ REACH_STANDOFF = 0.025
 REACH_ALIGN_TOLERANCE = 0.006
 #: Stopped by the handle, aim at its surface when that lies within this share of the goal tolerance.
 REACH_SURFACE_MAX = 0.85
+#: Turn strategy: how far round the axle the pinch point aims each step (rad). Smaller leads lose
+#: more grips and stall (6 degrees: 88 % of turn-valve's random episodes, 4 degrees: 8 %), as
+#: each single-joint step slides the stem further between the pads relative to the turn it makes.
+TURN_LEAD = math.radians(12.0)
+#: Reach-turn: line up this far short of the grip point (m), level with it within a tolerance (m),
+#: and close the gripper once the grip point lies between the pads: this near the pinch point along
+#: the hand (m; further toward the fingertips, they catch on the axle as the valve turns) and this
+#: far inside the pads' edges across it (m).
+GRASP_STANDOFF = 0.03
+GRASP_ALIGN_TOLERANCE = 0.006
+GRASP_ALONG = (-0.003, 0.003)
+GRASP_MARGIN = 0.006
+#: Fingers closer than this to GRIPPER_CLOSED (m) have closed on nothing: the grasp missed.
+MISSED_GRASP = 0.002
 
 
 class ScriptedExpert:
     """Base class: turns a planned joint configuration into the next single-joint action."""
+
+    #: The point of the hand the plan places (link5 frame; None: the tool point).
+    hand: np.ndarray | None = None
 
     def __init__(self, env: gym.Env, epsilon: float = 0.0, seed: int | None = None) -> None:
         self.env = env.unwrapped
@@ -54,7 +75,10 @@ class ScriptedExpert:
         env = self.env
         n = len(env.active_idx)
         if self.epsilon and self.rng.random() < self.epsilon:
-            return env.action_space.sample() if env.continuous else int(self.rng.integers(2 * n))
+            return self._random_action()
+        gripper = self.gripper()
+        if gripper:
+            return self._gripper_action(gripper)
         current = env.robot.targets
         plan = self.plan()
         if plan is None:  # unreachable target: move the joint that most reduces the tool's error
@@ -65,9 +89,23 @@ class ScriptedExpert:
             i, sign = self._best_step(current)
         else:
             sign = math.copysign(1.0, diff[i])
-        inc = np.zeros(n)
-        inc[i] = sign * env.delta  # one joint per step, as on the keyboard, in either action space
-        return from_increments(inc, env.continuous, env.delta)
+        cmd = np.zeros(command_size(n, env.gripper_actions))
+        cmd[i] = sign * env.delta  # one joint per step, as on the keyboard, in either action space
+        return from_increments(cmd, env.continuous, env.delta, env.gripper_actions)
+
+    def gripper(self) -> float:
+        """The gripper command this step calls for (+1 open, -1 close), or 0 to move a joint."""
+        return 0.0
+
+    def _gripper_action(self, command: float):
+        env = self.env
+        cmd = np.zeros(command_size(len(env.active_idx), True))
+        cmd[-1] = command
+        return from_increments(cmd, env.continuous, env.delta, True)
+
+    def _random_action(self):
+        env = self.env
+        return env.action_space.sample() if env.continuous else int(self.rng.integers(env.action_space.n))
 
     def _best_step(self, current: np.ndarray) -> tuple[int, float]:
         """The single increment whose predicted tool point lies nearest the target."""
@@ -77,13 +115,13 @@ class ScriptedExpert:
             for sign in (1.0, -1.0):
                 q = current.copy()
                 q[k] += sign * env.delta
-                d = float(np.hypot(*(planar_points(q[1:4])[-1] - goal)))
+                d = float(np.hypot(*(planar_points(q[1:4], hand=self.hand)[-1] - goal)))
                 best = min(best, (d, i, sign))
         return best[1], best[2]
 
     def _ik_plan(self, target_xz: np.ndarray) -> np.ndarray | None:
         current = self.env.robot.targets
-        sol = planar_ik(target_xz, current[3], (current[1], current[2]))
+        sol = planar_ik(target_xz, current[3], (current[1], current[2]), hand=self.hand)
         if sol is None:
             return None
         plan = current.copy()
@@ -176,6 +214,70 @@ class PushExpert(ScriptedExpert):
         return self._ik_plan(self.target_xz())
 
 
+class TurnExpert(ScriptedExpert):
+    """Grip and turn: move the pinch point round the axle, a lead angle at a time."""
+
+    hand = arm_geometry().pinch
+
+    def target_xz(self) -> np.ndarray:
+        """The pinch point turned about the axle by the lead: the hand moves as if fixed to the handle.
+
+        (Aiming instead at the handle's grip point ahead, or drawing the pinch point back to the grip
+        radius, loses more grips: the single-joint steps slide the stem between the pads, and
+        chasing that slip makes the fingertips catch on the axle.)"""
+        env = self.env
+        turn = env.task.turn if env.kind == "reach-turn" else env.task
+        v = env.robot.pinch_position()[[0, 2]] - env.valve_centre
+        phi = math.atan2(v[0], v[1]) + turn.direction * TURN_LEAD  # handle-angle convention: 0 up, + away
+        return grip_point(env.valve_centre, phi, float(np.hypot(*v)))
+
+    def plan(self) -> np.ndarray | None:
+        return self._ik_plan(self.target_xz())
+
+
+class ReachTurnExpert(TurnExpert):
+    """Open, reach the grip point with the pinch point (lined up at its height first), close, turn."""
+
+    _lined_up_in: object = None  # the episode (its configuration) in which the pinch point has lined up
+
+    def _grip_xz(self) -> np.ndarray:
+        env = self.env
+        return grip_point(env.valve_centre, env.valve.angle(), env.grip_radius)
+
+    def _between_pads(self) -> bool:
+        """Whether the handle's grip point lies between the finger pads near the pinch point: within
+        ``GRASP_ALONG`` of it along the hand, ``GRASP_MARGIN`` inside the pads' edges across it."""
+        env = self.env
+        q = env.robot.joint_positions()
+        pitch = float(q[1] + q[2] + q[3])
+        v = self._grip_xz() - env.robot.pinch_position()[[0, 2]]
+        along = v[0] * math.cos(pitch) - v[1] * math.sin(pitch)  # along the hand (link5's x)
+        across = v[0] * math.sin(pitch) + v[1] * math.cos(pitch)
+        return GRASP_ALONG[0] <= along <= GRASP_ALONG[1] and abs(across) <= finger_half_height() - GRASP_MARGIN
+
+    def gripper(self) -> float:
+        env = self.env
+        if env.grip.held:
+            return 0.0
+        at_grip = self._between_pads()
+        if env.robot.gripper_target == GRIPPER_CLOSED:
+            missed = env.robot.gripper_opening() < GRIPPER_CLOSED + MISSED_GRASP  # closed on nothing
+            return GRIPPER_OPEN_COMMAND if missed or not at_grip else GRIPPER_CLOSE_COMMAND  # keep closing
+        return GRIPPER_CLOSE_COMMAND if at_grip else 0.0
+
+    def target_xz(self) -> np.ndarray:
+        env = self.env
+        if env.grip.held:
+            return super().target_xz()
+        goal = self._grip_xz()
+        pinch = env.robot.pinch_position()[[0, 2]]
+        if self._lined_up_in is not env.configuration:
+            if abs(pinch[1] - goal[1]) > GRASP_ALIGN_TOLERANCE or pinch[0] > goal[0]:
+                return np.array([goal[0] - GRASP_STANDOFF, goal[1]])
+            self._lined_up_in = env.configuration
+        return goal
+
+
 class HumanLikeOperator:
     """A keyboard operator modelled on a person driving the scripted expert's plan.
 
@@ -203,7 +305,7 @@ class HumanLikeOperator:
         self._episode: object = None  # the configuration of the episode the queue belongs to
 
     def _action(self, inc: np.ndarray):
-        return from_increments(inc, self.env.continuous, self.env.delta)
+        return from_increments(inc, self.env.continuous, self.env.delta, self.env.gripper_actions)
 
     def __call__(self, obs: np.ndarray | None = None, info: dict | None = None):
         if self._episode is not self.env.configuration:  # a new episode: nothing carries over
@@ -212,12 +314,14 @@ class HumanLikeOperator:
             return self._action(self._queue.pop(0))
         env = self.env
         n = len(env.active_idx)
-        inc = to_increments(self.expert(obs, info), n, env.continuous, env.delta)
+        inc = to_increments(self.expert(obs, info), n, env.continuous, env.delta, env.gripper_actions)
+        if env.gripper_actions and inc[n]:  # gripper keys are pressed as the expert says
+            return self._action(inc)
         u = self.rng.random()
         if u < self.p["overshoot"]:
             self._queue = [inc] * int(self.rng.integers(1, 3))
         elif u < self.p["overshoot"] + self.p["slip"]:
-            wrong = np.zeros(n, dtype=np.float32)
+            wrong = np.zeros(command_size(n, env.gripper_actions), dtype=np.float32)
             wrong[int(self.rng.integers(n))] = env.delta * (1.0 if self.rng.random() < 0.5 else -1.0)
             if not np.allclose(wrong, inc):
                 self._queue = [inc]
@@ -236,7 +340,7 @@ def make_expert(env: gym.Env, epsilon: float = 0.0, seed: int | None = None, sty
     action), driven as it is (``style="precise"``) or by a :class:`HumanLikeOperator`."""
     if style not in EXPERT_STYLES:
         raise ValueError(f"unknown expert style {style!r}: choose {' or '.join(EXPERT_STYLES)}")
-    cls = ReachExpert if env.unwrapped.kind == "reach" else PushExpert
+    cls = {"reach": ReachExpert, "push": PushExpert, "turn": TurnExpert, "reach-turn": ReachTurnExpert}[env.unwrapped.kind]
     expert = cls(env, epsilon=epsilon, seed=seed)
     if style == "human":
         return HumanLikeOperator(expert, seed=None if seed is None else seed + 1)

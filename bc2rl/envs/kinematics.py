@@ -56,6 +56,12 @@ class ArmGeometry:
         o = self.origins["end_effector_joint"]
         return np.array([o[0], o[2]])
 
+    @property
+    def pinch(self) -> np.ndarray:
+        """(X, Z) from joint4 to the pinch point between the finger pads, in link5's frame."""
+        o = self.origins["pinch_joint"]
+        return np.array([o[0], o[2]])
+
 
 @lru_cache(maxsize=1)
 def arm_geometry(urdf_path: Path = URDF_PATH) -> ArmGeometry:
@@ -82,14 +88,18 @@ def _rot(theta: float, v: np.ndarray) -> np.ndarray:
     return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1]])
 
 
-def planar_points(q234: np.ndarray, geometry: ArmGeometry | None = None) -> np.ndarray:
-    """(X, Z) of joint2, joint3, joint4 and the tool point for joint angles (q2, q3, q4)."""
+def planar_points(q234: np.ndarray, geometry: ArmGeometry | None = None, hand: np.ndarray | None = None) -> np.ndarray:
+    """(X, Z) of joint2, joint3, joint4 and the tool point for joint angles (q2, q3, q4).
+
+    ``hand``: the point of link5 to place last, (X, Z) from joint4 (default the tool point;
+    :attr:`ArmGeometry.pinch` for the pinch point).
+    """
     g = geometry or arm_geometry()
     q2, q3, q4 = (float(v) for v in q234)
     p2 = g.shoulder
     p3 = p2 + _rot(q2, g.upper_arm)
     p4 = p3 + _rot(q2 + q3, g.forearm)
-    tool = p4 + _rot(q2 + q3 + q4, g.hand)
+    tool = p4 + _rot(q2 + q3 + q4, g.hand if hand is None else hand)
     return np.stack([p2, p3, p4, tool])
 
 
@@ -103,15 +113,17 @@ def tool_position(q: np.ndarray, geometry: ArmGeometry | None = None) -> np.ndar
 
 
 def planar_ik(
-    target_xz: np.ndarray, q4: float, q_near: tuple[float, float], geometry: ArmGeometry | None = None
+    target_xz: np.ndarray, q4: float, q_near: tuple[float, float], geometry: ArmGeometry | None = None,
+    hand: np.ndarray | None = None,
 ) -> tuple[float, float] | None:
-    """(q2, q3) that put the tool point at ``target_xz`` with joint4 held at ``q4``.
+    """(q2, q3) that put the tool point (or link5's point ``hand``) at ``target_xz`` with joint4 held at ``q4``.
 
     Of the two elbow solutions, returns the one closest to ``q_near``; None if out of reach.
     """
     g = geometry or arm_geometry()
+    hand = g.hand if hand is None else np.asarray(hand, dtype=float)
     a = g.upper_arm  # joint2 -> joint3 in link3
-    b = g.forearm + _rot(q4, g.hand)  # joint3 -> tool in link4 (rigid while q4 is held)
+    b = g.forearm + _rot(q4, hand)  # joint3 -> tool in link4 (rigid while q4 is held)
     la, lb = float(np.hypot(*a)), float(np.hypot(*b))
     d = np.asarray(target_xz, dtype=float) - g.shoulder
     dist = float(np.hypot(*d))
@@ -125,7 +137,7 @@ def planar_ik(
         q3 = sign * math.acos(cos_elbow) - ang(b) + ang(a)
         q2 = ang(d) - ang(a + _rot(q3, b))
         sol = (math.remainder(q2, 2 * math.pi), math.remainder(q3, 2 * math.pi))
-        err = float(np.hypot(*(planar_points(np.array([sol[0], sol[1], q4]), g)[-1] - target_xz)))
+        err = float(np.hypot(*(planar_points(np.array([sol[0], sol[1], q4]), g, hand)[-1] - target_xz)))
         if err > 1e-6:
             continue
         cost = abs(sol[0] - q_near[0]) + abs(sol[1] - q_near[1])

@@ -1,9 +1,11 @@
 """Observation layout and scaling: the one place that turns physical quantities into policy inputs.
 
-An observation is the active joint positions followed by the environment state, each component
-mapped linearly from fixed physical bounds to [-1, 1] and clipped. The environment state is the
-task's own quantity (the tool-to-goal vector for reach-valve, the normalised valve angle for
-push-valve), then, where the env observes them:
+An observation is the robot state (the active joint positions, then the gripper's opening where the
+task drives the gripper) followed by the environment state, each component mapped linearly from
+fixed physical bounds to [-1, 1] and clipped. The environment state is the task's own quantity
+(the tool-to-goal vector for reach-valve, the normalised valve angle for push-valve and
+turn-valve, the pinch-point-to-grip-point vector and the valve angle for reach-turn-valve), then,
+where the env observes them:
 
 - ``observe_valve``: the valve's pose — the handle angle as (sin, cos) and the axle's offset
   (dx, dz, m) from its nominal place. The thesis located the valve with a camera marker; this
@@ -26,11 +28,17 @@ import numpy as np
 
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry
 
-#: Bounds of each task's own environment-state components (physical units).
-TASK_STATE_BOUNDS: dict[str, tuple[float, float]] = {
-    "reach": (-0.4, 0.4),  # each component of the tool-to-goal vector, m
-    "push": (-1.0, 2.0),  # valve angle normalised: start 0, goal 1
+_GOAL_BOUND = 0.4  # each component of a tool-to-goal vector, m
+_PROGRESS = ("valve_progress", -1.0, 2.0)  # valve angle normalised: start 0, goal 1
+#: Each task's own environment-state components: (name, low, high) in physical units.
+TASK_STATE: dict[str, tuple[tuple[str, float, float], ...]] = {
+    "reach": tuple((n, -_GOAL_BOUND, _GOAL_BOUND) for n in ("goal_dx", "goal_dy", "goal_dz")),
+    "push": (_PROGRESS,),
+    "turn": (_PROGRESS,),
+    "reach-turn": (("grip_dx", -_GOAL_BOUND, _GOAL_BOUND), ("grip_dz", -_GOAL_BOUND, _GOAL_BOUND), _PROGRESS),
 }
+#: The gripper's opening (mean finger joint value, m): closed on nothing .. open.
+GRIPPER_BOUNDS = (-0.010, 0.019)
 #: The valve-pose components (``observe_valve``): names and bounds.
 VALVE_POSE: tuple[tuple[str, float, float], ...] = (
     ("handle_sin", -1.0, 1.0), ("handle_cos", -1.0, 1.0), ("valve_dx", -0.05, 0.05), ("valve_dz", -0.05, 0.05))
@@ -42,16 +50,29 @@ TARGET_LAG_BOUND = 0.3
 class ObservationLayout:
     """What an env observes: its task kind, active joints and the optional extras."""
 
-    kind: str  # "reach" / "push"
+    kind: str  # "reach" / "push" / "turn" / "reach-turn"
     active_joints: tuple[int, ...]
     observe_valve: bool = False
     observe_targets: bool = False
+    gripper: bool = False  # the robot state ends with the gripper's opening
+
+    @cached_property
+    def _task_state(self) -> tuple[tuple[str, float, float], ...]:
+        if self.kind not in TASK_STATE:
+            raise ValueError(f"unknown task kind {self.kind!r}: choose one of {', '.join(TASK_STATE)}")
+        parts = TASK_STATE[self.kind]
+        if self.kind == "reach" and 1 not in self.active_joints:  # in the arm's plane: no y component
+            parts = tuple(c for c in parts if c[0] != "goal_dy")
+        return parts
 
     @cached_property
     def task_state_names(self) -> tuple[str, ...]:
-        if self.kind == "push":
-            return ("valve_progress",)
-        return ("goal_dx", "goal_dz") if 1 not in self.active_joints else ("goal_dx", "goal_dy", "goal_dz")
+        return tuple(n for n, _, _ in self._task_state)
+
+    @cached_property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the robot-state components (the datasets' ``observation.state``)."""
+        return tuple(f"joint{j}" for j in self.active_joints) + (("gripper",) if self.gripper else ())
 
     @cached_property
     def env_state_names(self) -> tuple[str, ...]:
@@ -69,17 +90,17 @@ class ObservationLayout:
 
     @property
     def dim(self) -> int:
-        return len(self.active_joints) + self.env_state_dim
+        return len(self.state_names) + self.env_state_dim
 
     @cached_property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Physical (low, high) bounds of the whole observation vector."""
         g = arm_geometry()
         idx = [ARM_JOINTS.index(f"joint{j}") for j in self.active_joints]
-        lo_t, hi_t = TASK_STATE_BOUNDS[self.kind]
-        n_task = len(self.task_state_names)
-        low = [g.lower[idx], np.full(n_task, lo_t)]
-        high = [g.upper[idx], np.full(n_task, hi_t)]
+        low = [g.lower[idx], np.array([GRIPPER_BOUNDS[0]] if self.gripper else []),
+               np.array([lo for _, lo, _ in self._task_state])]
+        high = [g.upper[idx], np.array([GRIPPER_BOUNDS[1]] if self.gripper else []),
+                np.array([hi for _, _, hi in self._task_state])]
         if self.observe_valve:
             low.append(np.array([lo for _, lo, _ in VALVE_POSE]))
             high.append(np.array([hi for _, _, hi in VALVE_POSE]))
@@ -101,7 +122,8 @@ class ObservationLayout:
         return np.concatenate(parts)
 
     def scale(self, joint_positions: np.ndarray, env_state: np.ndarray) -> np.ndarray:
-        """Scaled float32 observation in [-1, 1] from raw joint positions (rad) and the raw env state.
+        """Scaled float32 observation in [-1, 1] from the raw robot state (joint positions, rad, and
+        the gripper's opening where observed) and the raw env state.
 
         Works on single frames ``(n,)`` and batches ``(N, n)``.
         """
@@ -110,5 +132,5 @@ class ObservationLayout:
         low, high = self.bounds
         if raw.shape[-1] != len(low):
             raise ValueError(f"an observation of {raw.shape[-1]} values does not fit this layout's {len(low)} "
-                             f"({', '.join(self.env_state_names)} after the joints)")
+                             f"({', '.join(self.state_names + self.env_state_names)})")
         return np.clip(2.0 * (raw - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)

@@ -14,8 +14,45 @@ from bc2rl.envs.kinematics import ARM_JOINTS, URDF_PATH, arm_geometry
 
 VALVE_URDF_PATH = Path(__file__).parent / "assets" / "valve.urdf"
 
-#: Gripper finger joint value when closed (URDF stroke -0.010 .. 0.019 m).
+#: Gripper finger joint values closed and open (URDF stroke -0.010 .. 0.019 m).
 GRIPPER_CLOSED = -0.010
+GRIPPER_OPEN = 0.019
+#: Finger force (N) of the reach and push tasks, whose closed gripper only pushes.
+PUSH_GRIPPER_FORCE = 10.0
+
+
+@dataclass(frozen=True)
+class GraspPhysics:
+    """The contact model that lets the closed fingers hold the handle and turn it (grasp tasks).
+
+    Found by turning the valve 90 degrees with the fingers closed on the handle's stem
+    (docs/RESULTS.md, "What made the grasp hold"):
+
+    - ``lateral_friction`` of the finger pads and the handle (PyBullet's default is 0.5): the pads'
+      friction carries the turning force, about 0.1 N at the grip point;
+    - ``spinning_friction``: torsion about the pinch axis. The stem must pivot between the pads as
+      the arm moves the pinch point round the axle, since the wrist cannot keep its angle to the
+      handle over a quarter turn; at 0.01 the pads hold the stem's angle and the turn stalls at
+      about 45 degrees, at 0.001 it pivots;
+    - ``friction_anchor``: keeps static contacts from drifting, so a still grip does not creep;
+    - ``gripper_force``: the fingers' position-control force, N. Moderate, as Bullet's maintainers
+      advise: strong enough to hold, not so strong that the pads sink into the stem;
+    - ``solver_iterations``: at 10 the pads slip and the turn stalls; 50 holds.
+
+    The reach and push tasks keep PyBullet's defaults: with these pads the reach expert's success
+    on the thesis variant falls from 100 % to 71 % (the fingers catch on the handle).
+    """
+
+    lateral_friction: float = 1.0
+    spinning_friction: float = 0.001
+    friction_anchor: bool = True
+    gripper_force: float = 5.0
+    solver_iterations: int = 50
+    #: Least normal force (N) on a finger, summed over its contact points, that counts as contact.
+    contact_force: float = 0.5
+
+
+GRASP_PHYSICS = GraspPhysics()
 #: Position-control gain: with it the arm settles a 0.03 rad step to ~1e-4 rad within 8 substeps.
 POSITION_GAIN = 0.5
 #: Links of the arm allowed to touch the valve: the gripper and its fingers.
@@ -39,23 +76,58 @@ class OpenManipulatorX:
         self.arm_ids = [joints[name] for name in ARM_JOINTS]
         self.finger_ids = [joints["gripper"], joints["gripper_sub"]]
         self.tool_link = joints["link:end_effector_link"]
+        self.pinch_link = joints["link:pinch_link"]
+        self.gripper_force = PUSH_GRIPPER_FORCE
         self.tool_link_ids = {joints["link:" + name] for name in TOOL_LINKS}
         self.targets = np.zeros(4)
         self._commanded = False  # whether the motors hold ``targets`` (false after a reset)
 
-    def reset(self, q: np.ndarray) -> None:
-        """Put the four arm joints at ``q`` (at rest) with the gripper closed, and hold them there."""
+    def use_grasp_physics(self, physics: GraspPhysics = GRASP_PHYSICS) -> None:
+        """Give the finger pads the grasp tasks' contact model and the gripper its force."""
+        for j in self.finger_ids:
+            self.client.changeDynamics(self.body, j, lateralFriction=physics.lateral_friction,
+                                       spinningFriction=physics.spinning_friction,
+                                       frictionAnchor=int(physics.friction_anchor))
+        self.gripper_force = physics.gripper_force
+
+    def reset(self, q: np.ndarray, gripper: float = GRIPPER_CLOSED, finger_start: float | None = None) -> None:
+        """Put the four arm joints at ``q`` (at rest) and hold them there, the gripper commanded to
+        ``gripper`` (its fingers start at ``finger_start``, default the same)."""
         self.targets = np.clip(np.asarray(q, dtype=float), self.geometry.lower, self.geometry.upper)
         for j, qj in zip(self.arm_ids, self.targets):
             self.client.resetJointState(self.body, j, qj, 0.0)
         for j in self.finger_ids:
-            self.client.resetJointState(self.body, j, GRIPPER_CLOSED, 0.0)
-        self.client.setJointMotorControlArray(
-            self.body, self.finger_ids, p.POSITION_CONTROL,
-            targetPositions=[GRIPPER_CLOSED] * 2, forces=[10.0, 10.0],
-        )
+            self.client.resetJointState(self.body, j, gripper if finger_start is None else finger_start, 0.0)
+        self.gripper_target = None
+        self.set_gripper(gripper)
         self._commanded = False
         self.command(self.targets)
+
+    def set_gripper(self, target: float) -> None:
+        """Command both fingers to ``target`` (GRIPPER_CLOSED .. GRIPPER_OPEN) with the gripper's force."""
+        if target == self.gripper_target:
+            return
+        self.gripper_target = float(target)
+        self.client.setJointMotorControlArray(
+            self.body, self.finger_ids, p.POSITION_CONTROL,
+            targetPositions=[target] * 2, forces=[self.gripper_force] * 2,
+        )
+
+    def gripper_opening(self) -> float:
+        """The fingers' mean joint value, m (GRIPPER_CLOSED: closed on nothing; GRIPPER_OPEN: open)."""
+        return float(np.mean([s[0] for s in self.client.getJointStates(self.body, self.finger_ids)]))
+
+    def finger_forces(self, body: int, link: int) -> tuple[float, float]:
+        """Normal force (N) of each finger on ``link`` of ``body``, summed over its contact points."""
+        return tuple(  # type: ignore[return-value]
+            float(sum(c[9] for c in self.client.getContactPoints(bodyA=self.body, bodyB=body, linkIndexA=f,
+                                                                  linkIndexB=link)))
+            for f in self.finger_ids
+        )
+
+    def pinch_position(self) -> np.ndarray:
+        """World position of the pinch point between the finger pads (pinch_link), m."""
+        return np.array(self.client.getLinkState(self.body, self.pinch_link, computeForwardKinematics=1)[4])
 
     def command(self, targets: np.ndarray) -> np.ndarray:
         """Set position targets (clamped to the joint limits) for the four arm joints; returns them."""
@@ -120,6 +192,12 @@ class Valve:
         )
         self.joint = 0
         client.changeDynamics(self.body, self.joint, linearDamping=0.0, angularDamping=0.0)
+
+    def use_grasp_physics(self, physics: GraspPhysics = GRASP_PHYSICS) -> None:
+        """Give the handle the grasp tasks' contact model (see :class:`GraspPhysics`)."""
+        self.client.changeDynamics(self.body, self.joint, lateralFriction=physics.lateral_friction,
+                                   spinningFriction=physics.spinning_friction,
+                                   frictionAnchor=int(physics.friction_anchor))
 
     def reset(self, centre_xz: tuple[float, float], angle: float, friction: float, damping: float,
               locked: bool) -> None:

@@ -1,8 +1,13 @@
-"""The two valve tasks of the thesis: their geometry, goals, observations and rewards.
+"""The valve tasks: their geometry, goals, observations and rewards.
 
 A task knows nothing of PyBullet: the env hands it measured quantities and it returns the
 environment state, the reward and whether the episode ended. Task names used across bc2rl are
-``reach-valve`` and ``push-valve``; :data:`TASKS` is their one home.
+``reach-valve``, ``push-valve`` (the thesis's two), ``turn-valve`` (the thesis's grasp-and-turn,
+which it could not simulate) and ``reach-turn-valve`` (the whole reach, grasp and turn);
+:data:`TASKS` is their one home.
+
+Every task has two reward modes (:data:`REWARD_MODES`): ``shaped``, the task's own reward, and
+``sparse``, 1 on the step that reaches the goal and 0 otherwise (failures included).
 """
 
 from __future__ import annotations
@@ -52,8 +57,8 @@ def in_work_area(tool_xyz: np.ndarray) -> bool:
 class TaskSpec:
     """What identifies a task across bc2rl: names, gymnasium id, episode limit and defaults."""
 
-    name: str  # "reach-valve" / "push-valve": the CLI's and the datasets' name
-    kind: str  # "reach" / "push"
+    name: str  # "reach-valve", "push-valve", ...: the CLI's and the datasets' name
+    kind: str  # "reach" / "push" / "turn" / "reach-turn"
     env_id: str
     max_episode_steps: int
     description: str  # the LeRobot task string
@@ -81,6 +86,8 @@ class TaskSpec:
 
 
 VARIANTS: tuple[str, ...] = ("thesis", "random")
+#: Reward modes of every task: the task's shaped reward, or 1 at the goal and 0 otherwise.
+REWARD_MODES: tuple[str, ...] = ("shaped", "sparse")
 
 TASKS: dict[str, TaskSpec] = {
     "reach-valve": TaskSpec(
@@ -97,6 +104,22 @@ TASKS: dict[str, TaskSpec] = {
                        "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
                        "observe_valve": True, "observe_targets": True},
         deterministic_eval=False,
+    ),
+    "turn-valve": TaskSpec(
+        "turn-valve", "turn", "bc2rl/TurnValve-v0", 100,
+        "Turn the valve a quarter turn, keeping the gripper closed on its handle.",
+        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
+                       "valve_z_range": (-0.015, 0.015), "grip_offset_range": (-0.004, 0.004),
+                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
+                       "observe_valve": True, "observe_targets": True},
+    ),
+    "reach-turn-valve": TaskSpec(
+        "reach-turn-valve", "reach-turn", "bc2rl/ReachTurnValve-v0", 200,
+        "Reach the valve handle, close the gripper on it and turn the valve a quarter turn.",
+        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
+                       "valve_z_range": (-0.015, 0.015), "joint_noise": 0.05,
+                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
+                       "observe_valve": True, "observe_targets": True},
     ),
 }
 
@@ -217,3 +240,127 @@ class PushTask:
         if self.is_new_best(v, self.best, success):
             self.best = v
         return r, success, {"progress": v}
+
+
+#: Turn tasks: the normal force and the number of consecutive steps that make and break a grip.
+GRIP_STEPS = 3
+
+
+class GripMonitor:
+    """Debounced grip state from the two fingers' normal forces on the handle.
+
+    A finger is in contact when its summed normal force is at least ``threshold`` (N). The grip is
+    *held* once both fingers have been in contact for ``steps`` consecutive env steps, and *lost*
+    once, after that, they have not both been in contact for ``steps`` consecutive steps, so that a
+    one-step contact flicker is neither a grasp nor a lost grip (as ManiSkill's ``check_grasp``
+    with a debounce).
+    """
+
+    def __init__(self, threshold: float, steps: int = GRIP_STEPS, held: bool = False) -> None:
+        if steps < 1:
+            raise ValueError(f"grip_steps must be at least 1, not {steps}")
+        self.threshold, self.steps = float(threshold), int(steps)
+        self.reset(held)
+
+    def reset(self, held: bool = False) -> None:
+        self.held, self.lost = bool(held), False
+        self._run = 0  # consecutive steps whose contact state differs from what ``held`` says
+
+    def update(self, forces: tuple[float, float]) -> dict:
+        """Take one step's finger forces; returns the grip state for ``info``."""
+        contact = all(f >= self.threshold for f in forces)
+        if self.lost:
+            pass
+        elif contact != self.held:
+            self._run += 1
+            if self._run >= self.steps:
+                self._run = 0
+                if self.held:
+                    self.held, self.lost = False, True
+                else:
+                    self.held = True
+        else:
+            self._run = 0
+        return {"finger_forces": tuple(float(f) for f in forces), "fingers_in_contact": contact,
+                "grip_held": self.held, "grip_lost": self.lost}
+
+
+class TurnTask(PushTask):
+    """Turn-valve (thesis section 3.4.3): turn the valve to the goal, gripping its handle throughout.
+
+    The reward is push-valve's (thesis appendix A.2 with the same minimum-improvement guard): +1 +
+    10·improvement on each new best position, +10 at the goal. Losing the grip (see
+    :class:`GripMonitor`) earns ``grip_loss_penalty`` and ends the episode. ``direction`` is +1 to
+    turn away from the robot and -1 toward it.
+    """
+
+    kind = "turn"
+
+    def __init__(self, goal_angle: float = math.radians(90.0), direction: int = -1, success_bonus: float = 10.0,
+                 grip_loss_penalty: float = -10.0, out_of_area_penalty: float = -10.0,
+                 min_improvement: float = PUSH_MIN_IMPROVEMENT) -> None:
+        super().__init__(goal_angle, success_bonus, out_of_area_penalty, min_improvement)
+        if direction not in (-1, 1):
+            raise ValueError(f"direction must be +1 (away from the robot) or -1 (toward it), not {direction}")
+        self.direction = direction
+        self.grip_loss_penalty = grip_loss_penalty
+
+    def progress(self, angle: float) -> float:
+        return self.direction * (angle - self.start_angle) / self.goal_angle
+
+    def goal_handle_angle(self) -> float:
+        """The handle angle (rad) at which the valve reaches the goal."""
+        return self.start_angle + self.direction * self.goal_angle
+
+    def turn_step(self, angle: float, grip_lost: bool, out_of_area: bool) -> tuple[float, bool, bool, dict]:
+        """(reward, success, failed, info) for a step that ends at ``angle``."""
+        reward, success, extra = self.step(angle, out_of_area)
+        if grip_lost and not success:
+            return self.grip_loss_penalty, False, True, extra
+        return reward, success, out_of_area, extra
+
+
+class ReachTurnTask:
+    """Reach-turn-valve: reach the grip point with the open gripper, close it on the handle, turn.
+
+    The shaped reward is staged. Until the grip is held: ``reach_scale`` times the decrease of the
+    pinch point's distance to the grip point (potential-based shaping, Ng et al. 1999: it sums to
+    the net approach, so no behaviour but reaching the handle earns it and waiting costs nothing,
+    unlike reach-valve's per-step distance penalty, which over 200 steps would make leaving the work
+    area the best return), and ``grasp_bonus`` once the grip is held. Then :class:`TurnTask`'s
+    reward, grip loss penalised and ending the episode.
+    """
+
+    kind = "reach-turn"
+
+    def __init__(self, goal_angle: float = math.radians(90.0), direction: int = -1, reach_scale: float = 100.0,
+                 grasp_bonus: float = 10.0, **turn_kwargs) -> None:
+        self.turn = TurnTask(goal_angle, direction, **turn_kwargs)
+        self.reach_scale, self.grasp_bonus = float(reach_scale), float(grasp_bonus)
+        self.grasped = False
+        self.prev_distance = 0.0
+
+    def reset(self, start_angle: float, distance: float) -> None:
+        self.turn.reset(start_angle)
+        self.grasped = False
+        self.prev_distance = float(distance)
+
+    def env_state(self, pinch_to_grip: np.ndarray, angle: float) -> np.ndarray:
+        """The pinch point's vector to the grip point (X, Z, m), then the valve's progress."""
+        return np.array([*np.asarray(pinch_to_grip).reshape(2), self.turn.progress(angle)])
+
+    def step(self, distance: float, angle: float, grip: dict, out_of_area: bool) -> tuple[float, bool, bool, dict]:
+        """(reward, success, failed, info) for one step."""
+        if not self.grasped:
+            reward = self.reach_scale * (self.prev_distance - distance)
+            self.prev_distance = distance
+            extra = {"distance": distance, "progress": self.turn.progress(angle)}
+            if out_of_area:
+                return self.turn.out_of_area_penalty, False, True, extra
+            if grip["grip_held"]:
+                self.grasped = True
+                reward += self.grasp_bonus
+                self.turn.best = max(0.0, extra["progress"])  # turning is paid from the grasp's position on
+            return reward, False, False, extra
+        reward, success, failed, extra = self.turn.turn_step(angle, grip["grip_lost"], out_of_area)
+        return reward, success, failed, {**extra, "distance": distance}

@@ -19,12 +19,13 @@ import numpy as np
 from gymnasium import spaces
 
 from bc2rl.envs.bullet import connect, p, pybullet_data
-from bc2rl.envs.actions import DEFAULT_DELTA, action_space, to_increments
-from bc2rl.envs.kinematics import ARM_JOINTS
+from bc2rl.envs.actions import DEFAULT_DELTA, action_space, gripper_command, to_increments
+from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
-from bc2rl.envs.robot import OpenManipulatorX, Valve
-from bc2rl.envs.tasks import (HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT, VALVE_CENTRE, PushTask, ReachTask, grip_point,
-                              in_work_area)
+from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, OpenManipulatorX, Valve, valve_shape
+from bc2rl.envs.tasks import (GRIP_RADIUS, GRIP_STEPS, HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT,
+                              REWARD_MODES, VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
+                              grip_point, in_work_area)
 
 #: Physics time step (s) and substeps per env step: the control rate is 1 / (TIME_STEP * SUBSTEPS).
 TIME_STEP = 1.0 / 240.0
@@ -35,7 +36,16 @@ SUBSTEPS = 8
 INITIAL_JOINTS: dict[str, tuple[float, ...]] = {
     "reach": (0.0, -0.50, 0.62, 0.0),
     "push": (0.0, -0.2955, 0.3213, 0.0),
+    "reach-turn": (0.0, -0.50, 0.62, 0.0),  # the pinch point about 6 cm from the upright grip point
+    "turn": (0.0, 0.0, 0.0, 0.0),  # joint1 and joint4 only: reset() solves joint2 and joint3 for the grip
 }
+#: Default goal turn (degrees) of the tasks that turn the valve.
+GOAL_ANGLE_DEG = {"push": 60.0, "turn": 90.0, "reach-turn": 90.0}
+#: Turn directions: away from the robot (+) or toward it (-). Toward is the default: the arm cannot
+#: hold the handle's grip point past about 45 degrees away (it lies beyond the axle, out of reach).
+TURN_DIRECTIONS = {"away": 1, "toward": -1}
+#: Env steps of physics in reset() that let the closed fingers settle on the handle (turn-valve).
+GRIP_SETTLE_STEPS = 3
 
 ACTIVE_JOINT_SETS: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3, 4), (1, 2, 3, 4))
 
@@ -47,7 +57,7 @@ def _uniform(rng: np.random.Generator, rng_range: Range, default: float) -> floa
 
 
 class ValveEnv(gym.Env):
-    """OpenManipulator-X and the T valve in PyBullet, with a reach or push task.
+    """OpenManipulator-X and the T valve in PyBullet, with a reach, push, turn or reach-turn task.
 
     All options default to the thesis's setting; see the README for what each one does.
     """
@@ -73,7 +83,11 @@ class ValveEnv(gym.Env):
         valve_damping_range: Range = None,
         valve_locked: bool | None = None,
         goal_tolerance: float = 0.01,
-        goal_angle_deg: float = 60.0,
+        goal_angle_deg: float | None = None,
+        turn_direction: str = "toward",
+        reward_mode: str = "shaped",
+        grip_offset_range: Range = None,
+        grip_steps: int = GRIP_STEPS,
         push_min_improvement: float = PUSH_MIN_IMPROVEMENT,
         reach_min_improvement: float = REACH_MIN_IMPROVEMENT,
         observe_valve: bool = False,
@@ -85,8 +99,12 @@ class ValveEnv(gym.Env):
         active_joints = tuple(int(j) for j in active_joints)
         if active_joints not in ACTIVE_JOINT_SETS:
             raise ValueError(f"active_joints {active_joints} is not one of {ACTIVE_JOINT_SETS}")
-        if task not in INITIAL_JOINTS:
-            raise ValueError(f"task must be 'reach' or 'push', not {task!r}")
+        if task not in GOAL_ANGLE_DEG and task != "reach":
+            raise ValueError(f"task must be 'reach', 'push', 'turn' or 'reach-turn', not {task!r}")
+        if reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode {reward_mode!r} is not one of {', '.join(REWARD_MODES)}")
+        if turn_direction not in TURN_DIRECTIONS:
+            raise ValueError(f"turn_direction {turn_direction!r} is not one of {', '.join(TURN_DIRECTIONS)}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
         self.kind = task
@@ -95,6 +113,10 @@ class ValveEnv(gym.Env):
         self.continuous = continuous
         self.delta = float(delta)
         self.substeps = int(substeps)
+        self.reward_mode = reward_mode
+        self.grasps = task in ("turn", "reach-turn")  # the fingers hold the handle (grasp physics, grip state)
+        self.gripper_actions = task == "reach-turn"  # the agent opens and closes the gripper
+        self.grip_offset_range = grip_offset_range
         self.initial_joints = np.array(initial_joints or INITIAL_JOINTS[task], dtype=float)
         self.joint_noise = joint_noise
         self.valve_x_range, self.valve_z_range = valve_x_range, valve_z_range
@@ -106,14 +128,22 @@ class ValveEnv(gym.Env):
         self.render_mode = render_mode
         self.render_width, self.render_height = render_width, render_height
 
+        goal = math.radians(GOAL_ANGLE_DEG.get(task, 0.0) if goal_angle_deg is None else goal_angle_deg)
+        direction = TURN_DIRECTIONS[turn_direction]
         if task == "reach":
-            self.task: ReachTask | PushTask = ReachTask(goal_tolerance=goal_tolerance, planar=1 not in active_joints,
-                                                        min_improvement=reach_min_improvement)
+            self.task: ReachTask | PushTask | TurnTask | ReachTurnTask = ReachTask(
+                goal_tolerance=goal_tolerance, planar=1 not in active_joints, min_improvement=reach_min_improvement)
+        elif task == "push":
+            self.task = PushTask(goal_angle=goal, min_improvement=push_min_improvement)
+        elif task == "turn":
+            self.task = TurnTask(goal_angle=goal, direction=direction, min_improvement=push_min_improvement)
         else:
-            self.task = PushTask(goal_angle=math.radians(goal_angle_deg), min_improvement=push_min_improvement)
+            self.task = ReachTurnTask(goal_angle=goal, direction=direction, min_improvement=push_min_improvement)
+        self.grip = GripMonitor(GRASP_PHYSICS.contact_force, grip_steps)
         n = len(active_joints)
-        self.obs_layout = ObservationLayout(task, active_joints, bool(observe_valve), bool(observe_targets))
-        self.action_space = action_space(n, continuous)
+        self.obs_layout = ObservationLayout(task, active_joints, bool(observe_valve), bool(observe_targets),
+                                            gripper=self.gripper_actions)
+        self.action_space = action_space(n, continuous, self.gripper_actions)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.obs_layout.dim,), dtype=np.float32)
 
         self.client = connect(gui=render_mode == "human")
@@ -126,6 +156,10 @@ class ValveEnv(gym.Env):
         self.plane = self.client.loadURDF("plane.urdf", useFixedBase=True)
         self.robot = OpenManipulatorX(self.client)
         self.valve = Valve(self.client, tuple(VALVE_CENTRE))
+        if self.grasps:
+            self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)
+            self.robot.use_grasp_physics(GRASP_PHYSICS)
+            self.valve.use_grasp_physics(GRASP_PHYSICS)
         self._initial_state = self.client.saveState()
         self.valve_centre = VALVE_CENTRE.copy()
         self.handle_angle = 0.0
@@ -141,8 +175,9 @@ class ValveEnv(gym.Env):
         elif self.kind == "reach":
             angle = HANDLE_ANGLES[int(rng.integers(len(HANDLE_ANGLES)))]
         else:
-            angle = 0.0  # push-valve starts upright
+            angle = 0.0  # the valve starts upright
         noise = rng.uniform(-self.joint_noise, self.joint_noise, size=len(self.active_idx)) if self.joint_noise else 0.0
+        extra = {"grip_offset": _uniform(rng, self.grip_offset_range, 0.0)} if self.kind == "turn" else {}
         return {
             "valve_x": float(VALVE_CENTRE[0] + dx),
             "valve_z": float(VALVE_CENTRE[1] + dz),
@@ -150,6 +185,7 @@ class ValveEnv(gym.Env):
             "valve_friction": _uniform(rng, self.valve_friction_range, self.valve_friction),
             "valve_damping": _uniform(rng, self.valve_damping_range, self.valve_damping),
             "joint_noise": np.broadcast_to(noise, (len(self.active_idx),)).astype(float).tolist(),
+            **extra,
         }
 
     # ------------------------------------------------------------------ gymnasium API
@@ -159,57 +195,108 @@ class ValveEnv(gym.Env):
         config = dict((options or {}).get("configuration") or self._sample_configuration())
         self.configuration = config
         self.client.restoreState(self._initial_state)
-        q0 = self.initial_joints.copy()
-        q0[self.active_idx] += np.asarray(config["joint_noise"], dtype=float)
-        self.robot.reset(q0)
+        if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
+            self.client.performCollisionDetection()
         self.valve_centre = np.array([config["valve_x"], config["valve_z"]])
         self.handle_angle = float(config["handle_angle"])
+        self.grip_radius = GRIP_RADIUS + float(config.get("grip_offset", 0.0))
         self.valve.reset(tuple(self.valve_centre), self.handle_angle, config["valve_friction"],
                          config["valve_damping"], self.valve_locked)
-        tool = self.robot.tool_position()
+        q0 = self.initial_joints.copy()
+        q0[self.active_idx] += np.asarray(config["joint_noise"], dtype=float)
+        if self.kind == "turn":
+            self.robot.reset(self._turn_start(q0), GRIPPER_CLOSED, finger_start=GRIPPER_CLOSED + valve_shape().stem_radius)
+            for _ in range(GRIP_SETTLE_STEPS * self.substeps):
+                self.client.stepSimulation()
+        else:
+            self.robot.reset(q0, GRIPPER_OPEN if self.kind == "reach-turn" else GRIPPER_CLOSED)
+        self.grip.reset(held=self.kind == "turn")
+        grip = self.grip.update(self._finger_forces()) if self.grasps else {}
+        tool, angle = self.robot.tool_position(), self.valve.angle()
         if self.kind == "reach":
             self.task.reset(grip_point(self.valve_centre, self.handle_angle), tool)
+        elif self.kind == "reach-turn":
+            self.task.reset(angle, float(np.linalg.norm(self._pinch_to_grip(angle))))
         else:
-            self.task.reset(self.handle_angle)
-        obs, info = self._observe(tool, self.valve.angle())
-        info.update(is_success=False, configuration=config)
+            self.task.reset(angle)
+        obs, info = self._observe(tool, angle)
+        info.update(**grip, is_success=False, configuration=config)
         self._last_info = info
         if self.render_mode == "human":
             self.render()
         return obs, info
 
+    def _turn_start(self, q0: np.ndarray) -> np.ndarray:
+        """Joint angles that put the pinch point on the handle's grip point (joint4 at ``q0``'s)."""
+        target = grip_point(self.valve_centre, self.handle_angle, self.grip_radius)
+        sol = planar_ik(target, q0[3], (0.0, 0.0), hand=arm_geometry().pinch)
+        if sol is None:
+            raise ValueError(f"the grip point {target.round(3).tolist()} is out of the arm's reach: "
+                             "narrow valve_x_range / valve_z_range")
+        q = q0.copy()
+        q[1], q[2] = sol
+        return q
+
+    def _finger_forces(self) -> tuple[float, float]:
+        return self.robot.finger_forces(self.valve.body, self.valve.joint)
+
+    def _pinch_to_grip(self, angle: float) -> np.ndarray:
+        """(X, Z) from the pinch point to the handle's grip point at ``angle``, m."""
+        return grip_point(self.valve_centre, angle, self.grip_radius) - self.robot.pinch_position()[[0, 2]]
+
     def step(self, action):
+        n = len(self.active_idx)
+        cmd = to_increments(action, n, self.continuous, self.delta, self.gripper_actions)
         targets = self.robot.targets.copy()
-        targets[self.active_idx] += to_increments(action, len(self.active_idx), self.continuous, self.delta)
+        targets[self.active_idx] += cmd[:n]
         self.robot.command(targets)
+        if self.gripper_actions and gripper_command(float(cmd[n])):
+            self.robot.set_gripper(GRIPPER_OPEN if cmd[n] > 0 else GRIPPER_CLOSED)
         for _ in range(self.substeps):
             self.client.stepSimulation()
         tool, angle = self.robot.tool_position(), self.valve.angle()
         out = not in_work_area(tool) or self._forbidden_contact()
+        grip = self.grip.update(self._finger_forces()) if self.grasps else {}
+        failed = out
         if self.kind == "reach":
             reward, success, extra = self.task.step(tool, out)
-        else:
+        elif self.kind == "push":
             reward, success, extra = self.task.step(angle, out)
+        elif self.kind == "turn":
+            reward, success, failed, extra = self.task.turn_step(angle, grip["grip_lost"], out)
+        else:
+            distance = float(np.linalg.norm(self._pinch_to_grip(angle)))
+            reward, success, failed, extra = self.task.step(distance, angle, grip, out)
+        if self.reward_mode == "sparse":
+            reward = 1.0 if success else 0.0
         obs, info = self._observe(tool, angle)
-        info.update(extra, is_success=success, out_of_work_area=out)
+        info.update(**grip, **extra, is_success=success, out_of_work_area=out)
         self._last_info = info
-        return obs, float(reward), bool(success or out), False, info
+        return obs, float(reward), bool(success or failed), False, info
 
     def _forbidden_contact(self) -> bool:
         """Whether a link other than the gripper touches the valve."""
         contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
         return any(c[3] not in self.robot.tool_link_ids for c in contacts)
 
+    def _task_state(self, tool: np.ndarray, angle: float) -> np.ndarray:
+        if self.kind == "reach":
+            return self.task.env_state(tool)
+        if self.kind == "reach-turn":
+            return self.task.env_state(self._pinch_to_grip(angle), angle)
+        return self.task.env_state(angle)
+
     def _observe(self, tool: np.ndarray, angle: float) -> tuple[np.ndarray, dict[str, Any]]:
         q = self.robot.joint_positions()[self.active_idx]
-        task_state = self.task.env_state(tool) if self.kind == "reach" else self.task.env_state(angle)
-        env_state = self.obs_layout.env_state(task_state, angle, self.valve_centre - VALVE_CENTRE,
+        state = np.r_[q, self.robot.gripper_opening()] if self.gripper_actions else q
+        env_state = self.obs_layout.env_state(self._task_state(tool, angle), angle, self.valve_centre - VALVE_CENTRE,
                                               self.robot.targets[self.active_idx] - q)
-        obs = self.obs_layout.scale(q, env_state)
+        obs = self.obs_layout.scale(state, env_state)
         if self.obs_noise:
             obs = np.clip(obs + self.np_random.normal(0.0, self.obs_noise, obs.shape), -1, 1).astype(np.float32)
         info = {
             "joint_positions": q.astype(np.float32),
+            "robot_state": state.astype(np.float32),  # the datasets' observation.state
             "environment_state": env_state.astype(np.float32),
             "tool_position": tool,
             "valve_angle": angle,
@@ -257,3 +344,17 @@ class PushValveEnv(ValveEnv):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(task="push", **kwargs)
+
+
+class TurnValveEnv(ValveEnv):
+    """Turn-valve: start gripping the handle and turn the valve a quarter turn, keeping the grip."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(task="turn", **kwargs)
+
+
+class ReachTurnValveEnv(ValveEnv):
+    """Reach-turn-valve: reach the handle, close the gripper on it and turn the valve a quarter turn."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(task="reach-turn", **kwargs)
