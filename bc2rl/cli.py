@@ -144,7 +144,7 @@ def record(
             who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
             writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite,
                                    source=who)
-            keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap)
+            keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap, gripper=env.unwrapped.gripper_actions)
             if source == "expert":
                 commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)
             else:

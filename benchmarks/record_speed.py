@@ -31,7 +31,6 @@ from report import machine, write_section
 from bc2rl.datasets.lerobot_io import (ROBOT_TYPE, DatasetWriter, _continue_after_finalize, _lerobot,
                                       dataset_features, lerobot_frame, repo_id_for)
 from bc2rl.envs import get_task, make_env
-from bc2rl.envs.actions import from_increments, to_increments
 from bc2rl.teleop.recorder import ExpertCommands, record
 
 
@@ -47,11 +46,11 @@ def env_alone(task: str, episodes: int, camera) -> tuple[float, list[list[dict]]
         frames, done = [], False
         while not done:
             image = u.camera_image(camera[1], camera[0]) if camera else None
-            action = from_increments(commands.next(obs, info), u.continuous, u.delta)
+            action = u.action_for(commands.next(obs, info))
             obs2, reward, term, trunc, info2 = env.step(action)
             done = term or trunc
-            frames.append(dict(state=info["joint_positions"], env_state=info["environment_state"],
-                               action=to_increments(action, len(u.active_idx), u.continuous, u.delta),
+            frames.append(dict(state=info["robot_state"], env_state=info["environment_state"],
+                               action=u.command_of(action),
                                reward=reward, done=done, success=info2["is_success"], image=image))
             obs, info = obs2, info2
         eps.append(frames)

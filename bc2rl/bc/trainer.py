@@ -2,7 +2,7 @@
 
 Observations are rebuilt from the recorded physical quantities with the env's own
 :meth:`~bc2rl.envs.observations.ObservationLayout.scale`, and the recorded joint increments are mapped
-to the task's action space with :func:`~bc2rl.envs.actions.from_increments`, so nothing about
+to the task's action space with the env's ``action_for`` (:mod:`bc2rl.envs.actions`), so nothing about
 the task is re-implemented here. The network is :func:`~bc2rl.policy.network.build_policy`, the very
 policy PPO builds, so its weights load into PPO key for key.
 """
@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task, make_env
-from bc2rl.envs.actions import from_increments
+from bc2rl.envs.actions import command_size
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
 from bc2rl.policy.network import action_targets, architecture, build_policy, describe_space
 
@@ -98,10 +98,10 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         u = env.unwrapped
         arrays = load_arrays(ds)
         state, env_state, inc = arrays["observation.state"], arrays["observation.environment_state"], arrays["action"]
-        n = len(u.active_idx)
-        if state.shape[1] != n or inc.shape[1] != n:
-            raise BCError(f"{root} has {state.shape[1]}-joint states and {inc.shape[1]}-joint actions but the "
-                          f"{spec.name} env drives {n} joints {u.active_joints}: pass matching env options")
+        n_state, n_cmd = len(u.obs_layout.state_names), command_size(len(u.active_idx), u.gripper_actions)
+        if state.shape[1] != n_state or inc.shape[1] != n_cmd:
+            raise BCError(f"{root} has {state.shape[1]}-d states and {inc.shape[1]}-d actions but the {spec.name} env "
+                          f"has {n_state} ({', '.join(u.obs_layout.state_names)}) and {n_cmd}: pass matching env options")
         if env_state.shape[1] != u.obs_layout.env_state_dim:
             raise BCError(f"{root} has a {env_state.shape[1]}-d environment state; the {spec.name} env observes "
                           f"{u.obs_layout.env_state_dim} ({', '.join(u.obs_layout.env_state_names)}): pass the env "
@@ -113,12 +113,12 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         obs = u.obs_layout.scale(state, env_state)
         if isinstance(env.action_space, spaces.Discrete):
             try:
-                actions = np.array([from_increments(a, False, u.delta) for a in inc], dtype=np.int64)
+                actions = np.array([u.action_for(a) for a in inc], dtype=np.int64)
             except ValueError as e:
                 raise BCError(f"{root}: an action does not fit the Discrete action space ({e}); train a continuous "
                               f"policy with --env-kwargs '{{\"continuous\": true}}'") from None
         else:
-            actions = np.stack([from_increments(a, True, u.delta) for a in inc]).astype(np.float32)
+            actions = np.stack([u.action_for(a) for a in inc]).astype(np.float32)
         rewards = arrays["next.reward"].reshape(-1).astype(np.float32) if "next.reward" in arrays else None
         demos = Demonstrations(obs, actions, arrays["episode_index"].astype(np.int64), spec.name, kwargs,
                                _fingerprint(root, arrays, ds.num_episodes), rewards)

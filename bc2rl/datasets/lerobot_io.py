@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from bc2rl.envs import get_task
-from bc2rl.envs.kinematics import ARM_JOINTS
+from bc2rl.envs.actions import command_names
 
 SIDECAR = Path("meta") / "bc2rl.json"
 EPISODE_LOG = Path("meta") / "bc2rl_episodes.jsonl"
@@ -77,14 +77,15 @@ def repo_id_for(root: Path) -> str:
 def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, dict]:
     """LeRobot feature dictionary for episodes of ``env`` (optionally with a front camera (h, w))."""
     u = env.unwrapped
-    joints = [ARM_JOINTS[i] for i in u.active_idx]
+    state = list(u.obs_layout.state_names)
+    action = command_names(u.active_joints, u.gripper_actions)
     features = {
-        "observation.state": {"dtype": "float32", "shape": (len(joints),), "names": joints},
+        "observation.state": {"dtype": "float32", "shape": (len(state),), "names": state},
         "observation.environment_state": {
             "dtype": "float32", "shape": (u.obs_layout.env_state_dim,),
             "names": list(u.obs_layout.env_state_names),
         },
-        "action": {"dtype": "float32", "shape": (len(joints),), "names": [f"{j}.delta" for j in joints]},
+        "action": {"dtype": "float32", "shape": (len(action),), "names": action},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.done": {"dtype": "bool", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},

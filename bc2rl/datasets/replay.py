@@ -15,7 +15,6 @@ import numpy as np
 
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import make_env
-from bc2rl.envs.actions import from_increments
 from bc2rl.envs.video import VideoWriter
 
 #: Largest difference (rad, m, reward units) still counted as the same trajectory.
@@ -74,9 +73,9 @@ def replay_episode(root: Path | str, episode: int, gui: bool = False, video: Pat
         state_err = env_err = reward_err = 0.0
         ended_at = None
         for t in range(n):
-            state_err = max(state_err, float(np.abs(info["joint_positions"] - ep["observation.state"][t]).max()))
+            state_err = max(state_err, float(np.abs(info["robot_state"] - ep["observation.state"][t]).max()))
             env_err = max(env_err, float(np.abs(info["environment_state"] - ep["observation.environment_state"][t]).max()))
-            action = from_increments(ep["action"][t], u.continuous, u.delta)
+            action = u.action_for(ep["action"][t])
             _, reward, terminated, truncated, info = env.step(action)
             reward_err = max(reward_err, abs(reward - float(ep["next.reward"][t])))
             if on_frame:

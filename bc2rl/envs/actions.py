@@ -38,6 +38,11 @@ def command_size(n_joints: int, gripper: bool = False) -> int:
     return n_joints + int(gripper)
 
 
+def command_names(active_joints: tuple[int, ...], gripper: bool = False) -> list[str]:
+    """Names of the command vector's components (the datasets' action feature names)."""
+    return [f"joint{j}.delta" for j in active_joints] + (["gripper.command"] if gripper else [])
+
+
 def index_to_increments(index: int, n_joints: int, delta: float = DEFAULT_DELTA, gripper: bool = False) -> np.ndarray:
     """The command (float32) of discrete action ``index``."""
     index = int(index)

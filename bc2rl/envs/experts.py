@@ -21,7 +21,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from bc2rl.envs.actions import GRIPPER_CLOSE_COMMAND, GRIPPER_OPEN_COMMAND, command_size, from_increments, to_increments
+from bc2rl.envs.actions import GRIPPER_CLOSE_COMMAND, GRIPPER_OPEN_COMMAND, command_size
 from bc2rl.envs.kinematics import arm_geometry, planar_ik, planar_points
 from bc2rl.envs.robot import GRIPPER_CLOSED, finger_half_height, valve_shape
 from bc2rl.envs.tasks import grip_point
@@ -91,7 +91,7 @@ class ScriptedExpert:
             sign = math.copysign(1.0, diff[i])
         cmd = np.zeros(command_size(n, env.gripper_actions))
         cmd[i] = sign * env.delta  # one joint per step, as on the keyboard, in either action space
-        return from_increments(cmd, env.continuous, env.delta, env.gripper_actions)
+        return env.action_for(cmd)
 
     def gripper(self) -> float:
         """The gripper command this step calls for (+1 open, -1 close), or 0 to move a joint."""
@@ -101,7 +101,7 @@ class ScriptedExpert:
         env = self.env
         cmd = np.zeros(command_size(len(env.active_idx), True))
         cmd[-1] = command
-        return from_increments(cmd, env.continuous, env.delta, True)
+        return env.action_for(cmd)
 
     def _random_action(self):
         env = self.env
@@ -255,19 +255,25 @@ class ReachTurnExpert(TurnExpert):
         across = v[0] * math.sin(pitch) + v[1] * math.cos(pitch)
         return GRASP_ALONG[0] <= along <= GRASP_ALONG[1] and abs(across) <= finger_half_height() - GRASP_MARGIN
 
+    def _on_handle(self) -> bool:
+        """Whether the closed fingers press on the handle (the grip the env then confirms as held)."""
+        env = self.env
+        forces = env.robot.finger_forces(env.valve.body, env.valve.joint)
+        return env.robot.gripper_target == GRIPPER_CLOSED and min(forces) >= env.grip.threshold
+
     def gripper(self) -> float:
         env = self.env
-        if env.grip.held:
-            return 0.0
+        if self._on_handle():
+            return 0.0  # turn at once: a policy sees no difference between a grip forming and one held
         at_grip = self._between_pads()
         if env.robot.gripper_target == GRIPPER_CLOSED:
             missed = env.robot.gripper_opening() < GRIPPER_CLOSED + MISSED_GRASP  # closed on nothing
-            return GRIPPER_OPEN_COMMAND if missed or not at_grip else GRIPPER_CLOSE_COMMAND  # keep closing
+            return GRIPPER_OPEN_COMMAND if missed or not at_grip else GRIPPER_CLOSE_COMMAND  # still closing
         return GRIPPER_CLOSE_COMMAND if at_grip else 0.0
 
     def target_xz(self) -> np.ndarray:
         env = self.env
-        if env.grip.held:
+        if self._on_handle():
             return super().target_xz()
         goal = self._grip_xz()
         pinch = env.robot.pinch_position()[[0, 2]]
@@ -305,7 +311,7 @@ class HumanLikeOperator:
         self._episode: object = None  # the configuration of the episode the queue belongs to
 
     def _action(self, inc: np.ndarray):
-        return from_increments(inc, self.env.continuous, self.env.delta, self.env.gripper_actions)
+        return self.env.action_for(inc)
 
     def __call__(self, obs: np.ndarray | None = None, info: dict | None = None):
         if self._episode is not self.env.configuration:  # a new episode: nothing carries over
@@ -314,7 +320,7 @@ class HumanLikeOperator:
             return self._action(self._queue.pop(0))
         env = self.env
         n = len(env.active_idx)
-        inc = to_increments(self.expert(obs, info), n, env.continuous, env.delta, env.gripper_actions)
+        inc = env.command_of(self.expert(obs, info))
         if env.gripper_actions and inc[n]:  # gripper keys are pressed as the expert says
             return self._action(inc)
         u = self.rng.random()

@@ -360,7 +360,7 @@ class ReachTurnTask:
             if grip["grip_held"]:
                 self.grasped = True
                 reward += self.grasp_bonus
-                self.turn.best = max(0.0, extra["progress"])  # turning is paid from the grasp's position on
+                self.turn.best = 0.0  # the turn is paid from the start (a policy turns while the grip forms)
             return reward, False, False, extra
         reward, success, failed, extra = self.turn.turn_step(angle, grip["grip_lost"], out_of_area)
         return reward, success, failed, {**extra, "distance": distance}

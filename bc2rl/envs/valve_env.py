@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from bc2rl.envs.bullet import connect, p, pybullet_data
-from bc2rl.envs.actions import DEFAULT_DELTA, action_space, gripper_command, to_increments
+from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, OpenManipulatorX, Valve, valve_shape
@@ -244,9 +244,17 @@ class ValveEnv(gym.Env):
         """(X, Z) from the pinch point to the handle's grip point at ``angle``, m."""
         return grip_point(self.valve_centre, angle, self.grip_radius) - self.robot.pinch_position()[[0, 2]]
 
+    def command_of(self, action) -> np.ndarray:
+        """The command (joint increments, then the gripper command) that ``action`` gives."""
+        return to_increments(action, len(self.active_idx), self.continuous, self.delta, self.gripper_actions)
+
+    def action_for(self, command: np.ndarray):
+        """The action of this env's space that gives ``command`` (ValueError if none does)."""
+        return from_increments(command, self.continuous, self.delta, self.gripper_actions)
+
     def step(self, action):
         n = len(self.active_idx)
-        cmd = to_increments(action, n, self.continuous, self.delta, self.gripper_actions)
+        cmd = self.command_of(action)
         targets = self.robot.targets.copy()
         targets[self.active_idx] += cmd[:n]
         self.robot.command(targets)

@@ -30,6 +30,8 @@ class OperatorDisplay:
         t.add_column()
         t.add_row("observation", np.array2string(np.asarray(obs), precision=3, suppress_small=True))
         t.add_row("joints (rad)", np.array2string(info["joint_positions"], precision=3))
+        if len(info["robot_state"]) > len(info["joint_positions"]):  # the task drives the gripper
+            t.add_row("gripper (m)", f"{info['robot_state'][-1]:+.4f}" + ("  [green]gripping[/]" if info.get("grip_held") else ""))
         t.add_row("task state", np.array2string(info["environment_state"], precision=4))
         t.add_row("reward / return", f"{reward:+.3f} / {ret:+.2f}")
         t.add_row("step", str(step))

@@ -17,6 +17,8 @@ from pathlib import Path
 
 #: ROBOTIS's OpenManipulator keyboard layout: joint -> (raise key, lower key).
 DEFAULT_JOINT_KEYS: dict[int, tuple[str, str]] = {1: ("y", "h"), 2: ("u", "j"), 3: ("i", "k"), 4: ("o", "l")}
+#: ROBOTIS's gripper keys (open, close), for tasks that drive the gripper.
+DEFAULT_GRIPPER_KEYS: tuple[str, str] = ("g", "f")
 #: Episode controls, as in lerobot-record (with letter aliases for terminals without arrows).
 CONTROL_KEYS: dict[str, str] = {"right": "end", "n": "end", "left": "rerecord", "r": "rerecord", "esc": "stop", "q": "stop"}
 
@@ -31,11 +33,13 @@ class KeyMap:
 
     active_joints: tuple[int, ...]
     joint_keys: dict[int, tuple[str, str]] = field(default_factory=lambda: dict(DEFAULT_JOINT_KEYS))
+    gripper: bool = False  # the task drives the gripper: its open and close keys respond
+    gripper_keys: tuple[str, str] = DEFAULT_GRIPPER_KEYS
 
     @classmethod
-    def parse(cls, active_joints: tuple[int, ...], spec: str | None) -> "KeyMap":
+    def parse(cls, active_joints: tuple[int, ...], spec: str | None, gripper: bool = False) -> "KeyMap":
         """``spec`` remaps joints: ``"2=w/s,3=e/d"`` (raise/lower keys per joint)."""
-        km = cls(active_joints)
+        km = cls(active_joints, gripper=gripper)
         if spec:
             for item in spec.split(","):
                 try:
@@ -44,16 +48,19 @@ class KeyMap:
                     km.joint_keys[int(joint)] = (up.strip(), down.strip())
                 except ValueError:
                     raise ValueError(f"bad keymap entry {item!r}: write JOINT=UP/DOWN, e.g. 2=w/s") from None
-        used = [k for j in active_joints for k in km.joint_keys[j]]
+        used = [k for j in active_joints for k in km.joint_keys[j]] + (list(km.gripper_keys) if gripper else [])
         clash = sorted({k for k in used if used.count(k) > 1 or k in CONTROL_KEYS})
         if clash:
             raise ValueError(f"keymap uses {', '.join(clash)} twice or for a control key: choose other keys")
         return km
 
-    def lookup(self, key: str) -> tuple[str, int, float] | tuple[str] | None:
-        """("move", active index, +1/-1), (control,), or None for an unmapped key."""
+    def lookup(self, key: str) -> tuple[str, int, float] | tuple[str, float] | tuple[str] | None:
+        """("move", active index, +1/-1), ("gripper", +1 open / -1 close), (control,), or None for an
+        unmapped key."""
         if key in CONTROL_KEYS:
             return (CONTROL_KEYS[key],)
+        if self.gripper and key in self.gripper_keys:
+            return ("gripper", 1.0 if key == self.gripper_keys[0] else -1.0)
         for i, joint in enumerate(self.active_joints):
             up, down = self.joint_keys[joint]
             if key == up:
@@ -64,6 +71,8 @@ class KeyMap:
 
     def help(self) -> str:
         moves = "  ".join(f"joint{j} {self.joint_keys[j][0]}/{self.joint_keys[j][1]}" for j in self.active_joints)
+        if self.gripper:
+            moves += f"  gripper open {self.gripper_keys[0]} / close {self.gripper_keys[1]}"
         return f"{moves}   → or n: save episode   ← or r: re-record   Esc or q: save and stop"
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bc2rl.datasets.lerobot_io import DatasetWriter
-from bc2rl.envs.actions import from_increments, to_increments
+from bc2rl.envs.actions import command_size
 from bc2rl.envs.experts import make_expert
 from bc2rl.teleop.keys import KeyMap, KeySource
 
@@ -38,11 +38,16 @@ class KeyboardCommands(CommandSource):
         hit = None if key is None else self.keymap.lookup(key)
         if hit is None:
             return None
-        if hit[0] != "move":
+        if hit[0] not in ("move", "gripper"):
             return hit[0]
-        inc = np.zeros(len(self.keymap.active_joints), dtype=np.float32)
-        inc[hit[1]] = hit[2] * self.delta
-        return inc
+        if hit[0] == "gripper":
+            cmd = np.zeros(command_size(len(self.keymap.active_joints), True), dtype=np.float32)
+            cmd[-1] = hit[1]
+            return cmd
+        cmd = np.zeros(command_size(len(self.keymap.active_joints), self.keymap.gripper), dtype=np.float32)
+        if hit[0] == "move":
+            cmd[hit[1]] = hit[2] * self.delta
+        return cmd
 
 
 def expert_source(noise: float, style: str, seed: int) -> dict:
@@ -59,8 +64,7 @@ class ExpertCommands(CommandSource):
         self.expert = make_expert(env, epsilon=noise, seed=seed, style=style)
 
     def next(self, obs, info) -> Command:
-        u = self.env
-        return to_increments(self.expert(obs, info), len(u.active_idx), u.continuous, u.delta)
+        return self.env.command_of(self.expert(obs, info))
 
 
 @dataclass
@@ -123,10 +127,10 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                         save(ep_seed, configuration, obs, info, 0.0, frames, ret)
                     break
                 image = u.camera_image(camera[1], camera[0]) if camera else None
-                action = from_increments(cmd, u.continuous, u.delta)
-                applied = to_increments(action, len(u.active_idx), u.continuous, u.delta)
+                action = u.action_for(cmd)
+                applied = u.command_of(action)
                 next_obs, reward, terminated, truncated, next_info = env.step(action)
-                writer.add_frame(info["joint_positions"], info["environment_state"], applied, reward,
+                writer.add_frame(info["robot_state"], info["environment_state"], applied, reward,
                                  terminated or truncated, next_info["is_success"], image)
                 frames += 1
                 stats.frames += 1
