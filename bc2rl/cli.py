@@ -293,6 +293,8 @@ def _print_eval(title: str, metrics: dict) -> None:
 
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "(default: the preset's)"
+ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
+                   "(the README lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
@@ -301,7 +303,7 @@ EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
-             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict) -> None:
+             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -318,6 +320,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         env_kwargs = _check_task(task, variant) if variant else meta["env_kwargs"]
     else:
         env_kwargs = _check_task(task, variant or "thesis")
+    env_kwargs = {**env_kwargs, **_parse_env_kwargs(env_options, task, variant or "thesis")}
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
                     stabilisers=stabilisers, warm_start=warm_start, init=None if init is None else str(init),
                     n_envs=n_envs, seed=seed,
@@ -354,6 +357,7 @@ def finetune(
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     critic_warmup: int | None = typer.Option(None, help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
@@ -390,7 +394,7 @@ def finetune(
     warm_start = _warm_start(target_entropy, value_pretrain)
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start)
+                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs)
 
 
 @app.command()
@@ -399,6 +403,7 @@ def train(
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     seed: int = typer.Option(0),
@@ -423,7 +428,8 @@ def train(
 
     _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP))
+                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
+             env_kwargs)
 
 
 @app.command("eval")
@@ -490,8 +496,7 @@ def compare(
     seeds: int = typer.Option(5, min=1, help="Seeds per method."),
     timesteps: int = typer.Option(50_000, min=1, help="PPO env steps per run."),
     variant: str = typer.Option("random", help=VARIANT_HELP),
-    env_kwargs: str | None = typer.Option(None, help="Env options on top of the variant's, as JSON, e.g. "
-                                          "'{\"observe_valve\": false}'."),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     methods: str = typer.Option(",".join(DEFAULT_METHODS), help=f"Comma-separated, from {', '.join(METHODS)}."),
     demos: int = typer.Option(20, min=1, help="Expert demonstrations recorded for BC."),
     demo_noise: float = typer.Option(0.0, min=0.0, max=1.0, help=DEMO_NOISE_HELP),

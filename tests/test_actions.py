@@ -26,7 +26,7 @@ def test_continuous_scaling_and_inverse():
 def test_bad_actions_are_refused():
     with pytest.raises(ValueError, match="outside 0..3"):
         index_to_increments(4, 2)
-    with pytest.raises(ValueError, match="move no joint"):
+    with pytest.raises(ValueError, match="moves no joint"):
         increments_to_index(np.zeros(2))
 
 

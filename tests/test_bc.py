@@ -106,7 +106,7 @@ def test_bad_inputs_are_one_line_errors(expert_dataset, tmp_path, make):
     header = json.loads((tmp_path / "three" / "meta" / "bc2rl.json").read_text())
     header["env_kwargs"] = {}
     (tmp_path / "three" / "meta" / "bc2rl.json").write_text(json.dumps(header))
-    cases.append((["--dataset", str(tmp_path / "three"), "--task", "reach-valve"], "drives 2 joints"))
+    cases.append((["--dataset", str(tmp_path / "three"), "--task", "reach-valve"], "the reach-valve env's are (joint2, joint3)"))
     # NaN in the state
     env2 = make("reach-valve")
     w = DatasetWriter(tmp_path / "nan", "reach-valve", env2, {})

@@ -15,13 +15,14 @@ from bc2rl.datasets.hdf5 import export_hdf5, import_hdf5
 from bc2rl.datasets.lerobot_io import (EPISODE_LOG, DatasetError, _log_text, _parse_log, load_arrays, open_dataset,
                                       read_sidecar)
 from bc2rl.datasets.replay import replay_episode
+from bc2rl.envs import get_task
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
 
 @pytest.mark.parametrize("variant", ["thesis", "random"])
-@pytest.mark.parametrize("task", ["reach-valve", "push-valve"])
+@pytest.mark.parametrize("task", ["reach-valve", "push-valve", "turn-valve", "reach-turn-valve"])
 def test_replay_reproduces_recorded_trajectories(expert_dataset, task, variant):
     root = expert_dataset(task, 3, noise=0.2, variant=variant)
     for episode in range(3):
@@ -61,16 +62,17 @@ def test_replay_cli_video_and_errors(expert_dataset, tmp_path):
     assert missing.returncode == 2 and "--episode 9" in missing.stderr and len(missing.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("variant", ["thesis", "random"])
-def test_hdf5_layout_and_lossless_round_trip(expert_dataset, tmp_path, variant):
-    root = expert_dataset("push-valve", 3, noise=0.2, variant=variant)
+@pytest.mark.parametrize("task,variant", [("push-valve", "thesis"), ("push-valve", "random"),
+                                          ("reach-turn-valve", "random")])
+def test_hdf5_layout_and_lossless_round_trip(expert_dataset, tmp_path, task, variant):
+    root = expert_dataset(task, 3, noise=0.2, variant=variant)
     h5 = tmp_path / "demos.hdf5"
     export_hdf5(root, h5, valid_fraction=0.34)
     src = load_arrays(open_dataset(root))
     with h5py.File(h5, "r") as f:
         data = f["data"]
         env_args = json.loads(data.attrs["env_args"])
-        assert env_args["env_name"] == "bc2rl/PushValve-v0" and env_args["type"] == 2 and "env_kwargs" in env_args
+        assert env_args["env_name"] == get_task(task).env_id and env_args["type"] == 2 and "env_kwargs" in env_args
         assert data.attrs["total"] == len(src["index"])
         assert sorted(data.keys()) == ["demo_0", "demo_1", "demo_2"]
         demo = data["demo_1"]

@@ -23,6 +23,8 @@ VARIANTS = [
     {"valve_x_range": (-0.02, 0.02), "valve_z_range": (-0.02, 0.02), "handle_angle_range": (-1.0, 0.1)},
     {"observe_valve": True, "observe_targets": True, "valve_x_range": (-0.02, 0.02), "handle_angle_range": (-3.1, 0.1)},
     {"observe_valve": True, "active_joints": (2, 3, 4), "continuous": True},
+    {"reward_mode": "sparse"},
+    {"reward_mode": "sparse", "continuous": True, "turn_direction": "away", "goal_angle_deg": 30.0},
 ]
 
 

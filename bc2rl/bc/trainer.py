@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task, make_env
-from bc2rl.envs.actions import command_size
+from bc2rl.envs.actions import command_names
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
 from bc2rl.policy.network import action_targets, architecture, build_policy, describe_space
 
@@ -98,10 +98,11 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         u = env.unwrapped
         arrays = load_arrays(ds)
         state, env_state, inc = arrays["observation.state"], arrays["observation.environment_state"], arrays["action"]
-        n_state, n_cmd = len(u.obs_layout.state_names), command_size(len(u.active_idx), u.gripper_actions)
-        if state.shape[1] != n_state or inc.shape[1] != n_cmd:
-            raise BCError(f"{root} has {state.shape[1]}-d states and {inc.shape[1]}-d actions but the {spec.name} env "
-                          f"has {n_state} ({', '.join(u.obs_layout.state_names)}) and {n_cmd}: pass matching env options")
+        cmd_names = command_names(u.active_joints, u.gripper_actions)
+        if state.shape[1] != len(u.obs_layout.state_names) or inc.shape[1] != len(cmd_names):
+            raise BCError(f"{root} has {state.shape[1]}-d states and {inc.shape[1]}-d actions, but the {spec.name} env's "
+                          f"are ({', '.join(u.obs_layout.state_names)}) and ({', '.join(cmd_names)}): pass the env "
+                          "options it was recorded with")
         if env_state.shape[1] != u.obs_layout.env_state_dim:
             raise BCError(f"{root} has a {env_state.shape[1]}-d environment state; the {spec.name} env observes "
                           f"{u.obs_layout.env_state_dim} ({', '.join(u.obs_layout.env_state_names)}): pass the env "
