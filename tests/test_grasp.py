@@ -105,6 +105,17 @@ def test_turn_valve_starts_gripping_and_opening_the_gripper_ends_it(make):
     assert k == u.grip.steps  # debounced: the grip is lost after k steps without contact
 
 
+def test_a_still_grip_holds(make):
+    """Gazebo's fingers lost the handle even standing still (the thesis); these keep it."""
+    env = make("turn-valve")
+    u = env.unwrapped
+    _, info = env.reset(seed=0)
+    angle = u.valve.angle()
+    for _ in range(100 * u.substeps):  # 100 env steps' worth of physics with nothing commanded
+        u.client.stepSimulation()
+    assert min(u.robot.finger_forces(u.valve.body, u.valve.joint)) > 0.5 and abs(u.valve.angle() - angle) < 1e-3
+
+
 def test_the_valve_turns_only_through_the_grip(make):
     """No constraint ties the handle to the fingers: with the gripper open the same moves leave it."""
     env = make("turn-valve")

@@ -25,19 +25,22 @@ PUSH_GRIPPER_FORCE = 10.0
 class GraspPhysics:
     """The contact model that lets the closed fingers hold the handle and turn it (grasp tasks).
 
-    Found by turning the valve 90 degrees with the fingers closed on the handle's stem
-    (docs/RESULTS.md, "What made the grasp hold"):
+    Each value was checked by changing it alone and playing the scripted experts on the grasp
+    tasks' random variants (``python benchmarks/grasp_physics.py``, docs/RESULTS.md, "What made
+    the grasp hold"):
 
-    - ``lateral_friction`` of the finger pads and the handle (PyBullet's default is 0.5): the pads'
-      friction carries the turning force, about 0.1 N at the grip point;
+    - ``lateral_friction`` of the finger pads and the handle: the pads' friction carries the
+      turning force. At PyBullet's default 0.5 the stem slips out in about 1 episode in 12;
     - ``spinning_friction``: torsion about the pinch axis. The stem must pivot between the pads as
       the arm moves the pinch point round the axle, since the wrist cannot keep its angle to the
-      handle over a quarter turn; at 0.01 the pads hold the stem's angle and the turn stalls at
-      about 45 degrees, at 0.001 it pivots;
-    - ``friction_anchor``: keeps static contacts from drifting, so a still grip does not creep;
-    - ``gripper_force``: the fingers' position-control force, N. Moderate, as Bullet's maintainers
-      advise: strong enough to hold, not so strong that the pads sink into the stem;
-    - ``solver_iterations``: at 10 the pads slip and the turn stalls; 50 holds.
+      handle over a quarter turn; at 0.01 the pads hold the stem's angle and the turn fails in
+      more than 9 episodes in 10;
+    - ``solver_iterations``: at 10 the contacts never converge and every turn fails; 50 holds;
+    - ``friction_anchor`` (Bullet's maintainers' advice against a still grip's drift) and
+      ``gripper_force`` (moderate, so the pads do not sink into the stem) matter little here:
+      without the anchor, and with 2 N or 20 N, the experts do as well;
+    - ``contact_force``: the least normal force on a finger, summed over its contact points, that
+      counts as contact (N); the closed fingers press with about 2.3 N each.
 
     The reach and push tasks keep PyBullet's defaults: with these pads the reach expert's success
     on the thesis variant falls from 100 % to 71 % (the fingers catch on the handle).
@@ -48,7 +51,6 @@ class GraspPhysics:
     friction_anchor: bool = True
     gripper_force: float = 5.0
     solver_iterations: int = 50
-    #: Least normal force (N) on a finger, summed over its contact points, that counts as contact.
     contact_force: float = 0.5
 
 
