@@ -53,24 +53,15 @@ def settings(changes: dict, lead: float | None):
         valve_env.GRASP_PHYSICS, experts.TURN_LEAD = saved
 
 
-def success(task: str, variant: str, episodes: int, **kwargs) -> str:
-    env = make_env(task, **{**get_task(task).env_kwargs(variant), **kwargs})
-    try:
-        results = run_episodes(env, make_expert(env), range(1000, 1000 + episodes))
-    finally:
-        env.close()
-    k = sum(r.success for r in results)
-    lo, hi = wilson_interval(k, episodes)
-    return f"{k / episodes:.1%} [{lo:.1%}, {hi:.1%}]"
-
-
-def reach_with_pads(episodes: int) -> str:
-    """Reach-valve's thesis expert with the grasp tasks' pads on the fingers and the handle."""
-    env = make_env("reach-valve")
+def success(task: str, variant: str, episodes: int, pads: bool = False) -> str:
+    """The expert's success rate [95 % interval] on ``episodes`` seeded episodes; ``pads`` gives a
+    reach or push env the grasp tasks' contact model first."""
+    env = make_env(task, **get_task(task).env_kwargs(variant))
     u = env.unwrapped
-    u.robot.use_grasp_physics(GRASP_PHYSICS)
-    u.valve.use_grasp_physics(GRASP_PHYSICS)
-    u._initial_state = u.client.saveState()
+    if pads:
+        u.robot.use_grasp_physics(GRASP_PHYSICS)
+        u.valve.use_grasp_physics(GRASP_PHYSICS)
+        u._initial_state = u.client.saveState()
     try:
         results = run_episodes(env, make_expert(env), range(1000, 1000 + episodes))
     finally:
@@ -97,7 +88,7 @@ def main() -> None:
             lines.append(f"| {label} | {success('turn-valve', 'random', args.episodes)} "
                          f"| {success('reach-turn-valve', 'random', args.episodes)} |")
         print(lines[-1])
-    lines += ["", f"Reach-valve's expert with these pads on the thesis variant: {reach_with_pads(args.episodes)} "
+    lines += ["", f"Reach-valve's expert with these pads on the thesis variant: {success('reach-valve', 'thesis', args.episodes, pads=True)} "
               f"(with PyBullet's defaults: {success('reach-valve', 'thesis', args.episodes)}): the pads catch on "
               "the handle, so the reach and push tasks keep PyBullet's defaults and their published figures."]
     write_section("grasp_physics", "\n".join(lines), doc=DOC)
