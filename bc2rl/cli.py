@@ -153,7 +153,7 @@ def record(
         except (DatasetError, KeySourceError, ValueError) as e:
             raise UserError(str(e)) from None
         panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
-                                console) if display else None
+                                console, env=env) if display else None
         stats = RecordingStats()
         try:
             if panel:

@@ -17,6 +17,7 @@ from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, load_arrays, 
 from bc2rl.envs import get_task
 from bc2rl.teleop.keys import FileKeySource, GuiKeySource, KeyMap, KeySourceError, PynputKeySource, TerminalKeySource
 from bc2rl.teleop.recorder import CommandSource, ExpertCommands, KeyboardCommands, RecordingStats, record
+from bc2rl.teleop.sideview import SideView
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -137,7 +138,8 @@ def test_gui_source_with_pybullet_key_events(tmp_path, make):
 def _panel_rows(text: str) -> dict[str, str]:
     """The rows of the last panel rich printed: label -> value."""
     last = text.split("bc2rl record — ")[-1]
-    rows = [re.match(r"│ (\S+(?: \S+)*)\s{2,}(.*?)\s*│$", line) for line in last.splitlines()]
+    width = SideView().width  # the side view, when drawn, is the panel's first column
+    rows = [re.match(r"│ (?:.{%d}   )?(\S+(?: \S+)*)\s{2,}(.*?)\s*│$" % width, line) for line in last.splitlines()]
     return {m[1]: m[2] for m in rows if m}
 
 
@@ -152,7 +154,7 @@ def test_operator_panel_shows_what_the_agent_sees(tmp_path, make):
     env = make("reach-valve")
     out = io.StringIO()
     help_text = KeyMap.parse((2, 3), None).help()
-    with OperatorDisplay("reach-valve", help_text, Console(file=out, width=160, force_terminal=False)) as display:
+    with OperatorDisplay("reach-valve", help_text, Console(file=out, width=220, force_terminal=False), env=env) as display:
         stats = record(env, ExpertCommands(env), _writer(tmp_path, env), episodes=1, display=display)
     rows = _panel_rows(out.getvalue())
     arrays = load_arrays(open_dataset(tmp_path / "ds"))
@@ -358,3 +360,34 @@ def test_camera_frames_decode(tmp_path, make):
         assert np.abs(first - expected[0]).mean() < 0.02 and np.abs(last - expected[-1]).mean() < 0.02
         if len(rows) > 5:  # the arm moved: the check above tells frames apart
             assert np.abs(last - expected[0]).mean() > 0.02
+
+
+@pytest.mark.parametrize("task", ["reach-valve", "push-valve", "turn-valve", "reach-turn-valve"])
+def test_side_view_draws_the_tool_and_the_goal_where_kinematics_puts_them(task, make):
+    """The panel's drawing of the arm: the tool point (the pinch point on the grasp tasks) and the
+    goal are marked in the cells that forward kinematics and the valve's geometry give."""
+    from bc2rl.envs.kinematics import arm_geometry, planar_points
+    from bc2rl.envs.robot import valve_shape
+    from bc2rl.envs.tasks import grip_point
+    from bc2rl.teleop.sideview import SideView
+
+    env = make(task, **get_task(task).env_kwargs("random"))
+    u = env.unwrapped
+    env.reset(seed=4)
+    for action in (0, 0, 2):
+        env.step(action)
+    view = SideView().draw(env)
+    lines = view.lines()
+    q = u.robot.joint_positions()
+    hand = arm_geometry().pinch if u.grasps else None
+    tool = planar_points(q[1:4], hand=hand)[-1]
+    row, col = view.cell(*tool)
+    assert lines[row][col] == "o"
+    if task == "reach-valve":
+        goal = u.task.goal[[0, 2]]
+    else:
+        goal = grip_point(u.valve_centre, u.turn_task.goal_handle_angle(), valve_shape().stem_length)
+    row, col = view.cell(*goal)
+    assert lines[row][col] == ("x" if task == "reach-valve" else "+")
+    assert any(ch not in " ox+" for line in lines for ch in line)  # the links and the valve are drawn
+    assert len(lines) == view.height and all(len(line) == view.width for line in lines)

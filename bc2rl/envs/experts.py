@@ -226,9 +226,8 @@ class TurnExpert(ScriptedExpert):
         radius, loses more grips: the single-joint steps slide the stem between the pads, and
         chasing that slip makes the fingertips catch on the axle.)"""
         env = self.env
-        turn = env.task.turn if env.kind == "reach-turn" else env.task
         v = env.robot.pinch_position()[[0, 2]] - env.valve_centre
-        phi = math.atan2(v[0], v[1]) + turn.direction * TURN_LEAD  # handle-angle convention: 0 up, + away
+        phi = math.atan2(v[0], v[1]) + env.turn_task.direction * TURN_LEAD  # handle-angle convention: 0 up, + away
         return grip_point(env.valve_centre, phi, float(np.hypot(*v)))
 
     def plan(self) -> np.ndarray | None:

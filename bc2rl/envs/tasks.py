@@ -202,6 +202,7 @@ class PushTask:
     """
 
     kind = "push"
+    direction = 1  # the valve turns away from the robot (+1) or toward it (-1)
 
     def __init__(self, goal_angle: float = math.radians(60.0), success_bonus: float = 10.0,
                  out_of_area_penalty: float = -10.0, min_improvement: float = PUSH_MIN_IMPROVEMENT) -> None:
@@ -218,7 +219,11 @@ class PushTask:
 
     def progress(self, angle: float) -> float:
         """Valve position normalised so that the start is 0 and the goal is 1."""
-        return (angle - self.start_angle) / self.goal_angle
+        return self.direction * (angle - self.start_angle) / self.goal_angle
+
+    def goal_handle_angle(self) -> float:
+        """The handle angle (rad) at which the valve reaches the goal."""
+        return self.start_angle + self.direction * self.goal_angle
 
     def env_state(self, angle: float) -> np.ndarray:
         return np.array([self.progress(angle)])
@@ -304,13 +309,6 @@ class TurnTask(PushTask):
             raise ValueError(f"direction must be +1 (away from the robot) or -1 (toward it), not {direction}")
         self.direction = direction
         self.grip_loss_penalty = grip_loss_penalty
-
-    def progress(self, angle: float) -> float:
-        return self.direction * (angle - self.start_angle) / self.goal_angle
-
-    def goal_handle_angle(self) -> float:
-        """The handle angle (rad) at which the valve reaches the goal."""
-        return self.start_angle + self.direction * self.goal_angle
 
     def turn_step(self, angle: float, grip_lost: bool, out_of_area: bool) -> tuple[float, bool, bool, dict]:
         """(reward, success, failed, info) for a step that ends at ``angle``."""

@@ -237,6 +237,13 @@ class ValveEnv(gym.Env):
         q[1], q[2] = sol
         return q
 
+    @property
+    def turn_task(self) -> PushTask | None:
+        """The part of the task that turns the valve (its goal angle and direction); None on reach-valve."""
+        if self.kind == "reach":
+            return None
+        return self.task.turn if self.kind == "reach-turn" else self.task
+
     def _finger_forces(self) -> tuple[float, float]:
         return self.robot.finger_forces(self.valve.body, self.valve.joint)
 

@@ -8,12 +8,16 @@ from rich.live import Live
 from rich.panel import Panel
 from rich.table import Table
 
+from bc2rl.teleop.sideview import LEGEND, SideView
+
 
 class OperatorDisplay:
-    """Live panel: observation (scaled and raw), reward, step, success, episode count, key help."""
+    """Live panel: observation (scaled and raw), reward, step, success, episode count, key help,
+    and beside them the arm and the valve seen from the side (:class:`SideView`) when ``env`` is given."""
 
-    def __init__(self, task: str, help_text: str, console: Console | None = None) -> None:
-        self.task, self.help_text = task, help_text
+    def __init__(self, task: str, help_text: str, console: Console | None = None, env=None) -> None:
+        self.task, self.help_text, self.env = task, help_text, env
+        self.view = SideView() if env is not None else None
         self.console = console or Console()
         self.live = Live(console=self.console, auto_refresh=False, transient=False)
 
@@ -38,4 +42,10 @@ class OperatorDisplay:
         t.add_row("success", "[green]yes[/]" if info.get("is_success") else "no")
         t.add_row("episodes saved", f"{saved} / {episodes}")
         t.add_row("keys", self.help_text)
-        self.live.update(Panel(t, title=f"bc2rl record — {self.task}"), refresh=True)
+        if self.view is not None:
+            t.add_row("side view", LEGEND)
+        body = t
+        if self.view is not None:
+            body = Table.grid(padding=(0, 3))
+            body.add_row(self.view.draw(self.env).text(), t)
+        self.live.update(Panel(body, title=f"bc2rl record — {self.task}"), refresh=True)
