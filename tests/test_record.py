@@ -391,3 +391,39 @@ def test_side_view_draws_the_tool_and_the_goal_where_kinematics_puts_them(task, 
     assert lines[row][col] == ("x" if task == "reach-valve" else "+")
     assert any(ch not in " ox+" for line in lines for ch in line)  # the links and the valve are drawn
     assert len(lines) == view.height and all(len(line) == view.width for line in lines)
+
+
+def test_the_first_key_of_a_terminal_session_is_recorded_and_shown(tmp_path):
+    """``record --keyboard terminal`` in a pseudo-terminal (as in tmux or over SSH): once the panel
+    says it is ready, the first key press makes step 1 on the panel and the dataset's first frame."""
+    import pty
+    import select
+
+    ansi = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b[()][0-9A-Za-z]")
+    pid, fd = pty.fork()
+    if pid == 0:
+        os.environ.update(MPLBACKEND="Agg", HF_HUB_OFFLINE="1", COLUMNS="200", LINES="50", TERM="xterm")
+        os.execv(sys.executable, [sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve", "--dataset",
+                                  str(tmp_path / "ds"), "--episodes", "1", "--keyboard", "terminal", "--no-gui"])
+    out = ""
+
+    def wait_for(pattern: str, after: int = 0) -> None:
+        nonlocal out
+        deadline = time.monotonic() + 120
+        while not re.search(pattern, ansi.sub("", out)[after:]):
+            assert time.monotonic() < deadline, out[-2000:]
+            if select.select([fd], [], [], 0.1)[0]:
+                out += os.read(fd, 65536).decode(errors="ignore")
+
+    try:
+        wait_for(r"step\s+0\s+ready")
+        mark = len(ansi.sub("", out))
+        os.write(fd, b"u")
+        wait_for(r"step\s+1\b", after=mark)
+        os.write(fd, b"q")
+        wait_for(r"recording session")
+    finally:
+        os.waitpid(pid, 0)
+        os.close(fd)
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    np.testing.assert_allclose(arrays["action"], [[0.03, 0.0]], atol=1e-7)

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
+from bc2rl.datasets.lerobot_io import IMAGE_FEATURE, DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import TASKS, get_task, make_env
 
 #: robomimic's EnvType for plain gym environments.
 GYM_ENV_TYPE = 2
 #: obs/<key> names for our LeRobot features.
 OBS_KEYS = {"observation.state": "state", "observation.environment_state": "environment_state"}
-IMAGE_KEY, IMAGE_FEATURE = "front", "observation.images.front"
+IMAGE_KEY = "front"
 
 
 def _episode_images(ds, start: int, stop: int) -> np.ndarray:

@@ -69,6 +69,10 @@ def _lerobot():
     return LeRobotDataset
 
 
+#: The camera's feature (``--camera``).
+IMAGE_FEATURE = "observation.images.front"
+
+
 def repo_id_for(root: Path) -> str:
     """The repo id we give a local dataset: ``local/<folder name>``."""
     return f"local/{Path(root).resolve().name}"
@@ -92,7 +96,7 @@ def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, di
     }
     if camera is not None:
         h, w = camera
-        features["observation.images.front"] = {"dtype": "video", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
+        features[IMAGE_FEATURE] = {"dtype": "video", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
     return features
 
 
@@ -109,7 +113,7 @@ def lerobot_frame(state, env_state, action, reward: float, done: bool, success: 
         "task": task,
     }
     if image is not None:
-        frame["observation.images.front"] = image
+        frame[IMAGE_FEATURE] = image
     return frame
 
 
@@ -410,6 +414,16 @@ class DatasetWriter:
                 self._ds = _lerobot().create(repo_id_for(self.root), fps=self.fps, features=self.features,
                                              root=self._work, robot_type=ROBOT_TYPE, use_videos=self.camera is not None)
         return self._ds
+
+    def prepare(self) -> None:
+        """Do now what the first frame would otherwise wait for (seconds: importing LeRobot, creating
+        or opening the working copy, its buffers and image writer), so that the first key answers at
+        once: add one blank frame and drop it. The dataset itself is not touched."""
+        blank = {k: np.zeros(v["shape"], dtype=np.uint8 if v["dtype"] == "video" else v["dtype"])
+                 for k, v in self.features.items()}
+        self.add_frame(blank["observation.state"], blank["observation.environment_state"], blank["action"], 0.0,
+                       False, False, blank.get(IMAGE_FEATURE))
+        self.discard_episode()
 
     def add_frame(self, state, env_state, action, reward: float, done: bool, success: bool, image=None) -> None:
         frame = lerobot_frame(state, env_state, action, reward, done, success, self.spec.description, image)

@@ -38,7 +38,7 @@ class OperatorDisplay:
             t.add_row("gripper (m)", f"{info['robot_state'][-1]:+.4f}" + ("  [green]gripping[/]" if info.get("grip_held") else ""))
         t.add_row("task state", np.array2string(info["environment_state"], precision=4))
         t.add_row("reward / return", f"{reward:+.3f} / {ret:+.2f}")
-        t.add_row("step", str(step))
+        t.add_row("step", str(step) + ("  [green]ready[/]" if step == 0 else ""))
         t.add_row("success", "[green]yes[/]" if info.get("is_success") else "no")
         t.add_row("episodes saved", f"{saved} / {episodes}")
         t.add_row("keys", self.help_text)

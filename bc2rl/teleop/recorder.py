@@ -88,6 +88,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
     """
     u = env.unwrapped
     stats = RecordingStats() if stats is None else stats
+    writer.prepare()  # LeRobot's start-up cost is paid now, not on the first key
     started = time.perf_counter()
 
     def save(ep_seed: int, configuration: dict, obs, info: dict, reward: float, frames: int, ret: float) -> None:
