@@ -4,6 +4,7 @@ import io
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -427,3 +428,37 @@ def test_the_first_key_of_a_terminal_session_is_recorded_and_shown(tmp_path):
         os.close(fd)
     arrays = load_arrays(open_dataset(tmp_path / "ds"))
     np.testing.assert_allclose(arrays["action"], [[0.03, 0.0]], atol=1e-7)
+
+
+@pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
+                    reason="needs Xvfb and xdotool (Debian/Ubuntu: sudo apt install xvfb xdotool)")
+def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
+    """The PyBullet GUI key source for real: a virtual X display, the record command with --gui,
+    and key presses sent to the window as a person types them."""
+    display = ":97"
+    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x800x24"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    env = {**os.environ, "DISPLAY": display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1"}
+    rec = None
+    try:
+        time.sleep(1.0)
+        rec = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve", "--dataset",
+                                str(tmp_path / "ds"), "--episodes", "1", "--keyboard", "gui", "--gui", "--no-display"],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline, window = time.monotonic() + 60, ""
+        while not window and time.monotonic() < deadline and rec.poll() is None:
+            found = subprocess.run(["xdotool", "search", "--name", "Bullet"], env=env, capture_output=True, text=True)
+            window = found.stdout.split()[0] if found.stdout.split() else ""
+            time.sleep(0.5)
+        assert window, rec.stderr.read() if rec.poll() is not None else "no PyBullet window appeared"
+        time.sleep(2.0)  # the panel is ready once the window draws
+        for key in ("u", "u", "i", "q"):
+            subprocess.run(["xdotool", "windowfocus", "--sync", window, "key", key], env=env, check=True)
+            time.sleep(0.4)
+        assert rec.wait(timeout=60) == 0, rec.stderr.read()
+    finally:
+        if rec is not None and rec.poll() is None:
+            rec.kill()
+        xvfb.terminate()
+    arrays = load_arrays(open_dataset(tmp_path / "ds"))
+    np.testing.assert_allclose(arrays["action"], [[0.03, 0], [0.03, 0], [0, 0.03]], atol=1e-7)
