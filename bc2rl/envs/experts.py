@@ -8,10 +8,12 @@ the keyboard does: the joint furthest from its planned angle moves first.
   handle first so that the fingers come in clear of it; step toward them.
 - Push (contact and push): aim the tool point a little past the handle's axis, ahead of the
   handle's current angle, so the closed gripper stays in contact and turns the valve.
-- Turn (grip and turn): move the pinch point round the axle, a little ahead of the handle's
-  grip point, so the gripped handle follows (it pivots between the pads as the hand's angle changes).
-- Reach-turn: open the gripper, bring the pinch point to the grip point (lined up at its height
-  first), close, and once the grip holds, turn as above; a grasp that closes on nothing reopens.
+- Turn (grip and turn): turn the pinch point round the axle by a fixed lead each step, as if the
+  hand were fixed to the handle; the gripped handle follows, pivoting between the pads as the
+  hand's angle changes.
+- Reach-turn: bring the open gripper's pinch point to the grip point (lined up at its height
+  first), close, and once the fingers press on the handle, turn as above; a grasp that closes on
+  nothing reopens.
 """
 
 from __future__ import annotations
@@ -37,8 +39,7 @@ REACH_ALIGN_TOLERANCE = 0.006
 #: Stopped by the handle, aim at its surface when that lies within this share of the goal tolerance.
 REACH_SURFACE_MAX = 0.85
 #: Turn strategy: how far round the axle the pinch point aims each step (rad). Smaller leads lose
-#: more grips and stall (6 degrees: 88 % of turn-valve's random episodes, 4 degrees: 8 %), as
-#: each single-joint step slides the stem further between the pads relative to the turn it makes.
+#: more grips (6 degrees: 88.5 % of turn-valve's random episodes; benchmarks/grasp_physics.py).
 TURN_LEAD = math.radians(12.0)
 #: Reach-turn: line up this far short of the grip point (m), level with it within a tolerance (m),
 #: and close the gripper once the grip point lies between the pads: this near the pinch point along

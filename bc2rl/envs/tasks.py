@@ -247,7 +247,7 @@ class PushTask:
         return r, success, {"progress": v}
 
 
-#: Turn tasks: the normal force and the number of consecutive steps that make and break a grip.
+#: Grasp tasks: consecutive env steps of contact that make a grip, and of no contact that lose it.
 GRIP_STEPS = 3
 
 
