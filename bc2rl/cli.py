@@ -484,6 +484,70 @@ def eval_cmd(
         console.print(f"video: {video}")
 
 
+@app.command("map")
+def map_cmd(
+    model: str = typer.Argument(..., help="PPO .zip, PPO run folder, BC run folder, or `expert` (the scripted expert)."),
+    x: str = typer.Option(..., "--x", help="First axis, PARAM:LO:HI:N; PARAM: valve_x, valve_z (offsets, m), "
+                          "handle_angle (rad), friction, damping."),
+    y: str | None = typer.Option(None, "--y", help="Second axis (a heatmap); without it, a success curve."),
+    task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's; required for `expert`)"),
+    variant: str = typer.Option("random", help=VARIANT_HELP + " (what the unmapped parameters are drawn from)"),
+    episodes_per_cell: int = typer.Option(20, min=1, help="Seeded episodes per cell (the same seeds in every cell)."),
+    out: Path = typer.Option(..., help="Output prefix: writes PREFIX.csv and PREFIX.png."),
+    stochastic: bool | None = typer.Option(None, "--stochastic/--deterministic",
+                                           help="Policy mode (default: the task's evaluation mode)."),
+    seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed of every cell (default: the held-out range)."),
+    workers: int = typer.Option(0, min=0, help="Parallel processes (0: one per core)."),
+    overwrite: bool = typer.Option(False, help="Replace existing PREFIX.csv / PREFIX.png."),
+) -> None:
+    """Success map: a policy's success rate over a grid of valve parameters (CSV and PNG)."""
+    import math
+
+    from rich.progress import Progress
+
+    from bc2rl.envs import make_env
+    from bc2rl.experiments.maps import EXPERT, Axis, MapError, plot_map, run_map, training_range, write_csv
+    from bc2rl.policy.evaluation import ModelError, check_spaces
+    from bc2rl.rl.models import load_model
+
+    csv_path, png_path = out.with_name(out.name + ".csv"), out.with_name(out.name + ".png")
+    existing = [p for p in (csv_path, png_path) if p.exists()]
+    if existing and not overwrite:
+        raise UserError(f"{existing[0]} already exists: pass --overwrite to replace it")
+    try:
+        axes = [Axis.parse(a) for a in (x, y) if a is not None]
+        if model == EXPERT:
+            if task is None:
+                raise UserError("mapping the expert needs --task")
+            run_task, label = task, "scripted expert"
+            env_kwargs = _check_task(task, variant)
+        else:
+            policy, run_task, model_kwargs, kind = load_model(Path(model), task)
+            env_kwargs = {**model_kwargs, **_check_task(run_task, variant)}
+            env = make_env(run_task, **env_kwargs)
+            try:
+                check_spaces(policy, env)
+            finally:
+                env.close()
+            label = f"{kind.upper()} {model}"
+    except (MapError, ModelError, ValueError) as e:
+        raise UserError(str(e)) from None
+    spec = get_task(run_task)
+    deterministic = spec.evaluates_greedily(env_kwargs) if stochastic is None else not stochastic
+    n_cells = math.prod(a.n for a in axes)
+    with Progress(console=console, transient=True) as progress:
+        bar = progress.add_task(f"map: {n_cells} cells × {episodes_per_cell} episodes", total=n_cells)
+        rows = run_map(model, run_task, env_kwargs, axes, episodes_per_cell, deterministic=deterministic, seed=seed,
+                       workers=workers, on_cell=lambda _: progress.advance(bar))
+    write_csv(rows, csv_path)
+    mode = "greedy" if deterministic else "stochastic"
+    plot_map(rows, axes, [training_range(run_task, variant, a.param) for a in axes],
+             f"{label} on {run_task} ({variant} variant, {mode}): success over "
+             f"{' × '.join(a.param for a in axes)}, {episodes_per_cell} episodes per cell", png_path)
+    total = sum(r["successes"] for r in rows)
+    console.print(f"{n_cells} cells, {total} of {n_cells * episodes_per_cell} episodes succeeded; wrote {csv_path} and {png_path}")
+
+
 DEMO_NOISE_HELP = "Probability that the expert takes a random action instead (an imperfect operator)."
 DEMO_STYLE_HELP = "precise (the expert itself) | human (the keyboard operator model: overshoot, slips, hesitations)."
 BC_EPOCHS_HELP = "BC epochs (default: up to 30 with early stopping; the thesis warm-started from 1 and 10)."

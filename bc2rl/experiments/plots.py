@@ -11,6 +11,11 @@ import numpy as np
 TITLE_WIDTH = 70
 
 
+def set_wrapped_title(ax, title: str, width: int = TITLE_WIDTH) -> None:
+    """The axes' title, wrapped onto as many lines as it needs to fit the figure."""
+    ax.set_title("\n".join(textwrap.wrap(title, width)), fontsize=10)
+
+
 def plot_curves(per_seed: dict[int, dict], labels: dict[str, str], title: str, path: Path) -> Path:
     """Success rate against env steps for each method in ``labels`` present in ``per_seed``
     (``{seed: {method: {"curve": [...]}}}``). Over several seeds: the IQM over seeds with its
@@ -48,7 +53,7 @@ def plot_curves(per_seed: dict[int, dict], labels: dict[str, str], title: str, p
     ax.set_xlabel("env steps")
     ax.set_ylabel("success rate" + (" (IQM over seeds, 95 % band)" if len(seeds) > 1 else " (95 % band)"))
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("\n".join(textwrap.wrap(title, TITLE_WIDTH)), fontsize=10)
+    set_wrapped_title(ax, title)
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -1,0 +1,52 @@
+"""Success maps: cells, files, repeatability and refusals."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bc2rl.experiments.maps import Axis, MapError, cell_kwargs, run_map
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_2x2_map_writes_its_cells_and_repeats(tmp_path):
+    args = ["map", "expert", "--task", "reach-valve", "--x", "valve_x:-0.06:0.0:2", "--y", "handle_angle:-1.5:0.5:2",
+            "--episodes-per-cell", "3", "--workers", "2"]
+    r = _cli(*args, "--out", str(tmp_path / "a"))
+    assert r.returncode == 0, r.stderr
+    rows = _rows(tmp_path / "a.csv")
+    assert [(float(r["valve_x"]), float(r["handle_angle"])) for r in rows] == [(-0.06, -1.5), (-0.06, 0.5), (0.0, -1.5), (0.0, 0.5)]
+    assert all(int(r["episodes"]) == 3 and float(r["ci_low"]) <= float(r["success_rate"]) <= float(r["ci_high"]) for r in rows)
+    assert (tmp_path / "a.png").stat().st_size > 0
+    assert _cli(*args, "--out", str(tmp_path / "b"), "--workers", "1").returncode == 0
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()  # seeded: same cells, same CSV
+    again = _cli(*args, "--out", str(tmp_path / "a"))
+    assert again.returncode == 2 and "already exists" in again.stderr
+
+
+def test_a_one_axis_sweep_is_a_curve_and_pins_the_parameter(tmp_path):
+    rows = run_map("expert", "push-valve", {}, [Axis.parse("friction:0.001:0.05:2")], 2, workers=1)
+    assert [r["friction"] for r in rows] == [0.001, 0.05] and rows[0]["successes"] >= rows[1]["successes"]
+    assert cell_kwargs({"valve_x_range": (-0.02, 0.02)}, {"valve_x": 0.01}) == {"valve_x_range": (0.01, 0.01)}
+
+
+@pytest.mark.parametrize("axis,message", [("valve_x:0:1", "PARAM:LO:HI:N"), ("size:0:1:3", "unknown map parameter"),
+                                          ("valve_x:a:1:3", "must be numbers"), ("valve_x:1:0:3", "HI above LO")])
+def test_bad_axes_are_refused(axis, message, tmp_path):
+    with pytest.raises(MapError, match=message):
+        Axis.parse(axis)
+    r = _cli("map", "expert", "--task", "reach-valve", "--x", axis, "--out", str(tmp_path / "m"))
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "m.csv").exists()
