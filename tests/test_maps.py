@@ -50,3 +50,14 @@ def test_bad_axes_are_refused(axis, message, tmp_path):
     r = _cli("map", "expert", "--task", "reach-valve", "--x", axis, "--out", str(tmp_path / "m"))
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "m.csv").exists()
+
+
+def test_a_trained_policy_maps_in_parallel_processes(expert_dataset, tmp_path):
+    """A BC policy, its cells in two processes (torch in forked workers would hang: they are spawned)."""
+    from bc2rl.bc.trainer import BCConfig, run_bc
+
+    run_bc(expert_dataset("push-valve", 3, variant="random"), "push-valve", tmp_path / "bc", BCConfig(epochs=2, eval_episodes=2))
+    r = _cli("map", str(tmp_path / "bc"), "--x", "valve_z:-0.02:0.02:2", "--episodes-per-cell", "2", "--workers", "2",
+             "--out", str(tmp_path / "m"))
+    assert r.returncode == 0, r.stderr
+    assert [float(row["valve_z"]) for row in _rows(tmp_path / "m.csv")] == [-0.02, 0.02]

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import csv
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
@@ -130,10 +131,8 @@ def run_map(model: str, task: str, env_kwargs: dict, axes: list[Axis], episodes_
             if on_cell:
                 on_cell(rows[i])
         return rows  # type: ignore[return-value]
-    with ProcessPoolExecutor(workers) as pool:
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:  # torch does not survive fork
         futures = {pool.submit(_run_cell, *a): i for i, a in enumerate(args)}
-        from concurrent.futures import as_completed
-
         for f in as_completed(futures):
             rows[futures[f]] = f.result()
             if on_cell:

@@ -1,0 +1,103 @@
+"""Success maps of the expert, BC, BC→PPO and PPO from scratch on reach-valve and push-valve
+(random variants), inside and beyond the training ranges: docs/MAPS.md.
+
+    python benchmarks/maps.py [--episodes-per-cell 20] [--grid 7]
+
+The policies are seed 0 of the demonstration-quality matrix's "20 expert" cell and of its PPO from
+scratch (``benchmarks/demo_quality.py``; run here, resumably, if ``runs/quality`` lacks them).
+Each policy gets a map over the valve's x and z offsets (twice the training range each way) and a
+success curve over the handle's angle, through ``cli.py map``; the images go into
+``docs/maps/`` and the tables into docs/MAPS.md between this script's markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+from demo_quality import compare_args
+from report import REPO, machine, write_section
+
+DOC = REPO / "docs" / "MAPS.md"
+HEADER = ("# Success maps\n\nWhere each policy succeeds, over the valve's parameters. Each section is written by "
+          "`benchmarks/maps.py`; rerun the command beside it to refresh it.\n")
+#: The budgets of demo_quality's commands in docs/RESULTS.md, whose seed-0 policies are mapped.
+BUDGETS = {"reach-valve": 80_000, "push-valve": 20_000}
+#: The handle-angle sweep of each task: beyond the training range on both sides.
+ANGLES = {"reach-valve": (-3.6, 0.6), "push-valve": (-0.45, 0.45)}
+
+
+def policies(task: str, quality: Path) -> dict[str, str]:
+    """Label → MODEL argument of ``cli.py map``; trains what is missing with demo_quality's compares."""
+    args = argparse.Namespace(seeds=5, timesteps=BUDGETS[task], eval_freq=2_000, eval_episodes=50)
+    runs = {"20_expert": ({"demos": 20}, "bc,bc_ppo"), "scratch": ({}, "ppo")}
+    for cell, (options, methods) in runs.items():
+        folder = quality / task / cell
+        if not (folder / "seed_0").exists():
+            cmd = compare_args(task, folder, options, args, methods)
+            subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+    return {"scripted expert": "expert", "BC": str(quality / task / "20_expert" / "seed_0" / "bc"),
+            "BC→PPO": str(quality / task / "20_expert" / "seed_0" / "bc_ppo"),
+            "PPO from scratch": str(quality / task / "scratch" / "seed_0" / "ppo")}
+
+
+def rate(path: Path, inside) -> tuple[float, float]:
+    """Success inside and outside the training ranges, over a map's cells."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    ins = [float(r["success_rate"]) for r in rows if inside(r)]
+    outs = [float(r["success_rate"]) for r in rows if not inside(r)]
+    return sum(ins) / max(len(ins), 1), sum(outs) / max(len(outs), 1)
+
+
+def main() -> None:
+    from bc2rl.envs import get_task
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes-per-cell", type=int, default=20)
+    ap.add_argument("--grid", type=int, default=7)
+    ap.add_argument("--tasks", nargs="+", default=list(BUDGETS))
+    ap.add_argument("--quality", type=Path, default=Path("runs/quality"))
+    args = ap.parse_args()
+    images = REPO / "docs" / "maps"
+    command = (f"python benchmarks/maps.py --episodes-per-cell {args.episodes_per_cell} --grid {args.grid} "
+               f"--tasks {' '.join(args.tasks)} --quality {args.quality}")
+    for task in args.tasks:
+        kw = get_task(task).env_kwargs("random")
+        (x0, x1), (z0, z1), (a0, a1) = kw["valve_x_range"], kw["valve_z_range"], kw["handle_angle_range"]
+        xz = [f"valve_x:{2 * x0}:{2 * x1}:{args.grid}", f"valve_z:{2 * z0}:{2 * z1}:{args.grid}"]
+        angle = f"handle_angle:{ANGLES[task][0]}:{ANGLES[task][1]}:{2 * args.grid - 1}"
+        lines = [f"Command: `{command}`. Machine: {machine()}.", "", f"### {task}, random variant", "",
+                 f"{args.episodes_per_cell} episodes per cell, the same seeds in every cell (from 1,000,000), the "
+                 "unmapped parameters drawn as the random variant draws them; greedy policies. Training ranges: "
+                 f"valve x {x0:+.3f}…{x1:+.3f} m, z {z0:+.3f}…{z1:+.3f} m, handle angle {a0:+.2f}…{a1:+.2f} rad.", "",
+                 "| policy | valve x × z: inside the training ranges | outside | handle angle: inside | outside "
+                 "| maps |", "|---|---:|---:|---:|---:|---|"]
+        commands = []
+        for label, model in policies(task, args.quality).items():
+            slug = f"{task}_{label.split()[0].lower().replace('→', '_')}"
+            rows = []
+            for kind, axes in (("xz", ["--x", xz[0], "--y", xz[1]]), ("angle", ["--x", angle])):
+                cmd = ["map", model, "--task", task, *axes, "--episodes-per-cell", str(args.episodes_per_cell),
+                       "--out", str(images / f"{slug}_{kind}"), "--overwrite"]
+                subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+                commands.append(f"- {label}, {kind}: `python cli.py {shlex.join(cmd)}`")
+                if kind == "xz":
+                    rows.append(rate(images / f"{slug}_xz.csv", lambda r: x0 - 1e-9 <= float(r["valve_x"]) <= x1 + 1e-9
+                                     and z0 - 1e-9 <= float(r["valve_z"]) <= z1 + 1e-9))
+                else:
+                    rows.append(rate(images / f"{slug}_angle.csv", lambda r: a0 - 1e-9 <= float(r["handle_angle"]) <= a1 + 1e-9))
+            (xin, xout), (ain, aout) = rows
+            lines.append(f"| {label} | {xin:.0%} | {xout:.0%} | {ain:.0%} | {aout:.0%} "
+                         f"| [x × z](maps/{slug}_xz.png), [angle](maps/{slug}_angle.png) |")
+        lines += ["", "Means over cells. Each map's command:", "", *commands, ""]
+        write_section(f"maps {task}", "\n".join(lines), doc=DOC, header=HEADER)
+        print("wrote", DOC)
+
+
+if __name__ == "__main__":
+    main()
