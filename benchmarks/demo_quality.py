@@ -19,7 +19,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, run_compare, write_section
+from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: The cells: name → compare options (the demonstrations and BC's epochs).
@@ -92,9 +92,7 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--out", type=Path, default=Path("runs/quality"))
     args = ap.parse_args()
-    command = (f"python benchmarks/demo_quality.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
-               f"--timesteps {args.timesteps} --eval-freq {args.eval_freq} --eval-episodes {args.eval_episodes} "
-               f"--out {args.out}")
+    command = rerun_command("demo_quality.py", args)
     for task in args.tasks:
         lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
         root = args.out / task

@@ -20,7 +20,7 @@ import json
 import shlex
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, run_compare, write_section
+from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 REWARDS = ("sparse", "shaped")
@@ -69,9 +69,7 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=30)
     ap.add_argument("--out", type=Path, default=Path("runs/grasp"))
     args = ap.parse_args()
-    command = (f"python benchmarks/grasp_tasks.py --tasks {' '.join(args.tasks)} --rewards {' '.join(args.rewards)} "
-               f"--seeds {args.seeds} --timesteps {args.timesteps} --demos {args.demos} --eval-freq {args.eval_freq} "
-               f"--eval-episodes {args.eval_episodes} --out {args.out}")
+    command = rerun_command("grasp_tasks.py", args)
     for task in args.tasks:
         lines = [f"Command: `{command}`. Machine: {machine()}.", "",
                  f"### {task}, random variant", "",

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from demo_quality import compare_args
-from report import REPO, machine, write_section
+from report import REPO, machine, rerun_command, write_section
 
 DOC = REPO / "docs" / "MAPS.md"
 HEADER = ("# Success maps\n\nWhere each policy succeeds, over the valve's parameters. Each section is written by "
@@ -64,8 +64,7 @@ def main() -> None:
     ap.add_argument("--quality", type=Path, default=Path("runs/quality"))
     args = ap.parse_args()
     images = REPO / "docs" / "maps"
-    command = (f"python benchmarks/maps.py --episodes-per-cell {args.episodes_per_cell} --grid {args.grid} "
-               f"--tasks {' '.join(args.tasks)} --quality {args.quality}")
+    command = rerun_command("maps.py", args)
     for task in args.tasks:
         kw = get_task(task).env_kwargs("random")
         (x0, x1), (z0, z1), (a0, a1) = kw["valve_x_range"], kw["valve_z_range"], kw["handle_angle_range"]

@@ -35,6 +35,15 @@ def write_section(name: str, body: str, doc: Path = DOC, header: str = HEADER) -
     return doc
 
 
+def rerun_command(script: str, args) -> str:
+    """The command that reruns ``benchmarks/<script>`` with every option of ``args`` spelled out."""
+    parts = [f"python benchmarks/{script}"]
+    for key, value in vars(args).items():
+        value = " ".join(map(str, value)) if isinstance(value, (list, tuple)) else value
+        parts.append(f"--{key.replace('_', '-')} {value}")
+    return " ".join(parts)
+
+
 def run_compare(cmd: list[str]) -> dict:
     """Run (or resume) ``python cli.py compare …`` with these arguments; its results.json."""
     subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
