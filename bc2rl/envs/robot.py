@@ -119,13 +119,13 @@ class OpenManipulatorX:
         """The fingers' mean joint value, m (GRIPPER_CLOSED: closed on nothing; GRIPPER_OPEN: open)."""
         return float(np.mean([s[0] for s in self.client.getJointStates(self.body, self.finger_ids)]))
 
-    def finger_forces(self, body: int, link: int) -> tuple[float, float]:
-        """Normal force (N) of each finger on ``link`` of ``body``, summed over its contact points."""
-        return tuple(  # type: ignore[return-value]
-            float(sum(c[9] for c in self.client.getContactPoints(bodyA=self.body, bodyB=body, linkIndexA=f,
-                                                                  linkIndexB=link)))
-            for f in self.finger_ids
-        )
+    def finger_forces(self, body: int, link: int, contacts: tuple | None = None) -> tuple[float, float]:
+        """Normal force (N) of each finger on ``link`` of ``body``, summed over its contact points
+        (from ``contacts``, the arm's contact points with ``body``, when the caller has them)."""
+        if contacts is None:
+            contacts = self.client.getContactPoints(bodyA=self.body, bodyB=body)
+        return tuple(float(sum(c[9] for c in contacts if c[3] == f and c[4] == link))  # type: ignore[return-value]
+                     for f in self.finger_ids)
 
     def pinch_position(self) -> np.ndarray:
         """World position of the pinch point between the finger pads (pinch_link), m."""
@@ -149,9 +149,19 @@ class OpenManipulatorX:
         """Measured positions of joint1..joint4, rad."""
         return np.array([s[0] for s in self.client.getJointStates(self.body, self.arm_ids)])
 
+    def joint_and_gripper_positions(self) -> tuple[np.ndarray, float]:
+        """Measured positions of joint1..joint4 (rad) and the gripper's opening (m), in one query."""
+        states = self.client.getJointStates(self.body, self.arm_ids + self.finger_ids)
+        return np.array([s[0] for s in states[:4]]), float(np.mean([s[0] for s in states[4:]]))
+
     def tool_position(self) -> np.ndarray:
         """World position of the tool point (end_effector_link), m."""
         return np.array(self.client.getLinkState(self.body, self.tool_link, computeForwardKinematics=1)[4])
+
+    def tool_and_pinch_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions of the tool point and the pinch point, m, in one query."""
+        tool, pinch = self.client.getLinkStates(self.body, [self.tool_link, self.pinch_link], computeForwardKinematics=1)
+        return np.array(tool[4]), np.array(pinch[4])
 
 
 @dataclass(frozen=True)

@@ -211,15 +211,17 @@ class ValveEnv(gym.Env):
         else:
             self.robot.reset(q0, GRIPPER_OPEN if self.kind == "reach-turn" else GRIPPER_CLOSED)
         self.grip.reset(held=self.kind == "turn")
-        grip = self.grip.update(self._finger_forces()) if self.grasps else {}
-        tool, angle = self.robot.tool_position(), self.valve.angle()
+        contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
+        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint, contacts)) if self.grasps else {}
+        angle = self.valve.angle()
+        tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
         if self.kind == "reach":
             self.task.reset(grip_point(self.valve_centre, self.handle_angle), tool)
         elif self.kind == "reach-turn":
-            self.task.reset(angle, float(np.linalg.norm(self._pinch_to_grip(angle))))
+            self.task.reset(angle, float(np.linalg.norm(pinch_to_grip)))
         else:
             self.task.reset(angle)
-        obs, info = self._observe(tool, angle)
+        obs, info = self._observe(tool, angle, pinch_to_grip)
         info.update(**grip, is_success=False, configuration=config)
         self._last_info = info
         if self.render_mode == "human":
@@ -244,12 +246,16 @@ class ValveEnv(gym.Env):
             return None
         return self.task.turn if self.kind == "reach-turn" else self.task
 
-    def _finger_forces(self) -> tuple[float, float]:
-        return self.robot.finger_forces(self.valve.body, self.valve.joint)
+    def _pinch_to_grip(self, angle: float, pinch: np.ndarray) -> np.ndarray:
+        """(X, Z) from the pinch point (world, m) to the handle's grip point at ``angle``, m."""
+        return grip_point(self.valve_centre, angle, self.grip_radius) - pinch[[0, 2]]
 
-    def _pinch_to_grip(self, angle: float) -> np.ndarray:
-        """(X, Z) from the pinch point to the handle's grip point at ``angle``, m."""
-        return grip_point(self.valve_centre, angle, self.grip_radius) - self.robot.pinch_position()[[0, 2]]
+    def _tool_and_pinch_to_grip(self, angle: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """The tool point, and on reach-turn-valve the pinch point's vector to the grip point."""
+        if self.kind != "reach-turn":
+            return self.robot.tool_position(), None
+        tool, pinch = self.robot.tool_and_pinch_positions()
+        return tool, self._pinch_to_grip(angle, pinch)
 
     def command_of(self, action) -> np.ndarray:
         """The command (joint increments, then the gripper command) that ``action`` gives."""
@@ -269,9 +275,11 @@ class ValveEnv(gym.Env):
             self.robot.set_gripper(GRIPPER_OPEN if cmd[n] > 0 else GRIPPER_CLOSED)
         for _ in range(self.substeps):
             self.client.stepSimulation()
-        tool, angle = self.robot.tool_position(), self.valve.angle()
-        out = not in_work_area(tool) or self._forbidden_contact()
-        grip = self.grip.update(self._finger_forces()) if self.grasps else {}
+        angle = self.valve.angle()
+        tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
+        contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
+        out = not in_work_area(tool) or self._forbidden_contact(contacts)
+        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint, contacts)) if self.grasps else {}
         failed = out
         if self.kind == "reach":
             reward, success, extra = self.task.step(tool, out)
@@ -280,31 +288,37 @@ class ValveEnv(gym.Env):
         elif self.kind == "turn":
             reward, success, failed, extra = self.task.turn_step(angle, grip["grip_lost"], out)
         else:
-            distance = float(np.linalg.norm(self._pinch_to_grip(angle)))
-            reward, success, failed, extra = self.task.step(distance, angle, grip, out)
+            reward, success, failed, extra = self.task.step(float(np.linalg.norm(pinch_to_grip)), angle, grip, out)
         if self.reward_mode == "sparse":
             reward = 1.0 if success else 0.0
-        obs, info = self._observe(tool, angle)
+        obs, info = self._observe(tool, angle, pinch_to_grip)
         info.update(**grip, **extra, is_success=success, out_of_work_area=out)
         self._last_info = info
         return obs, float(reward), bool(success or failed), False, info
 
-    def _forbidden_contact(self) -> bool:
-        """Whether a link other than the gripper touches the valve."""
-        contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
+    def _forbidden_contact(self, contacts: tuple | None = None) -> bool:
+        """Whether a link other than the gripper touches the valve (in ``contacts``, the arm's
+        contact points with the valve, or in the current ones)."""
+        if contacts is None:
+            contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
         return any(c[3] not in self.robot.tool_link_ids for c in contacts)
 
-    def _task_state(self, tool: np.ndarray, angle: float) -> np.ndarray:
+    def _task_state(self, tool: np.ndarray, angle: float, pinch_to_grip: np.ndarray | None) -> np.ndarray:
         if self.kind == "reach":
             return self.task.env_state(tool)
         if self.kind == "reach-turn":
-            return self.task.env_state(self._pinch_to_grip(angle), angle)
+            return self.task.env_state(pinch_to_grip, angle)
         return self.task.env_state(angle)
 
-    def _observe(self, tool: np.ndarray, angle: float) -> tuple[np.ndarray, dict[str, Any]]:
-        q = self.robot.joint_positions()[self.active_idx]
-        state = np.r_[q, self.robot.gripper_opening()] if self.gripper_actions else q
-        env_state = self.obs_layout.env_state(self._task_state(tool, angle), angle, self.valve_centre - VALVE_CENTRE,
+    def _observe(self, tool: np.ndarray, angle: float,
+                 pinch_to_grip: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if self.gripper_actions:
+            joints, opening = self.robot.joint_and_gripper_positions()
+            q = joints[self.active_idx]
+            state = np.r_[q, opening]
+        else:
+            q = state = self.robot.joint_positions()[self.active_idx]
+        env_state = self.obs_layout.env_state(self._task_state(tool, angle, pinch_to_grip), angle, self.valve_centre - VALVE_CENTRE,
                                               self.robot.targets[self.active_idx] - q)
         obs = self.obs_layout.scale(state, env_state)
         if self.obs_noise:
