@@ -45,13 +45,19 @@ def policies(task: str, quality: Path) -> dict[str, str]:
             "PPO from scratch": str(quality / task / "scratch" / "seed_0" / "ppo")}
 
 
-def rate(path: Path, inside) -> tuple[float, float]:
-    """Success inside and outside the training ranges, over a map's cells."""
+def rate(path: Path, inside) -> tuple[str, str]:
+    """Success inside and outside the training ranges, all their cells' episodes pooled:
+    rate [95 % Wilson interval] (episodes)."""
+    from bc2rl.envs.rollout import wilson_interval
+
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    ins = [float(r["success_rate"]) for r in rows if inside(r)]
-    outs = [float(r["success_rate"]) for r in rows if not inside(r)]
-    return sum(ins) / max(len(ins), 1), sum(outs) / max(len(outs), 1)
+    out = []
+    for part in ([r for r in rows if inside(r)], [r for r in rows if not inside(r)]):
+        k, n = sum(int(r["successes"]) for r in part), sum(int(r["episodes"]) for r in part)
+        lo, hi = wilson_interval(k, n)
+        out.append(f"{k / n:.0%} [{lo:.0%}, {hi:.0%}] ({n:,})" if n else "–")
+    return out[0], out[1]
 
 
 def main() -> None:
@@ -91,9 +97,10 @@ def main() -> None:
                 else:
                     rows.append(rate(images / f"{slug}_angle.csv", lambda r: a0 - 1e-9 <= float(r["handle_angle"]) <= a1 + 1e-9))
             (xin, xout), (ain, aout) = rows
-            lines.append(f"| {label} | {xin:.0%} | {xout:.0%} | {ain:.0%} | {aout:.0%} "
+            lines.append(f"| {label} | {xin} | {xout} | {ain} | {aout} "
                          f"| [x × z](maps/{slug}_xz.png), [angle](maps/{slug}_angle.png) |")
-        lines += ["", "Means over cells. Each map's command:", "", *commands, ""]
+        lines += ["", "Success with all the cells' episodes pooled, [95 % Wilson interval] (episodes). Each map's "
+                  "command:", "", *commands, ""]
         write_section(f"maps {task}", "\n".join(lines), doc=DOC, header=HEADER)
         print("wrote", DOC)
 
