@@ -207,3 +207,19 @@ def test_bc_then_finetune_on_reach_turn_valve(expert_dataset, tmp_path):
     assert (tmp_path / "ft" / "ppo.zip").exists()
     ev = _cli("eval", str(tmp_path / "ft"), "--task", "reach-turn-valve", "--episodes", "2")
     assert ev.returncode == 0 and "deterministic" in ev.stdout, ev.stderr
+
+
+def test_only_the_grasp_tasks_carry_the_pinch_frame(make):
+    """The pinch frame sits where the kinematics put it, and the reach and push arms do not carry it
+    (a frame is a link with mass to PyBullet: it would change their dynamics)."""
+    from bc2rl.envs.kinematics import arm_geometry, planar_points
+
+    env = make("turn-valve")
+    u = env.unwrapped
+    env.reset(seed=1)
+    q = u.robot.joint_positions()
+    np.testing.assert_allclose(u.robot.pinch_position()[[0, 2]], planar_points(q[1:4], hand=arm_geometry().pinch)[-1],
+                               atol=1e-6)
+    reach = make("reach-valve").unwrapped
+    assert reach.robot.pinch_link is None
+    assert u.client.getNumJoints(u.robot.body) == reach.client.getNumJoints(reach.robot.body) + 1

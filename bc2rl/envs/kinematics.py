@@ -20,6 +20,10 @@ URDF_PATH = Path(__file__).parent / "assets" / "open_manipulator_x.urdf"
 
 #: The arm's four revolute joints, in kinematic order.
 ARM_JOINTS: tuple[str, ...] = ("joint1", "joint2", "joint3", "joint4")
+#: The grasp tasks' pinch point between the finger pads, in link5's frame (m): 15 mm short of the
+#: fingertips (the tool point, 0.126 m beyond joint4). Not part of the URDF: the grasp tasks add
+#: it as a frame of their own (:func:`bc2rl.envs.robot.grasp_urdf`).
+PINCH_POINT: tuple[float, float, float] = (0.111, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -58,9 +62,8 @@ class ArmGeometry:
 
     @property
     def pinch(self) -> np.ndarray:
-        """(X, Z) from joint4 to the pinch point between the finger pads, in link5's frame."""
-        o = self.origins["pinch_joint"]
-        return np.array([o[0], o[2]])
+        """(X, Z) from joint4 to the pinch point between the finger pads (:data:`PINCH_POINT`), in link5's frame."""
+        return np.array([PINCH_POINT[0], PINCH_POINT[2]])
 
 
 @lru_cache(maxsize=1)

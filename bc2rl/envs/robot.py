@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from bc2rl.envs.bullet import p
-from bc2rl.envs.kinematics import ARM_JOINTS, URDF_PATH, arm_geometry
+from bc2rl.envs.kinematics import ARM_JOINTS, PINCH_POINT, URDF_PATH, arm_geometry
 
 VALVE_URDF_PATH = Path(__file__).parent / "assets" / "valve.urdf"
 
@@ -61,14 +61,47 @@ POSITION_GAIN = 0.5
 TOOL_LINKS = ("link5", "gripper_link", "gripper_link_sub", "end_effector_link")
 
 
-class OpenManipulatorX:
-    """The arm in a PyBullet client: joint commands under position control and state read-out."""
+@lru_cache(maxsize=None)
+def grasp_urdf() -> Path:
+    """The arm's URDF with the grasp tasks' pinch frame: a ``pinch_link`` fixed to link5 at
+    :data:`~bc2rl.envs.kinematics.PINCH_POINT` (0.1 g, as the tool point's frame).
 
-    def __init__(self, client) -> None:
+    Only the grasp tasks load it: a frame is a link to PyBullet, and its mass, small as it is,
+    changes the dynamics, which would change the reach and push tasks' published results.
+    """
+    import hashlib
+    import os
+    import tempfile
+
+    text = URDF_PATH.read_text()
+    frame = (f'  <joint name="pinch_joint" type="fixed">\n'
+             f'    <parent link="link5"/><child link="pinch_link"/>\n'
+             f'    <origin xyz="{PINCH_POINT[0]} {PINCH_POINT[1]} {PINCH_POINT[2]}" rpy="0 0 0"/>\n  </joint>\n\n'
+             f'  <link name="pinch_link">\n'
+             f'    <inertial><mass value="0.0001"/><inertia ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"/></inertial>\n'
+             f'  </link>\n')
+    text = text.replace("</robot>", frame + "</robot>")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / "bc2rl" / f"open_manipulator_x_pinch_{digest}.urdf"
+    if not path.exists():  # one file per content, shared by every process; written whole, then renamed in
+        path.parent.mkdir(parents=True, exist_ok=True)
+        part = path.with_name(f"{path.name}.{os.getpid()}.part")
+        part.write_text(text)
+        os.replace(part, path)
+    return path
+
+
+class OpenManipulatorX:
+    """The arm in a PyBullet client: joint commands under position control and state read-out.
+
+    ``pinch``: load the arm with the grasp tasks' pinch frame (:func:`grasp_urdf`)."""
+
+    def __init__(self, client, pinch: bool = False) -> None:
         self.client = client
         self.geometry = arm_geometry()
         self.body = client.loadURDF(
-            str(URDF_PATH), basePosition=[0, 0, 0], useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE
+            str(grasp_urdf() if pinch else URDF_PATH), basePosition=[0, 0, 0], useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
         )
         joints = {}
         for j in range(client.getNumJoints(self.body)):
@@ -78,7 +111,7 @@ class OpenManipulatorX:
         self.arm_ids = [joints[name] for name in ARM_JOINTS]
         self.finger_ids = [joints["gripper"], joints["gripper_sub"]]
         self.tool_link = joints["link:end_effector_link"]
-        self.pinch_link = joints["link:pinch_link"]
+        self.pinch_link = joints.get("link:pinch_link")  # None without the pinch frame
         self.gripper_force = PUSH_GRIPPER_FORCE
         self.tool_link_ids = {joints["link:" + name] for name in TOOL_LINKS}
         self.targets = np.zeros(4)

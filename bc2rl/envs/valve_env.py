@@ -154,7 +154,7 @@ class ValveEnv(gym.Env):
         self.client.setGravity(0, 0, -9.81)
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.plane = self.client.loadURDF("plane.urdf", useFixedBase=True)
-        self.robot = OpenManipulatorX(self.client)
+        self.robot = OpenManipulatorX(self.client, pinch=self.grasps)
         self.valve = Valve(self.client, tuple(VALVE_CENTRE))
         if self.grasps:
             self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)

@@ -5,8 +5,6 @@
   simple primitives. The tool point (end_effector_link) sits 0.126 m beyond joint4, so the reach
   from the joint2 axis at full extension is 0.380 m. Inertias are those of uniform boxes.
   The fingers' inner faces meet at y = 0 when the gripper is closed (joint value -0.010).
-  The pinch point (pinch_link) lies between the finger pads, 0.111 m beyond joint4 (15 mm short of
-  the fingertips): the grasp tasks close the fingers on the valve's handle there.
 -->
 <robot name="open_manipulator_x">
   <material name="grey"><color rgba="0.35 0.35 0.38 1"/></material>
@@ -104,15 +102,6 @@
   </joint>
 
   <link name="end_effector_link">
-    <inertial><mass value="0.0001"/><inertia ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"/></inertial>
-  </link>
-
-  <joint name="pinch_joint" type="fixed">
-    <parent link="link5"/><child link="pinch_link"/>
-    <origin xyz="0.111 0 0" rpy="0 0 0"/>
-  </joint>
-
-  <link name="pinch_link">
     <inertial><mass value="0.0001"/><inertia ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"/></inertial>
   </link>
 </robot>
