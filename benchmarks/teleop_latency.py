@@ -104,7 +104,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presses", type=int, default=10)
     args = ap.parse_args()
-    lines = [f"Command: `python benchmarks/teleop_latency.py --presses {args.presses}`. Machine: {machine()}.", "",
+    lines = ["## Teleop latency (`benchmarks/teleop_latency.py`)", "",
+             f"Command: `python benchmarks/teleop_latency.py --presses {args.presses}`. Machine: {machine()}.", "",
              "| recording | start-up to ready, s | first press, ms | other presses: median / max, ms | target ≤ 100 ms |",
              "|---|---:|---:|---:|---|"]
     for camera in (False, True):
