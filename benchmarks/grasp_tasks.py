@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import shutil
 from pathlib import Path
 
 from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
@@ -92,7 +93,11 @@ def main() -> None:
                          f"| {steps(m['bc_ppo']['steps_to_90'])} | {p['bc_ppo>ppo']['probability']:.2f} "
                          f"| {p['bc_ppo>bc']['probability']:.2f} | {m['ppo']['wall_time']['mean']:.0f} / "
                          f"{m['bc_ppo']['wall_time']['mean']:.0f} | {target(reward, m)} |")
-            commands.append(f"- {reward}: `python cli.py {shlex.join(cmd)}` (curves: `{args.out / task / reward}`)")
+            curves = REPO / "docs" / "grasp" / f"{task}_{reward}.png"
+            curves.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(args.out / task / reward / "curves.png", curves)
+            commands.append(f"- {reward}: `python cli.py {shlex.join(cmd)}`; curves: "
+                            f"[{curves.name}](grasp/{curves.name})")
         lines += ["", f"Held-out: {first['episodes_per_seed']} {first['mode']} episodes per seed from seed "
                   f"{first['first_seed']:,}. Each row's command:", "", *commands, ""]
         write_section(f"grasp_tasks {task}", "\n".join(lines), doc=DOC)

@@ -339,7 +339,8 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     results = {"config": mine, **summary, "curves": {str(s): per_seed[s] for s in seeds}}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(markdown_table(summary, cfg))
-    title = (f"{cfg.task} ({cfg.variant}): {cfg.mode} success on the curve episodes, "
+    options = "".join(f", {k}={v}" for k, v in cfg.env_kwargs.items())  # what --env-kwargs changed
+    title = (f"{cfg.task} ({cfg.variant}{options}): {cfg.mode} success on the curve episodes, "
              f"{'IQM' if len(seeds) > 1 else 'one seed'} over {len(seeds)} seed{'s' if len(seeds) > 1 else ''}")
     plot_curves(per_seed, {m: LABELS[m] for m in cfg.methods}, title, out / "curves.png")
     return results
