@@ -258,8 +258,8 @@ class ReachTurnExpert(TurnExpert):
     def _on_handle(self) -> bool:
         """Whether the closed fingers press on the handle (the grip the env then confirms as held)."""
         env = self.env
-        forces = env.robot.finger_forces(env.valve.body, env.valve.joint)
-        return env.robot.gripper_target == GRIPPER_CLOSED and min(forces) >= env.grip.threshold
+        return (env.robot.gripper_target == GRIPPER_CLOSED
+                and env.grip.in_contact(env.robot.finger_forces(env.valve.body, env.valve.joint)))
 
     def gripper(self) -> float:
         env = self.env

@@ -27,6 +27,7 @@ from functools import cached_property
 import numpy as np
 
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry
+from bc2rl.envs.robot import GRIPPER_CLOSED, GRIPPER_OPEN
 
 _GOAL_BOUND = 0.4  # each component of a tool-to-goal vector, m
 _PROGRESS = ("valve_progress", -1.0, 2.0)  # valve angle normalised: start 0, goal 1
@@ -38,7 +39,7 @@ TASK_STATE: dict[str, tuple[tuple[str, float, float], ...]] = {
     "reach-turn": (("grip_dx", -_GOAL_BOUND, _GOAL_BOUND), ("grip_dz", -_GOAL_BOUND, _GOAL_BOUND), _PROGRESS),
 }
 #: The gripper's opening (mean finger joint value, m): closed on nothing .. open.
-GRIPPER_BOUNDS = (-0.010, 0.019)
+GRIPPER_BOUNDS = (GRIPPER_CLOSED, GRIPPER_OPEN)
 #: The valve-pose components (``observe_valve``): names and bounds.
 VALVE_POSE: tuple[tuple[str, float, float], ...] = (
     ("handle_sin", -1.0, 1.0), ("handle_cos", -1.0, 1.0), ("valve_dx", -0.05, 0.05), ("valve_dz", -0.05, 0.05))

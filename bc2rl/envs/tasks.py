@@ -89,6 +89,13 @@ VARIANTS: tuple[str, ...] = ("thesis", "random")
 #: Reward modes of every task: the task's shaped reward, or 1 at the goal and 0 otherwise.
 REWARD_MODES: tuple[str, ...] = ("shaped", "sparse")
 
+#: The random variants of the tasks whose valve turns freely: the handle near upright and the axle's
+#: place (``_FREE_VALVE_POSE``), then its friction and damping and what the policy observes.
+_FREE_VALVE_POSE = {"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
+                    "valve_z_range": (-0.015, 0.015)}
+_FREE_VALVE_REST = {"valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
+                    "observe_valve": True, "observe_targets": True}
+
 TASKS: dict[str, TaskSpec] = {
     "reach-valve": TaskSpec(
         "reach-valve", "reach", "bc2rl/ReachValve-v0", 50,
@@ -99,27 +106,18 @@ TASKS: dict[str, TaskSpec] = {
     "push-valve": TaskSpec(
         "push-valve", "push", "bc2rl/PushValve-v0", 100,
         "Push the T valve's handle to the goal angle with the closed gripper.",
-        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
-                       "valve_z_range": (-0.015, 0.015), "joint_noise": 0.03,
-                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
-                       "observe_valve": True, "observe_targets": True},
+        random_kwargs={**_FREE_VALVE_POSE, "joint_noise": 0.03, **_FREE_VALVE_REST},
         deterministic_eval=False,
     ),
     "turn-valve": TaskSpec(
         "turn-valve", "turn", "bc2rl/TurnValve-v0", 100,
         "Turn the valve a quarter turn, keeping the gripper closed on its handle.",
-        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
-                       "valve_z_range": (-0.015, 0.015), "grip_offset_range": (-0.004, 0.004),
-                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
-                       "observe_valve": True, "observe_targets": True},
+        random_kwargs={**_FREE_VALVE_POSE, "grip_offset_range": (-0.004, 0.004), **_FREE_VALVE_REST},
     ),
     "reach-turn-valve": TaskSpec(
         "reach-turn-valve", "reach-turn", "bc2rl/ReachTurnValve-v0", 200,
         "Reach the valve handle, close the gripper on it and turn the valve a quarter turn.",
-        random_kwargs={"handle_angle_range": (-0.15, 0.15), "valve_x_range": (-0.015, 0.015),
-                       "valve_z_range": (-0.015, 0.015), "joint_noise": 0.05,
-                       "valve_friction_range": (0.001, 0.004), "valve_damping_range": (0.0005, 0.002),
-                       "observe_valve": True, "observe_targets": True},
+        random_kwargs={**_FREE_VALVE_POSE, "joint_noise": 0.05, **_FREE_VALVE_REST},
     ),
 }
 
@@ -271,9 +269,13 @@ class GripMonitor:
         self.held, self.lost = bool(held), False
         self._run = 0  # consecutive steps whose contact state differs from what ``held`` says
 
+    def in_contact(self, forces: tuple[float, float]) -> bool:
+        """Whether both fingers press on the handle this step (each at least ``threshold``)."""
+        return all(f >= self.threshold for f in forces)
+
     def update(self, forces: tuple[float, float]) -> dict:
         """Take one step's finger forces; returns the grip state for ``info``."""
-        contact = all(f >= self.threshold for f in forces)
+        contact = self.in_contact(forces)
         if self.lost:
             pass
         elif contact != self.held:

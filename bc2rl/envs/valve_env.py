@@ -211,8 +211,7 @@ class ValveEnv(gym.Env):
         else:
             self.robot.reset(q0, GRIPPER_OPEN if self.kind == "reach-turn" else GRIPPER_CLOSED)
         self.grip.reset(held=self.kind == "turn")
-        contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
-        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint, contacts)) if self.grasps else {}
+        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint)) if self.grasps else {}
         angle = self.valve.angle()
         tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
         if self.kind == "reach":

@@ -42,10 +42,9 @@ class OperatorDisplay:
         t.add_row("success", "[green]yes[/]" if info.get("is_success") else "no")
         t.add_row("episodes saved", f"{saved} / {episodes}")
         t.add_row("keys", self.help_text)
-        if self.view is not None:
-            t.add_row("side view", LEGEND)
         body = t
         if self.view is not None:
+            t.add_row("side view", LEGEND)
             body = Table.grid(padding=(0, 3))
             body.add_row(self.view.draw(self.env).text(), t)
         self.live.update(Panel(body, title=f"bc2rl record — {self.task}"), refresh=True)

@@ -40,12 +40,10 @@ class KeyboardCommands(CommandSource):
             return None
         if hit[0] not in ("move", "gripper"):
             return hit[0]
-        if hit[0] == "gripper":
-            cmd = np.zeros(command_size(len(self.keymap.active_joints), True), dtype=np.float32)
-            cmd[-1] = hit[1]
-            return cmd
         cmd = np.zeros(command_size(len(self.keymap.active_joints), self.keymap.gripper), dtype=np.float32)
-        if hit[0] == "move":
+        if hit[0] == "gripper":
+            cmd[-1] = hit[1]
+        else:
             cmd[hit[1]] = hit[2] * self.delta
         return cmd
 
