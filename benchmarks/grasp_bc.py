@@ -15,6 +15,8 @@ from pathlib import Path
 
 from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
 
+from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
+
 DOC = REPO / "docs" / "RESULTS.md"
 
 
@@ -25,16 +27,20 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/grasp_bc"))
     args = ap.parse_args()
     lines = [f"Command: `{rerun_command('grasp_bc.py', args)}`. Machine: {machine()}.", "",
-             "| expert demonstrations | BC held-out, greedy | BC held-out, stochastic | per seed, greedy |",
-             "|---:|---:|---:|---|"]
+             "| expert demonstrations | close presses / frames | BC held-out, greedy | BC held-out, stochastic "
+             "| per seed, greedy [95 % Wilson interval] |",
+             "|---:|---:|---:|---:|---|"]
     commands = []
     for n in args.demos:
         cmd = ["compare", "--task", "reach-turn-valve", "--variant", "random", "--methods", "bc", "--demos", str(n),
                "--seeds", str(args.seeds), "--out", str(args.out / str(n))]
         res = run_compare(cmd)
-        per_seed = [seed["bc"]["final"]["deterministic"]["success_rate"] for seed in res["curves"].values()]
-        lines.append(f"| {n} | {heldout_iqm(res, 'bc', 'deterministic')} | {heldout_iqm(res, 'bc', 'stochastic')} "
-                     f"| {', '.join(f'{r:.0%}' for r in per_seed)} |")
+        per_seed = [seed["bc"]["final"]["deterministic"] for seed in res["curves"].values()]
+        actions = load_arrays(open_dataset(args.out / str(n) / "dataset"))["action"]
+        closes = int((actions[:, -1] < 0).sum())  # the gripper command is the action's last component
+        seeds = ", ".join(f"{f['success_rate']:.1%} [{f['success_ci95'][0]:.1%}, {f['success_ci95'][1]:.1%}]" for f in per_seed)
+        lines.append(f"| {n} | {closes:,} / {len(actions):,} | {heldout_iqm(res, 'bc', 'deterministic')} "
+                     f"| {heldout_iqm(res, 'bc', 'stochastic')} | {seeds} |")
         commands.append(f"- {n}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", f"{args.seeds} BC seeds per row, IQM over seeds [95 % CI] of 200 held-out episodes each. "
               "Each row's command:", "", *commands, ""]
