@@ -11,7 +11,7 @@ from rich.table import Table
 
 from bc2rl.envs import TASKS, get_task
 from bc2rl.envs.tasks import VARIANTS
-from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS
+from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS, RESIDUAL_VALUE_WARMUP
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
 
 app = typer.Typer(
@@ -297,13 +297,17 @@ ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"rewar
                    "(the README lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
+RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
+                             "(below 1: rollouts keep closer to the base).")
+RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
-             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None) -> None:
+             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
+             residual: dict | None = None) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -322,7 +326,8 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         env_kwargs = _check_task(task, variant or "thesis")
     env_kwargs = {**env_kwargs, **_parse_env_kwargs(env_options, task, variant or "thesis")}
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
-                    stabilisers=stabilisers, warm_start=warm_start, init=None if init is None else str(init),
+                    stabilisers=stabilisers, warm_start=warm_start,
+                    init=None if init is None or residual else str(init), residual=residual,
                     n_envs=n_envs, seed=seed,
                     eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                     checkpoint_freq=checkpoint_freq)
@@ -333,7 +338,9 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted:[/] the model so far is in {out / 'ppo.zip'}")
         raise typer.Exit(130) from None
-    table = Table(title=f"{'BC→PPO' if init else 'PPO'} on {task}: {out}")
+    what = f"residual PPO over {'BC' if residual['base'] == 'bc' else 'the expert'}" if residual else \
+        ("BC→PPO" if init else "PPO")
+    table = Table(title=f"{what} on {task}: {out}")
     for col in ("env steps", "success", "mean return", "mean length", "wall time, s"):
         table.add_column(col, justify="right")
     for row in summary["curve"]:
@@ -353,13 +360,19 @@ def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, c
 @app.command()
 def finetune(
     task: str = typer.Option(..., help=TASK_HELP),
-    init: Path = typer.Option(..., help="BC run folder (from `cli.py bc`) whose actor starts PPO."),
+    init: Path | None = typer.Option(None, help="BC run folder (from `cli.py bc`) whose actor starts PPO "
+                                     "(with --residual bc: the frozen base)."),
+    residual: str | None = typer.Option(None, help="Residual PPO: learn a correction to a base, `expert` (the "
+                                        "task's scripted expert) or `bc` (the --init BC policy, frozen)."),
+    residual_temperature: float = typer.Option(1.0, help="With --residual, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
+    residual_std: float = typer.Option(0.1, help="With --residual, Box actions: " + RESIDUAL_STD_HELP),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
-    critic_warmup: int | None = typer.Option(None, help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
+    critic_warmup: int | None = typer.Option(None, "--critic-warmup", "--value-warmup",
+                                             help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
     bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off). " + STABILISER_HELP),
     bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
@@ -385,16 +398,28 @@ def finetune(
     gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
 ) -> None:
-    """Fine-tune a BC policy with PPO (warm start; the stabilisers are options)."""
-    from bc2rl.rl.training import STABILISER_DEFAULTS
+    """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), or learn a
+    residual correction to the expert or to a frozen BC policy (--residual)."""
+    from bc2rl.rl.training import NO_WARM_START_PREP, STABILISER_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
              "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
     stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
-    warm_start = _warm_start(target_entropy, value_pretrain)
+    spec = None
+    if residual is None:
+        if init is None:
+            raise UserError("finetune needs --init RUN (a BC run to warm-start from) or --residual expert|bc")
+        warm_start = _warm_start(target_entropy, value_pretrain)
+    else:
+        # the warm start's preparations are off; given explicitly, run_training refuses them in one line
+        warm_start = {**NO_WARM_START_PREP, **{k: v for k, v in (("target_entropy", target_entropy),
+                                                                   ("value_pretrain_epochs", value_pretrain)) if v}}
+        spec = {"base": residual, "init": None if init is None else str(init), "temperature": residual_temperature,
+                "std": residual_std}
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs)
+                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs,
+             residual=spec)
 
 
 @app.command()
@@ -458,11 +483,12 @@ def eval_cmd(
     if gui and not has_display():
         raise UserError("--gui needs a display (none found): use --video eval.mp4 instead")
     try:
-        policy, run_task, env_kwargs, kind = load_model(model, task)
+        loaded = load_model(model, task)
+        policy, run_task, env_kwargs, kind = loaded.policy, loaded.task, loaded.env_kwargs, loaded.kind
         if variant:
             env_kwargs = {**env_kwargs, **_check_task(run_task, variant)}
         render_mode = "human" if gui else ("rgb_array" if video else None)
-        env = make_env(run_task, render_mode=render_mode, **env_kwargs)
+        env = loaded.wrap(make_env(run_task, render_mode=render_mode, **env_kwargs))
         writer = VideoWriter(video, fps=env.metadata["render_fps"], overwrite=overwrite) if video else None
         check_spaces(policy, env)
     except (ModelError, FileExistsError, ValueError) as e:
@@ -522,14 +548,15 @@ def map_cmd(
             run_task, label = task, "scripted expert"
             env_kwargs = _check_task(task, variant)
         else:
-            policy, run_task, model_kwargs, kind = load_model(Path(model), task)
-            env_kwargs = {**model_kwargs, **_check_task(run_task, variant)}
-            env = make_env(run_task, **env_kwargs)
+            loaded = load_model(Path(model), task)
+            run_task = loaded.task
+            env_kwargs = {**loaded.env_kwargs, **_check_task(run_task, variant)}
+            env = loaded.make_env(**env_kwargs)
             try:
-                check_spaces(policy, env)
+                check_spaces(loaded.policy, env)
             finally:
                 env.close()
-            label = f"{kind.upper()} {model}"
+            label = f"{loaded.kind.upper()} {model}"
     except (MapError, ModelError, ValueError) as e:
         raise UserError(str(e)) from None
     spec = get_task(run_task)
@@ -570,6 +597,9 @@ def compare(
                                                 "nats (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
                                               "returns (0: off). " + WARM_START_HELP),
+    residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
+    residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
+    value_warmup: int = typer.Option(RESIDUAL_VALUE_WARMUP, min=0, help="Residual methods: env steps that train only the critic."),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between curve evaluations."),
     eval_episodes: int = typer.Option(50, min=1, help="Curve episodes per evaluation (fixed seeds)."),
@@ -577,7 +607,8 @@ def compare(
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     workers: int = typer.Option(0, min=0, show_default=False, help="Parallel seed processes (default: one per core)."),
 ) -> None:
-    """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers), over seeds."""
+    """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers, the scripted
+    expert and residual PPO over it or over BC), over seeds."""
     from rich.progress import Progress
 
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
@@ -596,7 +627,8 @@ def compare(
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
-                            workers=workers)
+                            residual={"temperature": residual_temperature, "std": residual_std,
+                                      "value_warmup": value_warmup}, workers=workers)
         with Progress(console=console) as progress:
             bar = progress.add_task(f"compare {task} ({variant})", total=seeds)
             results = run_compare(cfg, out, on_seed_done=lambda s: progress.advance(bar))

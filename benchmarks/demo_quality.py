@@ -78,7 +78,7 @@ def targets(cell: str, scratch: dict, m: dict) -> list[str]:
     if bc < 0.97:
         need = bc + (1.0 - bc) / 2
         out.append(f"improvement {'met' if ft >= need - 1e-9 else 'missed'} ({bc:.1%} → {ft:.1%}, target ≥ {need:.1%})")
-    drop = m["bc_ppo"]["worst_drop_below_bc"]["max"]
+    drop = m["bc_ppo"]["worst_drop_below_base"]["max"]
     out.append(f"never 10 points below BC {'met' if drop <= 0.10 + 1e-9 else 'missed'} (worst {drop * 100:.0f} points)")
     return out
 

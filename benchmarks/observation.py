@@ -51,8 +51,8 @@ def greedy_failures(folder: Path, method: str, seeds: int, episodes: int = 200) 
     kinds = dict.fromkeys(("episodes", *FAILURE_KINDS), 0)
     for seed in range(seeds):
         path = folder / f"seed_{seed}" / method
-        policy, task, env_kwargs, _ = load_model(path / "ppo.zip" if method != "bc" else path)
-        env = make_env(task, **env_kwargs)
+        loaded = load_model(path / "ppo.zip" if method != "bc" else path)
+        policy, env = loaded.policy, loaded.make_env()
         u = env.unwrapped
         for ep in range(HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + episodes):
             obs, info = env.reset(seed=ep)

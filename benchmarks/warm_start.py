@@ -92,7 +92,7 @@ def main() -> None:
             s90_text = f"{s90['mean']:,.0f} ({s90['reached']}/{args.seeds})" if s90["reached"] else "not reached"
             lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
                          f"| {heldout_iqm(res, 'bc_ppo', h['mode'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
-                         f"| {m['bc_ppo']['worst_drop_below_bc']['max'] * 100:.0f} points "
+                         f"| {m['bc_ppo']['worst_drop_below_base']['max'] * 100:.0f} points "
                          f"| {s90_text} | {heldout_iqm(res, 'bc', 'stochastic')} | {heldout_iqm(res, 'bc_ppo', 'stochastic')} |")
             commands.append(f"- {start}, {name}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", f"What SB3 logged over the first {FIRST_UPDATES} PPO updates (mean over seeds):", "",

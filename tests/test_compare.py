@@ -60,7 +60,7 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
         assert cells[3] == f"{h['iqm']['iqm']:.1%} [{h['iqm']['ci95'][0]:.1%}, {h['iqm']['ci95'][1]:.1%}]"
         assert cells[4] == (f"{h['pooled']['rate']:.1%} [{h['pooled']['ci95'][0]:.1%}, {h['pooled']['ci95'][1]:.1%}] "
                             f"({h['pooled']['episodes']:,} episodes)")
-        assert cells[5] == (f"{e['worst_drop_below_bc']['max'] * 100:.0f} points" if method == "bc_ppo" else "–")
+        assert cells[5] == (f"{e['worst_drop_below_base']['max'] * 100:.0f} points" if method == "bc_ppo" else "–")
         assert cells[6] == f"{e['wall_time']['mean']:.0f}"
         finals = [saved["curves"][str(k)][method]["final"][h["mode"]]["success_rate"] for k in range(2)]
         assert h["per_seed"] == finals and h["pooled"]["episodes"] == 2 * TINY["heldout_episodes"]

@@ -94,6 +94,10 @@ class ScriptedExpert:
         cmd[i] = sign * env.delta  # one joint per step, as on the keyboard, in either action space
         return env.action_for(cmd)
 
+    def predict(self, obs: np.ndarray | None = None, deterministic: bool = True, **_) -> tuple[object, None]:
+        """SB3's ``predict`` signature, so code that evaluates policies evaluates the expert too."""
+        return self(obs), None
+
     def gripper(self) -> float:
         """The gripper command this step calls for (+1 open, -1 close), or 0 to move a joint."""
         return 0.0

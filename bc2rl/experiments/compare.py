@@ -27,11 +27,20 @@ import numpy as np
 
 from bc2rl.envs.rollout import wilson_interval
 
-METHODS = ("ppo", "bc", "bc_ppo", "bc_ppo_stab")
-LABELS = {"ppo": "PPO from scratch", "bc": "BC alone", "bc_ppo": "BC→PPO", "bc_ppo_stab": "BC→PPO + stabilisers"}
+METHODS = ("expert", "ppo", "bc", "bc_ppo", "bc_ppo_stab", "residual_expert", "residual_bc")
+LABELS = {"expert": "scripted expert", "ppo": "PPO from scratch", "bc": "BC alone", "bc_ppo": "BC→PPO",
+          "bc_ppo_stab": "BC→PPO + stabilisers", "residual_expert": "residual PPO over the expert",
+          "residual_bc": "residual PPO over BC"}
 #: What ``compare`` runs unless told otherwise.
 DEFAULT_METHODS = ("ppo", "bc", "bc_ppo")
 WARM_METHODS = ("bc_ppo", "bc_ppo_stab")
+#: Methods that start from the seed's BC run (as warm start or as residual base).
+BC_METHODS = (*WARM_METHODS, "residual_bc")
+#: Residual runs' critic warm-up (env steps with the actor frozen) unless ``value_warmup`` says otherwise.
+RESIDUAL_VALUE_WARMUP = 5_000
+#: What each method starts from: its curve's drops are measured below that method's first point,
+#: and its held-out success is compared with it (and with PPO from scratch).
+BASE_OF = {"bc_ppo": "bc", "bc_ppo_stab": "bc", "residual_expert": "expert", "residual_bc": "bc"}
 THRESHOLDS = (0.90, 0.95)
 #: Settings that may differ when a compare is resumed (each seed's and method's runs do not depend on them).
 RESUMABLE_CHANGES = ("seeds", "methods", "workers")
@@ -61,6 +70,8 @@ class CompareConfig:
     heldout_episodes: int = 200  # final held-out episodes per run and mode
     methods: tuple[str, ...] = DEFAULT_METHODS
     warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
+    residual: dict = field(default_factory=lambda: {"temperature": 1.0, "std": 0.1,
+                                                    "value_warmup": RESIDUAL_VALUE_WARMUP})  # the residual methods'
     workers: int = 0  # 0: one per core, at most one per seed
 
     def __post_init__(self) -> None:
@@ -68,8 +79,8 @@ class CompareConfig:
         unknown = sorted(set(self.methods) - set(METHODS))
         if unknown:
             raise ValueError(f"unknown methods {unknown}: choose from {', '.join(METHODS)}")
-        if set(self.methods) & set(WARM_METHODS) and "bc" not in self.methods:
-            raise ValueError("the BC→PPO methods start from BC's runs: add bc to --methods")
+        if set(self.methods) & set(BC_METHODS) and "bc" not in self.methods:
+            raise ValueError("the BC→PPO and residual-over-BC methods start from BC's runs: add bc to --methods")
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
 
@@ -100,15 +111,26 @@ def _mark_done(folder: Path, result: dict) -> None:
 
 
 def ppo_run_config(cfg: CompareConfig, seed: int, env_kwargs: dict, init: str | None, stabilisers: dict,
-                   timesteps: int | None = None, warm_start: dict | None = None):
+                   timesteps: int | None = None, warm_start: dict | None = None, residual: dict | None = None):
     """The RunConfig of one PPO run of a compare (one env; the compare's budget, preset and evaluation)."""
     from bc2rl.rl.training import NO_WARM_START_PREP, RunConfig, resolve_ppo
 
     prep = dict(NO_WARM_START_PREP) if init is None else dict(cfg.warm_start if warm_start is None else warm_start)
     return RunConfig(task=cfg.task, timesteps=timesteps or cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
-                     ppo=resolve_ppo(cfg.preset), stabilisers=dict(stabilisers), warm_start=prep, init=init, n_envs=1,
-                     seed=seed, eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
+                     ppo=resolve_ppo(cfg.preset), stabilisers=dict(stabilisers), warm_start=prep, init=init,
+                     residual=residual, n_envs=1, seed=seed, eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
                      eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9)
+
+
+def residual_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs: dict, bc_run: Path):
+    """The RunConfig of a residual method's run: over the expert or over the seed's BC run, the
+    critic trained alone for the first ``cfg.residual["value_warmup"]`` steps."""
+    from bc2rl.rl.training import NO_STABILISERS
+
+    opts = dict(cfg.residual)
+    stabilisers = {**NO_STABILISERS, "critic_warmup_steps": int(opts.pop("value_warmup", RESIDUAL_VALUE_WARMUP))}
+    base = {"base": "expert"} if method == "residual_expert" else {"base": "bc", "init": str(bc_run)}
+    return ppo_run_config(cfg, seed, env_kwargs, None, stabilisers, residual={**base, **opts})
 
 
 def bc_run_config(seed: int, epochs: int | None = None):
@@ -130,8 +152,10 @@ def _curve_point(metrics: dict, steps: int = 0) -> dict:
 
 def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder: Path, env_kwargs: dict) -> dict:
     """One method on one seed; returns {"curve": [...], "wall_time": s, "final": {mode: held-out metrics}}
-    (BC: its curve is one point, on the curve episodes)."""
+    (BC and the expert: their curve is one point, on the curve episodes)."""
     from bc2rl.bc.trainer import load_bc, run_bc
+    from bc2rl.envs import make_env
+    from bc2rl.envs.experts import make_expert
     from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
     from bc2rl.rl.models import load_model
     from bc2rl.rl.training import NO_STABILISERS, STABILISED, run_training
@@ -139,18 +163,31 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
     done = _done(folder)
     if done is not None:
         return done
-    if method == "bc":
-        report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs), overwrite=True, tensorboard=False)
-        policy = load_bc(folder)[0]
-        point = evaluate(policy, cfg.task, env_kwargs, cfg.eval_episodes, modes=(cfg.mode,), seed=CURVE_SEED_BASE)
-        curve, wall = [_curve_point(point[cfg.mode])], report["train_seconds"]
+    if method in ("bc", "expert"):
+        if method == "bc":
+            report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs), overwrite=True, tensorboard=False)
+            policy, env, wall = load_bc(folder)[0], make_env(cfg.task, **env_kwargs), report["train_seconds"]
+        else:  # nothing to train: the same measurements of the scripted expert
+            folder.mkdir(parents=True, exist_ok=True)
+            env = make_env(cfg.task, **env_kwargs)
+            policy, wall = make_expert(env), 0.0
+        try:
+            point = evaluate(policy, cfg.task, env_kwargs, cfg.eval_episodes, modes=(cfg.mode,), env=env,
+                             seed=CURVE_SEED_BASE)
+            final = evaluate(policy, cfg.task, env_kwargs, cfg.heldout_episodes, env=env)
+        finally:
+            env.close()
+        curve = [_curve_point(point[cfg.mode])]
     else:
-        init = None if method == "ppo" else str(folder.parent / "bc")
-        run = ppo_run_config(cfg, seed, env_kwargs, init, STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
+        if method.startswith("residual"):
+            run = residual_run_config(cfg, method, seed, env_kwargs, folder.parent / "bc")
+        else:
+            init = None if method == "ppo" else str(folder.parent / "bc")
+            run = ppo_run_config(cfg, seed, env_kwargs, init, STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
         summary = run_training(run, folder, overwrite=True, progress_bar=False)
-        policy = load_model(folder / "ppo.zip", cfg.task)[0]
+        loaded = load_model(folder / "ppo.zip", cfg.task)
         curve, wall = summary["curve"], summary["wall_time"]
-    final = evaluate(policy, cfg.task, env_kwargs, cfg.heldout_episodes)
+        final = evaluate(loaded.policy, cfg.task, env_kwargs, cfg.heldout_episodes, wrap=loaded.wrap)
     result = {"curve": curve, "wall_time": wall, "final": final}
     _mark_done(folder, result)
     return result
@@ -162,7 +199,7 @@ def run_seed(cfg: CompareConfig, seed: int, out: Path) -> dict:
 
     torch.set_num_threads(1)  # seeds run in parallel processes, one core each
     env_kwargs = cfg.env_options()
-    order = [m for m in ("bc", "ppo", "bc_ppo", "bc_ppo_stab") if m in cfg.methods]
+    order = sorted(cfg.methods, key=lambda m: (m != "bc", METHODS.index(m)))  # BC first: others start from it
     return {m: run_method(m, cfg, seed, out / "dataset", out / f"seed_{seed}" / m, env_kwargs) for m in order}
 
 
@@ -204,18 +241,19 @@ def summarise(per_seed: dict[int, dict], cfg: CompareConfig) -> dict:
                             "iqm": iqm_interval(per_seed_rates)}
         entry["start_success"] = {"mean": float(np.mean([c[0]["success_rate"] for c in curves]))}
         entry["lowest_success"] = {"per_seed": [min(r["success_rate"] for r in c) for c in curves]}
-        if method in WARM_METHODS and "bc" in methods:
-            drops = [per_seed[s]["bc"]["curve"][0]["success_rate"] - low
+        base = BASE_OF.get(method)
+        if base in methods:
+            drops = [per_seed[s][base]["curve"][0]["success_rate"] - low
                      for s, low in zip(seeds, entry["lowest_success"]["per_seed"])]
-            entry["worst_drop_below_bc"] = {"per_seed": drops, "max": float(max(drops))}
+            entry["worst_drop_below_base"] = {"base": base, "per_seed": drops, "max": float(max(drops))}
         entry["wall_time"] = {"mean": float(np.mean([r["wall_time"] for r in runs]))}
         out[method] = entry
     comparisons = {}
-    for warm in (m for m in WARM_METHODS if m in out):
-        for base in ("ppo", "bc"):
-            if base in out:
-                comparisons[f"{warm}>{base}"] = probability_of_improvement(out[warm]["heldout"]["per_seed"],
-                                                                         out[base]["heldout"]["per_seed"])
+    for method in (m for m in BASE_OF if m in out):
+        for other in ("ppo", BASE_OF[method]):
+            if other in out:
+                comparisons[f"{method}>{other}"] = probability_of_improvement(out[method]["heldout"]["per_seed"],
+                                                                            out[other]["heldout"]["per_seed"])
     return {"methods": out, "probability_of_improvement": comparisons}
 
 
@@ -257,11 +295,11 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
 def markdown_table(summary: dict, cfg: CompareConfig) -> str:
     lines = [describe(cfg, summary), "",
              "| method | steps to 90 % | steps to 95 % | held-out success, IQM over seeds [95 % CI] "
-             "| held-out success, all episodes [95 % CI] | worst drop below BC (curve) | wall time, s |",
+             "| held-out success, all episodes [95 % CI] | worst drop below its base (curve) | wall time, s |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for method, e in summary["methods"].items():
         h = e["heldout"]
-        drop = f"{e['worst_drop_below_bc']['max'] * 100:.0f} points" if "worst_drop_below_bc" in e else "–"
+        drop = f"{e['worst_drop_below_base']['max'] * 100:.0f} points" if "worst_drop_below_base" in e else "–"
         lines.append(f"| {e['label']} | {_fmt_steps(e['steps_to_90'])} | {_fmt_steps(e['steps_to_95'])} "
                      f"| {fmt_interval(h['iqm']['iqm'], h['iqm']['ci95'])} "
                      f"| {fmt_interval(h['pooled']['rate'], h['pooled']['ci95'])} ({h['pooled']['episodes']:,} episodes) "
@@ -281,6 +319,7 @@ def _config_record(cfg: CompareConfig) -> dict:
 #: be resumed with other values for them.
 DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "bc_epochs")
 WARM_SETTINGS = ("warm_start",)
+RESIDUAL_SETTINGS = ("residual",)
 
 
 def check_resumable(cfg: CompareConfig, out: Path) -> dict:
@@ -296,6 +335,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(DEMO_SETTINGS)
         if not ran & set(WARM_METHODS):
             unused |= set(WARM_SETTINGS)
+        if not ran & {"residual_expert", "residual_bc"}:
+            unused |= set(RESIDUAL_SETTINGS)
         defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
         diff = sorted(k for k in mine if k not in unused and theirs.get(k, defaults[k]) != mine[k])
         if diff:

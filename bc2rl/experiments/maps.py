@@ -85,16 +85,17 @@ def cell_kwargs(env_kwargs: dict, cell: dict[str, float]) -> dict:
     return out
 
 
-_POLICY = None  # the policy a worker process loaded (once per process)
+_MODEL = None  # the model a worker process loaded (once per process)
 
 
 def _load(model: str, task: str):
+    """The :class:`~bc2rl.rl.models.LoadedModel` at ``model``, loaded once per process."""
     from bc2rl.rl.models import load_model
 
-    global _POLICY
-    if _POLICY is None and model != EXPERT:
-        _POLICY = load_model(model, task)[0]
-    return _POLICY
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = load_model(model, task)
+    return _MODEL
 
 
 def _run_cell(model: str, task: str, env_kwargs: dict, cell: dict[str, float], episodes: int, seed: int,
@@ -105,7 +106,12 @@ def _run_cell(model: str, task: str, env_kwargs: dict, cell: dict[str, float], e
     env = make_env(task, **cell_kwargs(env_kwargs, cell))
     try:
         th.manual_seed(seed)
-        act: Callable = make_expert(env) if model == EXPERT else predictor(_load(model, task), deterministic)
+        if model == EXPERT:
+            act: Callable = make_expert(env)
+        else:
+            loaded = _load(model, task)
+            env = loaded.wrap(env)
+            act = predictor(loaded.policy, deterministic)
         results = run_episodes(env, act, range(seed, seed + episodes))
     finally:
         env.close()

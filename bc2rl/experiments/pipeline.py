@@ -56,8 +56,8 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     say("evaluate", f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} held-out episodes")
     metrics = {}
     for name, path in (("bc", out / "bc"), ("finetune", out / "finetune" / "ppo.zip"), ("ppo", out / "ppo" / "ppo.zip")):
-        policy, run_task, kwargs, _ = load_model(path, task)
-        metrics[name] = evaluate(policy, run_task, kwargs, eval_episodes)
+        m = load_model(path, task)
+        metrics[name] = evaluate(m.policy, m.task, m.env_kwargs, eval_episodes)
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
     mode = "deterministic" if configs["finetune"].eval_deterministic else "stochastic"  # as the run resolved it
     # BC's level on the curve episodes is BC→PPO's first point (the default warm start leaves the actor as BC's).

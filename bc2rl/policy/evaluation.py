@@ -81,18 +81,21 @@ def distinct_configurations(results: list[EpisodeResult]) -> int:
 
 
 def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[str, ...] = ("deterministic", "stochastic"),
-             env=None, seed: int = HELDOUT_SEED_BASE) -> dict[str, dict]:
+             env=None, seed: int = HELDOUT_SEED_BASE, wrap: Callable[[gym.Env], gym.Env] | None = None) -> dict[str, dict]:
     """Success rate (95 % Wilson interval), mean return and length per mode on episodes seeded
     ``seed``, ``seed + 1``, ... (default: the held-out range), with the seeds and the number of
     distinct initial configurations they covered.
 
-    ``policy`` needs SB3's ``predict``. Torch's global generator is seeded before each mode, so
+    ``policy`` needs SB3's ``predict``; ``wrap`` turns the task env into the one it observes (a
+    residual policy's: :meth:`bc2rl.rl.models.LoadedModel.wrap`). Torch's global generator is seeded before each mode, so
     stochastic evaluations repeat exactly.
     """
     import torch as th
 
     own = env is None
-    env = env or make_env(task, **env_kwargs)
+    if env is None:
+        env = make_env(task, **env_kwargs)
+        env = wrap(env) if wrap else env
     seeds = list(range(seed, seed + episodes))
     try:
         out = {}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import time
 import warnings
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger, make_output_format
@@ -29,6 +31,7 @@ from bc2rl.envs.rollout import wilson_interval
 from bc2rl.policy.evaluation import CURVE_SEED_BASE, SeedCycle, curve_seeds
 from bc2rl.policy.network import architecture, policy_kwargs
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
+from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
 
 #: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
 #: (docs/RESULTS.md). ``n_steps`` is per env.
@@ -91,6 +94,7 @@ class RunConfig:
     stabilisers: dict = field(default_factory=lambda: dict(NO_STABILISERS))
     warm_start: dict = field(default_factory=lambda: dict(WARM_START_DEFAULTS))
     init: str | None = None  # BC run folder
+    residual: dict | None = None  # a residual run's base (bc2rl.rl.residual.ResidualSpec as a dict)
     n_envs: int = 2
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
@@ -150,29 +154,42 @@ class CurveCallback(EvalCallback):
         return keep_going
 
 
+def make_run_env(task: str, env_kwargs: dict, residual: dict | None = None):
+    """A run's env: the task's, with the base's output appended to its observations in a residual run."""
+    env = make_env(task, **env_kwargs)
+    return env if residual is None else ResidualObservation(env, ResidualSpec(**residual))
+
+
 def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
     cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
-    return make_vec_env(make_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
-                        env_kwargs={"task": cfg.task, **cfg.env_kwargs})
+    return make_vec_env(make_run_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
+                        env_kwargs={"task": cfg.task, "env_kwargs": cfg.env_kwargs, "residual": cfg.residual})
 
 
 def _eval_vec_env(cfg: RunConfig):
     """One env playing the curve's episodes (:func:`~bc2rl.policy.evaluation.curve_seeds`) in order."""
     seeds = curve_seeds(cfg.eval_episodes)
-    return make_vec_env(lambda: SeedCycle(make_env(cfg.task, **cfg.env_kwargs), seeds), n_envs=1,
+    return make_vec_env(lambda: SeedCycle(make_run_env(cfg.task, cfg.env_kwargs, cfg.residual), seeds), n_envs=1,
                         vec_env_cls=DummyVecEnv)
 
 
 def build_model(cfg: RunConfig, env, demo_obs=None, demo_targets=None) -> WarmStartPPO:
     """The PPO (with stabilisers) a run configuration asks for."""
     ppo = cfg.ppo
+    policy, kwargs = "MlpPolicy", policy_kwargs(cfg.arch)
+    if cfg.residual is not None:
+        spec = ResidualSpec(**cfg.residual)
+        box = isinstance(env.action_space, spaces.Box)
+        policy = ResidualPolicy
+        kwargs = {**policy_kwargs(cfg.arch, log_std_init=math.log(spec.std) if box else 0.0),
+                  "base_size": base_size(env.action_space), "temperature": spec.temperature}
     clip = (StepDecay(ppo["clip_range"], ppo["clip_range_end"], ppo["clip_decay_steps"], cfg.timesteps)
             if ppo["clip_decay_steps"] > 0 else ppo["clip_range"])
     return WarmStartPPO(
-        "MlpPolicy", env, learning_rate=ppo["learning_rate"], n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
+        policy, env, learning_rate=ppo["learning_rate"], n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
         n_epochs=ppo["n_epochs"], gamma=ppo["gamma"], gae_lambda=ppo["gae_lambda"], clip_range=clip,
         ent_coef=ppo["ent_coef"], vf_coef=ppo["vf_coef"], max_grad_norm=ppo["max_grad_norm"],
-        policy_kwargs=policy_kwargs(cfg.arch), seed=cfg.seed, device="cpu", verbose=0,
+        policy_kwargs=kwargs, seed=cfg.seed, device="cpu", verbose=0,
         stabilisers=Stabilisers(**cfg.stabilisers),
         demo_obs=demo_obs, demo_targets=demo_targets,
     )
@@ -239,6 +256,38 @@ def prepare_warm_start(model, cfg: RunConfig, bc_policy, demos, probe_obs: np.nd
     return report
 
 
+def check_residual(cfg: RunConfig) -> None:
+    """Refuse a residual run that cannot start (one line each): an unknown base, a BC base of
+    another task or spaces, or a warm start's options, which prepare a BC actor it does not have."""
+    from bc2rl.bc.trainer import BCError, load_bc
+    from bc2rl.rl.warmstart import WarmStartError, check_compatible
+
+    try:
+        spec = ResidualSpec(**cfg.residual)
+    except ResidualError as e:
+        raise RunError(str(e)) from None
+    if cfg.init is not None:
+        raise RunError("a residual run's BC policy is its base (residual init), not a warm start: leave init unset")
+    given = [flag for flag, on in (("--bc-reg-weight", cfg.stabilisers.get("bc_reg_weight", 0) > 0),
+                                   ("--target-entropy", cfg.warm_start.get("target_entropy", 0) > 0),
+                                   ("--value-pretrain", cfg.warm_start.get("value_pretrain_epochs", 0) > 0)) if on]
+    if given:
+        raise RunError(f"{', '.join(given)} prepare a warm-started actor; a residual run has none: drop "
+                       f"{'them' if len(given) > 1 else 'it'} (--value-warmup trains the critic first)")
+    env = make_env(cfg.task, **cfg.env_kwargs)
+    try:
+        base_size(env.action_space)
+        if spec.base == "bc":
+            try:
+                check_compatible(load_bc(spec.init)[1], cfg.task, env)
+            except (BCError, WarmStartError) as e:
+                raise RunError(str(e)) from None
+    except ResidualError as e:
+        raise RunError(str(e)) from None
+    finally:
+        env.close()
+
+
 def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True) -> dict:
     """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary."""
     from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_target_entropy
@@ -270,6 +319,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
             raise RunError(str(e)) from None
         finally:
             probe.close()
+    if cfg.residual is not None:
+        check_residual(cfg)
     prepare_out(out, overwrite)
     env = _vec_env(cfg, cfg.n_envs, cfg.seed)
     eval_env = _eval_vec_env(cfg)
