@@ -514,6 +514,7 @@ def eval_cmd(
 def map_cmd(
     model: str = typer.Argument(..., help="PPO .zip, PPO run folder, BC run folder, or `expert` (the scripted expert)."),
     x: str = typer.Option(..., "--x", help="First axis, PARAM:LO:HI:N; PARAM: valve_x, valve_z (offsets, m), "
+                          "size_scale, handle_length, handle_radius, axle_radius (the valve's size), "
                           "handle_angle (rad), friction, damping."),
     y: str | None = typer.Option(None, "--y", help="Second axis (a heatmap); without it, a success curve."),
     task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's; required for `expert`)"),

@@ -73,7 +73,7 @@ def main() -> None:
     command = rerun_command("grasp_tasks.py", args)
     for task in args.tasks:
         lines = [f"Command: `{command}`. Machine: {machine()}.", "",
-                 f"### {task}, random variant", "",
+                 f"### {task}, random variant" + ("" if args.demos == 20 else f", {args.demos} demonstrations"), "",
                  f"{args.seeds} seeds per method, {args.timesteps:,} PPO env steps, {args.demos} expert demonstrations, "
                  f"the default warm start, curves on {args.eval_episodes} episodes every {args.eval_freq:,} steps; "
                  "held-out success is the IQM over seeds with its stratified-bootstrap 95 % interval.", "",
@@ -93,14 +93,16 @@ def main() -> None:
                          f"| {steps(m['bc_ppo']['steps_to_90'])} | {p['bc_ppo>ppo']['probability']:.2f} "
                          f"| {p['bc_ppo>bc']['probability']:.2f} | {m['ppo']['wall_time']['mean']:.0f} / "
                          f"{m['bc_ppo']['wall_time']['mean']:.0f} | {target(reward, m)} |")
-            curves = REPO / "docs" / "grasp" / f"{task}_{reward}.png"
+            suffix = "" if args.demos == 20 else f"_{args.demos}demos"
+            curves = REPO / "docs" / "grasp" / f"{task}_{reward}{suffix}.png"
             curves.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(args.out / task / reward / "curves.png", curves)
             commands.append(f"- {reward}: `python cli.py {shlex.join(cmd)}`; curves: "
                             f"[{curves.name}](grasp/{curves.name})")
         lines += ["", f"Held-out: {first['episodes_per_seed']} {first['mode']} episodes per seed from seed "
                   f"{first['first_seed']:,}. Each row's command:", "", *commands, ""]
-        write_section(f"grasp_tasks {task}", "\n".join(lines), doc=DOC)
+        section = f"grasp_tasks {task}" + ("" if args.demos == 20 else f" {args.demos} demos")
+        write_section(section, "\n".join(lines), doc=DOC)
         print("wrote", DOC)
 
 

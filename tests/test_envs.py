@@ -25,6 +25,8 @@ VARIANTS = [
     {"observe_valve": True, "active_joints": (2, 3, 4), "continuous": True},
     {"reward_mode": "sparse"},
     {"reward_mode": "sparse", "continuous": True, "turn_direction": "away", "goal_angle_deg": 30.0},
+    {"valve_scale": 1.3},
+    {"handle_length": 0.05, "handle_radius": 0.009, "axle_radius": 0.01},
 ]
 
 
@@ -185,6 +187,50 @@ def test_bad_options_are_refused():
         ValveEnv(active_joints=(3, 4))
     with pytest.raises(ValueError, match="render_mode"):
         ValveEnv(render_mode="video")
+    with pytest.raises(ValueError, match="must be positive"):
+        ValveEnv(valve_scale=0.0)
+    with pytest.raises(ValueError, match="ends inside the axle"):
+        ValveEnv(handle_length=0.01)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"valve_scale": 1.5}, {"handle_length": 0.03, "handle_radius": 0.005,
+                                                                 "axle_radius": 0.015}])
+def test_the_valve_size_options_resize_the_handle_and_move_the_grip_point(kwargs, make):
+    """Rays against the upright handle find its resized surfaces; the reach goal and the grasp
+    tasks' grip point lie as far along the handle as the thesis's does along the default one."""
+    from bc2rl.envs.robot import valve_shape
+
+    env = make("reach-valve", handle_angle_range=(0.0, 0.0), **kwargs)
+    u = env.unwrapped
+    env.reset(seed=0)
+    shape, default = u.valve_shape, valve_shape()
+    scale = kwargs.get("valve_scale", 1.0)
+    assert shape.stem_length == pytest.approx(scale * kwargs.get("handle_length", default.stem_length))
+    assert shape.stem_radius == pytest.approx(scale * kwargs.get("handle_radius", default.stem_radius))
+    assert shape.axle_radius == pytest.approx(scale * kwargs.get("axle_radius", default.axle_radius))
+    (cx, cz), c = u.valve_centre, u.client
+
+    def hit(start, end) -> np.ndarray:
+        body, _, frac, pos, _ = c.rayTest(start, end)[0]
+        assert body == u.valve.body
+        return np.array(pos)
+
+    def margin(measured: float, size: float) -> float:  # PyBullet's meshed cylinders carry a 1 mm margin
+        return measured - size
+
+    # from the far side (the arm is on the near one)
+    side = hit([cx + 0.2, 0.0, cz + 0.75 * shape.stem_length], [cx, 0.0, cz + 0.75 * shape.stem_length])
+    top = hit([cx, 0.0, cz + 0.2], [cx, 0.0, cz])
+    axle = hit([cx + 0.2, 0.04, cz], [cx, 0.04, cz])  # beside the stem, along the axle
+    for measured, size in ((side[0] - cx, shape.stem_radius), (top[2] - cz, shape.stem_length),
+                           (axle[0] - cx, shape.axle_radius)):
+        assert 0.0 <= margin(measured, size) <= 0.0011, (measured, size)
+    ratio = shape.stem_length / default.stem_length
+    assert u.grip_radius == pytest.approx(GRIP_RADIUS * ratio)
+    assert np.linalg.norm(u.task.goal[[0, 2]] - u.valve_centre) == pytest.approx(GRIP_RADIUS * ratio, abs=1e-6)
+    grasp = make("reach-turn-valve", **kwargs)
+    grasp.reset(seed=0)
+    assert grasp.unwrapped.grip_radius == pytest.approx(GRIP_RADIUS * ratio)
 
 
 @pytest.mark.parametrize("task", list(TASKS))

@@ -42,6 +42,15 @@ def test_a_one_axis_sweep_is_a_curve_and_pins_the_parameter(tmp_path):
     assert cell_kwargs({"valve_x_range": (-0.02, 0.02)}, {"valve_x": 0.01}) == {"valve_x_range": (0.01, 0.01)}
 
 
+def test_a_size_sweep_sets_the_valve_size():
+    from bc2rl.experiments.maps import training_range
+
+    assert cell_kwargs({}, {"size_scale": 1.2, "handle_radius": 0.01}) == {"valve_scale": 1.2, "handle_radius": 0.01}
+    assert training_range("reach-valve", "random", "size_scale") == (1.0, 1.0)
+    rows = run_map("expert", "reach-valve", {}, [Axis.parse("size_scale:0.8:1.4:2")], 2, workers=1)
+    assert [r["size_scale"] for r in rows] == [0.8, 1.4] and all(r["episodes"] == 2 for r in rows)
+
+
 @pytest.mark.parametrize("axis,message", [("valve_x:0:1", "PARAM:LO:HI:N"), ("size:0:1:3", "unknown map parameter"),
                                           ("valve_x:a:1:3", "must be numbers"), ("valve_x:1:0:3", "HI above LO")])
 def test_bad_axes_are_refused(axis, message, tmp_path):

@@ -145,7 +145,8 @@ class ReachExpert(ScriptedExpert):
 
     def _valve_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Points along the handle's axis and the axle centre, with the clearance each needs (m)."""
-        env, shape = self.env, valve_shape()
+        env = self.env
+        shape = env.valve_shape
         a = env.valve.angle()
         along = np.linspace(0.0, shape.stem_length, 9)[:, None] * np.array([math.sin(a), math.cos(a)])
         points = np.vstack([env.valve_centre + along, env.valve_centre])
@@ -213,7 +214,8 @@ class PushExpert(ScriptedExpert):
         env = self.env
         theta = env.valve.angle() + PUSH_LEAD
         normal = np.array([-math.cos(theta), math.sin(theta)])  # from the handle toward the robot side
-        return grip_point(env.valve_centre, theta, PUSH_RADIUS) - PUSH_DEPTH * normal
+        radius = PUSH_RADIUS * env.valve_shape.stem_length / valve_shape().stem_length  # as far along a resized handle
+        return grip_point(env.valve_centre, theta, radius) - PUSH_DEPTH * normal
 
     def plan(self) -> np.ndarray | None:
         return self._ik_plan(self.target_xz())

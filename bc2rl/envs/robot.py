@@ -69,10 +69,6 @@ def grasp_urdf() -> Path:
     Only the grasp tasks load it: a frame is a link to PyBullet, and its mass, small as it is,
     changes the dynamics, which would change the reach and push tasks' published results.
     """
-    import hashlib
-    import os
-    import tempfile
-
     text = URDF_PATH.read_text()
     frame = (f'  <joint name="pinch_joint" type="fixed">\n'
              f'    <parent link="link5"/><child link="pinch_link"/>\n'
@@ -80,10 +76,19 @@ def grasp_urdf() -> Path:
              f'  <link name="pinch_link">\n'
              f'    <inertial><mass value="0.0001"/><inertia ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"/></inertial>\n'
              f'  </link>\n')
-    text = text.replace("</robot>", frame + "</robot>")
+    return _generated_urdf("open_manipulator_x_pinch", text.replace("</robot>", frame + "</robot>"))
+
+
+def _generated_urdf(stem: str, text: str) -> Path:
+    """A generated URDF's file: one per content (``<stem>_<hash>.urdf`` in the temp directory),
+    shared by every process, written whole and then renamed in."""
+    import hashlib
+    import os
+    import tempfile
+
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-    path = Path(tempfile.gettempdir()) / "bc2rl" / f"open_manipulator_x_pinch_{digest}.urdf"
-    if not path.exists():  # one file per content, shared by every process; written whole, then renamed in
+    path = Path(tempfile.gettempdir()) / "bc2rl" / f"{stem}_{digest}.urdf"
+    if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         part = path.with_name(f"{path.name}.{os.getpid()}.part")
         part.write_text(text)
@@ -199,7 +204,8 @@ class OpenManipulatorX:
 
 @dataclass(frozen=True)
 class ValveShape:
-    """The handle's collision shape (valve.urdf), m: the axle and the stem are cylinders."""
+    """The handle's shape, m: the axle and the stem (the handle proper) are cylinders; the stem
+    starts on the axle's centre line."""
 
     axle_radius: float
     stem_radius: float
@@ -208,15 +214,53 @@ class ValveShape:
 
 @lru_cache(maxsize=None)
 def valve_shape() -> ValveShape:
-    """The handle's shape as valve.urdf declares it (the stem is the cylinder beside the axle)."""
-    handle = ET.parse(VALVE_URDF_PATH).getroot().find("link[@name='handle']")
-    cylinders = []
-    for collision in handle.findall("collision"):
-        cyl, origin = collision.find("geometry/cylinder"), collision.find("origin")
-        z = float(origin.get("xyz").split()[2]) if origin is not None else 0.0
-        cylinders.append((z, float(cyl.get("radius")), float(cyl.get("length"))))
+    """The handle's shape as valve.urdf declares it (the default valve)."""
+    cylinders = [(z, r, length) for z, r, length, _ in _handle_cylinders(ET.parse(VALVE_URDF_PATH).getroot())]
     (_, axle_r, _), (stem_z, stem_r, stem_len) = sorted(cylinders)
     return ValveShape(axle_radius=axle_r, stem_radius=stem_r, stem_length=stem_z + stem_len / 2)
+
+
+def sized_valve(handle_length: float | None = None, handle_radius: float | None = None,
+                axle_radius: float | None = None, scale: float = 1.0) -> ValveShape:
+    """The valve's shape from the env's size options (None: valve.urdf's), all scaled by ``scale``."""
+    default = valve_shape()
+    shape = ValveShape(axle_radius=scale * (default.axle_radius if axle_radius is None else float(axle_radius)),
+                       stem_radius=scale * (default.stem_radius if handle_radius is None else float(handle_radius)),
+                       stem_length=scale * (default.stem_length if handle_length is None else float(handle_length)))
+    if min(shape.axle_radius, shape.stem_radius, shape.stem_length) <= 0:
+        raise ValueError("handle_length, handle_radius, axle_radius and valve_scale must be positive")
+    if shape.stem_length <= shape.axle_radius:
+        raise ValueError(f"a handle {shape.stem_length:.3f} m long ends inside the axle of radius "
+                         f"{shape.axle_radius:.3f} m: lengthen handle_length or shrink axle_radius")
+    return shape
+
+
+def _handle_cylinders(root: ET.Element) -> list[tuple[float, float, float, ET.Element]]:
+    """(height of the origin, radius, length, element) of each of the handle's collision cylinders."""
+    out = []
+    for collision in root.find("link[@name='handle']").findall("collision"):
+        cyl, origin = collision.find("geometry/cylinder"), collision.find("origin")
+        z = float(origin.get("xyz").split()[2]) if origin is not None else 0.0
+        out.append((z, float(cyl.get("radius")), float(cyl.get("length")), collision))
+    return out
+
+
+def valve_urdf(shape: ValveShape) -> Path:
+    """valve.urdf itself for the default shape, otherwise a copy with the handle's cylinders (visual
+    and collision) resized to ``shape``: the same mass and inertia, the stem still from the axle."""
+    if shape == valve_shape():
+        return VALVE_URDF_PATH
+    root = ET.parse(VALVE_URDF_PATH).getroot()
+    handle = root.find("link[@name='handle']")
+    for element in handle.findall("visual") + handle.findall("collision"):
+        cyl, origin = element.find("geometry/cylinder"), element.find("origin")
+        if origin.get("rpy"):  # the axle, turned to lie along y
+            cyl.set("radius", f"{shape.axle_radius:.6g}")
+        else:
+            cyl.set("radius", f"{shape.stem_radius:.6g}")
+            cyl.set("length", f"{shape.stem_length:.6g}")
+            origin.set("xyz", f"0 0 {shape.stem_length / 2:.6g}")
+    return _generated_urdf("valve", ET.tostring(root, encoding="unicode"))
 
 
 @lru_cache(maxsize=None)
@@ -227,12 +271,14 @@ def finger_half_height() -> float:
 
 
 class Valve:
-    """The T valve: a fixed stand and a handle turning about the world Y axis through the axle centre."""
+    """The T valve: a fixed stand and a handle turning about the world Y axis through the axle
+    centre; ``shape`` sizes the handle (default: valve.urdf's)."""
 
-    def __init__(self, client, centre_xz: tuple[float, float]) -> None:
+    def __init__(self, client, centre_xz: tuple[float, float], shape: ValveShape | None = None) -> None:
         self.client = client
+        self.shape = shape or valve_shape()
         self.body = client.loadURDF(
-            str(VALVE_URDF_PATH), basePosition=[centre_xz[0], 0.0, centre_xz[1]], useFixedBase=True,
+            str(valve_urdf(self.shape)), basePosition=[centre_xz[0], 0.0, centre_xz[1]], useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE,
         )
         self.joint = 0

@@ -22,7 +22,8 @@ from bc2rl.envs.bullet import connect, p, pybullet_data
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
-from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, OpenManipulatorX, Valve, valve_shape
+from bc2rl.envs.robot import (GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, OpenManipulatorX, Valve, sized_valve,
+                              valve_shape)
 from bc2rl.envs.tasks import (GRIP_RADIUS, GRIP_STEPS, HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT,
                               REWARD_MODES, VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
                               grip_point, in_work_area)
@@ -88,6 +89,10 @@ class ValveEnv(gym.Env):
         reward_mode: str = "shaped",
         grip_offset_range: Range = None,
         grip_steps: int = GRIP_STEPS,
+        handle_length: float | None = None,
+        handle_radius: float | None = None,
+        axle_radius: float | None = None,
+        valve_scale: float = 1.0,
         push_min_improvement: float = PUSH_MIN_IMPROVEMENT,
         reach_min_improvement: float = REACH_MIN_IMPROVEMENT,
         observe_valve: bool = False,
@@ -107,6 +112,10 @@ class ValveEnv(gym.Env):
             raise ValueError(f"turn_direction {turn_direction!r} is not one of {', '.join(TURN_DIRECTIONS)}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
+        self.valve_shape = sized_valve(handle_length, handle_radius, axle_radius, valve_scale)
+        #: The grip point's distance from the axle: the thesis's, moved with the handle's length.
+        self.grip_radius_nominal = GRIP_RADIUS * self.valve_shape.stem_length / valve_shape().stem_length
+        self.grip_radius = self.grip_radius_nominal
         self.kind = task
         self.active_joints = active_joints
         self.active_idx = [ARM_JOINTS.index(f"joint{j}") for j in active_joints]
@@ -155,7 +164,7 @@ class ValveEnv(gym.Env):
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.plane = self.client.loadURDF("plane.urdf", useFixedBase=True)
         self.robot = OpenManipulatorX(self.client, pinch=self.grasps)
-        self.valve = Valve(self.client, tuple(VALVE_CENTRE))
+        self.valve = Valve(self.client, tuple(VALVE_CENTRE), self.valve_shape)
         if self.grasps:
             self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)
             self.robot.use_grasp_physics(GRASP_PHYSICS)
@@ -199,13 +208,13 @@ class ValveEnv(gym.Env):
             self.client.performCollisionDetection()
         self.valve_centre = np.array([config["valve_x"], config["valve_z"]])
         self.handle_angle = float(config["handle_angle"])
-        self.grip_radius = GRIP_RADIUS + float(config.get("grip_offset", 0.0))
+        self.grip_radius = self.grip_radius_nominal + float(config.get("grip_offset", 0.0))
         self.valve.reset(tuple(self.valve_centre), self.handle_angle, config["valve_friction"],
                          config["valve_damping"], self.valve_locked)
         q0 = self.initial_joints.copy()
         q0[self.active_idx] += np.asarray(config["joint_noise"], dtype=float)
         if self.kind == "turn":
-            self.robot.reset(self._turn_start(q0), GRIPPER_CLOSED, finger_start=GRIPPER_CLOSED + valve_shape().stem_radius)
+            self.robot.reset(self._turn_start(q0), GRIPPER_CLOSED, finger_start=GRIPPER_CLOSED + self.valve_shape.stem_radius)
             for _ in range(GRIP_SETTLE_STEPS * self.substeps):
                 self.client.stepSimulation()
         else:
@@ -215,7 +224,7 @@ class ValveEnv(gym.Env):
         angle = self.valve.angle()
         tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
         if self.kind == "reach":
-            self.task.reset(grip_point(self.valve_centre, self.handle_angle), tool)
+            self.task.reset(grip_point(self.valve_centre, self.handle_angle, self.grip_radius), tool)
         elif self.kind == "reach-turn":
             self.task.reset(angle, float(np.linalg.norm(pinch_to_grip)))
         else:

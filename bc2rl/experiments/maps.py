@@ -1,7 +1,7 @@
 """Success maps: where a policy succeeds, over a grid of the valve's parameters.
 
 Each cell fixes one or two parameters (the valve's offsets, the handle's angle, the axle's
-friction or damping) at the cell's values, and plays the same seeded episodes there (everything
+friction or damping, the valve's size) at the cell's values, and plays the same seeded episodes there (everything
 else drawn as the variant draws it), so that cells differ only by their parameters. Cells run in
 parallel processes; the CSV has one row per cell, and the PNG shows the success rate with the
 variant's training ranges outlined.
@@ -24,13 +24,18 @@ from bc2rl.envs.experts import make_expert
 from bc2rl.envs.rollout import run_episodes, wilson_interval
 from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, predictor
 
-#: Map parameters: name → (the env option whose range the cell pins, unit, the env's default value).
+#: Map parameters: name → (the env option the cell pins, unit, the env's default value). An option
+#: ending in ``_range`` is pinned to (value, value); any other is set to the value.
 PARAMETERS: dict[str, tuple[str, str, float]] = {
     "valve_x": ("valve_x_range", "m", 0.0),
     "valve_z": ("valve_z_range", "m", 0.0),
     "handle_angle": ("handle_angle_range", "rad", 0.0),
     "friction": ("valve_friction_range", "N·m", 0.002),
     "damping": ("valve_damping_range", "N·m·s/rad", 0.001),
+    "size_scale": ("valve_scale", "×", 1.0),
+    "handle_length": ("handle_length", "m", 0.04),
+    "handle_radius": ("handle_radius", "m", 0.007),
+    "axle_radius": ("axle_radius", "m", 0.012),
 }
 #: The MODEL argument that maps the task's scripted expert.
 EXPERT = "expert"
@@ -74,14 +79,17 @@ def training_range(task: str, variant: str, param: str) -> tuple[float, float]:
     """The range the variant draws ``param`` from (a single value where it does not vary)."""
     key, _, default = PARAMETERS[param]
     r = get_task(task).env_kwargs(variant).get(key)
-    return (default, default) if r is None else (float(r[0]), float(r[1]))
+    if r is None:
+        return default, default
+    return (float(r[0]), float(r[1])) if key.endswith("_range") else (float(r), float(r))
 
 
 def cell_kwargs(env_kwargs: dict, cell: dict[str, float]) -> dict:
     """The env options of one cell: the variant's, with each mapped parameter pinned to its value."""
     out = dict(env_kwargs)
     for param, value in cell.items():
-        out[PARAMETERS[param][0]] = (float(value), float(value))
+        key = PARAMETERS[param][0]
+        out[key] = (float(value), float(value)) if key.endswith("_range") else float(value)
     return out
 
 

@@ -3,7 +3,7 @@
 Braille characters give each terminal cell 2 × 4 dots, so the drawing is four times finer than
 the text grid, and it works over SSH and in tmux. The geometry comes from the env's own models:
 the links from :func:`bc2rl.envs.kinematics.planar_points` at the measured joint angles, the
-valve from its centre, handle angle and :func:`bc2rl.envs.robot.valve_shape`, the goal from the
+valve from its centre, handle angle and the env's ``valve_shape``, the goal from the
 task. Markers overwrite the dots of their cell: ``o`` the tool point (the pinch point on the grasp
 tasks), ``x`` the goal point (reach-valve's grip point, the handle's grip point on the grasp
 tasks), ``+`` the end of the handle at the goal angle (the tasks that turn the valve).
@@ -17,7 +17,6 @@ import numpy as np
 from rich.text import Text
 
 from bc2rl.envs.kinematics import arm_geometry, planar_points
-from bc2rl.envs.robot import valve_shape
 from bc2rl.envs.tasks import grip_point
 
 #: Dot bits of a braille character, by (column 0..1, row 0..3) inside the cell.
@@ -83,7 +82,7 @@ class SideView:
         u = env.unwrapped
         self._clear()
         self.line((self.x0, 0.0), (self.x0 + 2 * self.width * self.scale, 0.0), "plate")
-        shape, angle = valve_shape(), u.valve.angle()
+        shape, angle = u.valve_shape, u.valve.angle()
         self.circle(u.valve_centre, shape.axle_radius, "valve")
         tip = grip_point(u.valve_centre, angle, shape.stem_length)
         self.line(u.valve_centre, tip, "valve")
