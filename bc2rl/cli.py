@@ -136,7 +136,7 @@ def record(
     show_gui = has_display() if gui is None else gui
     if show_gui and not has_display():
         raise UserError("--gui needs a display (none found): drop --gui")
-    env = make_env(task, render_mode="human" if show_gui else None, **env_kwargs)
+    env = make_env(task, **env_kwargs)
     cam = (camera_size, camera_size) if camera else None
     keys = None
     try:
@@ -144,6 +144,10 @@ def record(
             who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
             writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite,
                                    source=who)
+            if show_gui:  # the window opens once keys answer: keys pressed into a window still busy are lost
+                writer.prepare()
+                env.close()
+                env = make_env(task, render_mode="human", **env_kwargs)
             keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap, gripper=env.unwrapped.gripper_actions)
             if source == "expert":
                 commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)

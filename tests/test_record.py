@@ -136,6 +136,21 @@ def test_gui_source_with_pybullet_key_events(tmp_path, make):
         GuiKeySource(SimpleNamespace(unwrapped=SimpleNamespace(render_mode=None, client=None)))
 
 
+def test_gui_source_counts_a_press_whose_trigger_pybullet_dropped():
+    """Under Xvfb PyBullet sometimes reports a press only by its release (or only as held): still one press each."""
+    from types import SimpleNamespace
+
+    from bc2rl.envs.bullet import p
+
+    down, hit, up = p.KEY_IS_DOWN, p.KEY_WAS_TRIGGERED | p.KEY_IS_DOWN, p.KEY_WAS_RELEASED
+    polls = [{ord("u"): up},  # the trigger lost: the release alone
+             {ord("u"): hit}, {ord("u"): up},  # seen whole: one press
+             {ord("i"): down}, {ord("i"): down}, {ord("i"): up},  # the trigger lost, then held: one press
+             {ord("j"): hit | up}]
+    keys = GuiKeySource(SimpleNamespace(unwrapped=SimpleNamespace(render_mode="human", client=_FakeGuiClient(polls))))
+    assert [keys.read(0.05) for _ in range(5)] == ["u", "u", "i", "j", None]
+
+
 def _panel_rows(text: str) -> dict[str, str]:
     """The rows of the last panel rich printed: label -> value."""
     last = text.split("bc2rl record — ")[-1]
@@ -451,8 +466,8 @@ def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
             window = found.stdout.split()[0] if found.stdout.split() else ""
             time.sleep(0.5)
         assert window, rec.stderr.read() if rec.poll() is not None else "no PyBullet window appeared"
-        time.sleep(2.0)  # the panel is ready once the window draws
-        for key in ("u", "u", "i", "q"):
+        time.sleep(1.0)  # the window opens once the keys answer
+        for key in ("u", "u", "i", "j", "k", "u", "i", "j", "q"):  # eight moves, typed as a person types
             subprocess.run(["xdotool", "windowfocus", "--sync", window, "key", key], env=env, check=True)
             time.sleep(0.4)
         assert rec.wait(timeout=60) == 0, rec.stderr.read()
@@ -461,4 +476,5 @@ def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
             rec.kill()
         xvfb.terminate()
     arrays = load_arrays(open_dataset(tmp_path / "ds"))
-    np.testing.assert_allclose(arrays["action"], [[0.03, 0], [0.03, 0], [0, 0.03]], atol=1e-7)
+    up, down, bend, unbend = [0.03, 0], [-0.03, 0], [0, 0.03], [0, -0.03]
+    np.testing.assert_allclose(arrays["action"], [up, up, bend, down, unbend, up, bend, down], atol=1e-7)

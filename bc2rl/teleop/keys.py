@@ -206,7 +206,9 @@ class GuiKeySource(KeySource):
     """Key presses in the PyBullet GUI window (the env must run with ``render_mode='human'``).
 
     PyBullet reports every key triggered since the last poll at once; all are kept, in key-code
-    order, so that two quick presses between polls are two commands.
+    order, so that two quick presses between polls are two commands. While the simulation steps,
+    PyBullet sometimes drops a press's trigger and reports only its release (seen under Xvfb with
+    keys typed 0.7 s apart: 2 of 7 presses); a release whose press was not seen counts as the press.
     """
 
     name = "gui"
@@ -220,18 +222,30 @@ class GuiKeySource(KeySource):
         self._names = {p.B3G_RIGHT_ARROW: "right", p.B3G_LEFT_ARROW: "left", p.B3G_UP_ARROW: "up",
                        p.B3G_DOWN_ARROW: "down", 27: "esc"}
         self._pending: list[str] = []
+        self._down: set[int] = set()  # keys whose press was seen and whose release was not
 
     def _name(self, code: int) -> str | None:
         return self._names.get(code, chr(code).lower() if 32 < code < 127 else None)
+
+    def _presses(self, events: dict[int, int]) -> list[str]:
+        """The presses in one poll's events (key code → PyBullet's state flags)."""
+        p, out = self._p, []
+        for code, state in sorted(events.items()):
+            pressed = bool(state & p.KEY_WAS_TRIGGERED) or (code not in self._down and bool(state & (p.KEY_IS_DOWN | p.KEY_WAS_RELEASED)))
+            if state & p.KEY_WAS_RELEASED:
+                self._down.discard(code)
+            elif pressed or state & p.KEY_IS_DOWN:
+                self._down.add(code)
+            if pressed and (name := self._name(code)):
+                out.append(name)
+        return out
 
     def read(self, timeout: float | None = None) -> str | None:
         import time
 
         end = None if timeout is None else time.monotonic() + timeout
         while not self._pending:
-            events = self.client.getKeyboardEvents()
-            self._pending = [name for code, state in sorted(events.items())
-                             if state & self._p.KEY_WAS_TRIGGERED and (name := self._name(code))]
+            self._pending = self._presses(self.client.getKeyboardEvents())
             if self._pending:
                 break
             if end is not None and time.monotonic() >= end:
