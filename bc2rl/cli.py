@@ -514,6 +514,10 @@ def eval_cmd(
         console.print(f"video: {video}")
 
 
+BACKEND_HELP = "Where the jobs run: local (processes on this machine) | ray (an embedded Ray, or the cluster of --ray-address)."
+RAY_ADDRESS_HELP = "With --backend ray: the cluster to join (default: RAY_ADDRESS, else an embedded Ray)."
+
+
 @app.command("map")
 def map_cmd(
     model: str = typer.Argument(..., help="PPO .zip, PPO run folder, BC run folder, or `expert` (the scripted expert)."),
@@ -529,6 +533,8 @@ def map_cmd(
                                            help="Policy mode (default: the task's evaluation mode)."),
     seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed of every cell (default: the held-out range)."),
     workers: int = typer.Option(0, min=0, help="Parallel processes (0: one per core)."),
+    backend: str = typer.Option("local", help=BACKEND_HELP),
+    ray_address: str | None = typer.Option(None, help=RAY_ADDRESS_HELP),
     overwrite: bool = typer.Option(False, help="Replace existing PREFIX.csv / PREFIX.png."),
 ) -> None:
     """Success map: a policy's success rate over a grid of valve parameters (CSV and PNG)."""
@@ -545,7 +551,10 @@ def map_cmd(
     existing = [p for p in (csv_path, png_path) if p.exists()]
     if existing and not overwrite:
         raise UserError(f"{existing[0]} already exists: pass --overwrite to replace it")
+    from bc2rl.experiments.backends import BackendError, check_backend
+
     try:
+        check_backend(backend, ray_address)
         axes = [Axis.parse(a) for a in (x, y) if a is not None]
         if model == EXPERT:
             if task is None:
@@ -562,7 +571,7 @@ def map_cmd(
             finally:
                 env.close()
             label = f"{loaded.kind.upper()} {model}"
-    except (MapError, ModelError, ValueError) as e:
+    except (BackendError, MapError, ModelError, ValueError) as e:
         raise UserError(str(e)) from None
     spec = get_task(run_task)
     deterministic = spec.evaluates_greedily(env_kwargs) if stochastic is None else not stochastic
@@ -570,7 +579,8 @@ def map_cmd(
     with Progress(console=console, transient=True) as progress:
         bar = progress.add_task(f"map: {n_cells} cells × {episodes_per_cell} episodes", total=n_cells)
         rows = run_map(model, run_task, env_kwargs, axes, episodes_per_cell, deterministic=deterministic, seed=seed,
-                       workers=workers, on_cell=lambda _: progress.advance(bar))
+                       workers=workers, on_cell=lambda _: progress.advance(bar), backend=backend,
+                       ray_address=ray_address)
     write_csv(rows, csv_path)
     mode = "greedy" if deterministic else "stochastic"
     plot_map(rows, axes, [training_range(run_task, variant, a.param) for a in axes],
@@ -611,6 +621,8 @@ def compare(
     heldout_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out episodes per final policy and mode."),
     stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
     workers: int = typer.Option(0, min=0, show_default=False, help="Parallel seed processes (default: one per core)."),
+    backend: str = typer.Option("local", help=BACKEND_HELP),
+    ray_address: str | None = typer.Option(None, help=RAY_ADDRESS_HELP),
 ) -> None:
     """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers, the scripted
     expert and residual PPO over it or over BC), over seeds."""
@@ -633,7 +645,8 @@ def compare(
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
                             residual={"temperature": residual_temperature, "std": residual_std,
-                                      "value_warmup": value_warmup}, workers=workers)
+                                      "value_warmup": value_warmup}, workers=workers, backend=backend,
+                            ray_address=ray_address)
         with Progress(console=console) as progress:
             bar = progress.add_task(f"compare {task} ({variant})", total=seeds)
             results = run_compare(cfg, out, on_seed_done=lambda s: progress.advance(bar))

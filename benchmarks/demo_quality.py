@@ -19,7 +19,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: The cells: name → compare options (the demonstrations and BC's epochs).
@@ -91,13 +91,14 @@ def main() -> None:
     ap.add_argument("--eval-freq", type=int, default=2_000)
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--out", type=Path, default=Path("runs/quality"))
+    add_backend_options(ap)
     args = ap.parse_args()
     command = rerun_command("demo_quality.py", args)
     for task in args.tasks:
         lines = [f"Command: `{command}`. Machine: {machine()}.", ""]
         root = args.out / task
         scratch_cmd = compare_args(task, root / "scratch", {}, args, "ppo")
-        scratch_results = run_compare(scratch_cmd)
+        scratch_results = run_compare(scratch_cmd, args)
         scratch = scratch_results["methods"]["ppo"]
         h = scratch["heldout"]
         other = "stochastic" if h["mode"] == "deterministic" else "deterministic"
@@ -115,7 +116,7 @@ def main() -> None:
         commands = []
         for cell, options in CELLS.items():
             cmd = compare_args(task, root / slug(cell), options, args, "bc,bc_ppo")
-            res = run_compare(cmd)
+            res = run_compare(cmd, args)
             m, p = res["methods"], res["probability_of_improvement"]
             # PPO from scratch's held-out scores are shared: P(BC→PPO > scratch) is computed against them.
             from bc2rl.experiments.stats import probability_of_improvement

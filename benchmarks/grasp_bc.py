@@ -13,7 +13,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
 
@@ -25,6 +25,7 @@ def main() -> None:
     ap.add_argument("--demos", nargs="+", type=int, default=[20, 50, 100])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path("runs/grasp_bc"))
+    add_backend_options(ap)
     args = ap.parse_args()
     lines = [f"Command: `{rerun_command('grasp_bc.py', args)}`. Machine: {machine()}.", "",
              "| expert demonstrations | close presses / frames | BC held-out, greedy | BC held-out, stochastic "
@@ -34,7 +35,7 @@ def main() -> None:
     for n in args.demos:
         cmd = ["compare", "--task", "reach-turn-valve", "--variant", "random", "--methods", "bc", "--demos", str(n),
                "--seeds", str(args.seeds), "--out", str(args.out / str(n))]
-        res = run_compare(cmd)
+        res = run_compare(cmd, args)
         per_seed = [seed["bc"]["final"]["deterministic"] for seed in res["curves"].values()]
         actions = load_arrays(open_dataset(args.out / str(n) / "dataset"))["action"]
         closes = int((actions[:, -1] < 0).sum())  # the gripper command is the action's last component

@@ -21,7 +21,7 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 REWARDS = ("sparse", "shaped")
@@ -69,6 +69,7 @@ def main() -> None:
     ap.add_argument("--eval-freq", type=int, default=10_000)
     ap.add_argument("--eval-episodes", type=int, default=30)
     ap.add_argument("--out", type=Path, default=Path("runs/grasp"))
+    add_backend_options(ap)
     args = ap.parse_args()
     command = rerun_command("grasp_tasks.py", args)
     for task in args.tasks:
@@ -84,7 +85,7 @@ def main() -> None:
         commands, first = [], None
         for reward in args.rewards:
             cmd = compare_args(task, reward, args)
-            res = run_compare(cmd)
+            res = run_compare(cmd, args)
             m, p = res["methods"], res["probability_of_improvement"]
             h = m["ppo"]["heldout"]
             first = first or h

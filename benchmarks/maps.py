@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from demo_quality import compare_args
-from report import REPO, machine, rerun_command, write_section
+from report import REPO, add_backend_options, backend_args, machine, rerun_command, write_section
 
 DOC = REPO / "docs" / "MAPS.md"
 HEADER = ("# Success maps\n\nWhere each policy succeeds, over the valve's parameters. Each section is written by "
@@ -32,7 +32,7 @@ BUDGETS = {"reach-valve": 80_000, "push-valve": 20_000}
 ANGLES = {"reach-valve": (-3.6, 0.6), "push-valve": (-0.45, 0.45)}
 
 
-def policies(task: str, quality: Path) -> dict[str, str]:
+def policies(task: str, quality: Path, backend=None) -> dict[str, str]:
     """Label → MODEL argument of ``cli.py map``; trains what is missing with demo_quality's compares."""
     args = argparse.Namespace(seeds=5, timesteps=BUDGETS[task], eval_freq=2_000, eval_episodes=50)
     runs = {"20_expert": ({"demos": 20}, "bc,bc_ppo"), "scratch": ({}, "ppo")}
@@ -40,7 +40,7 @@ def policies(task: str, quality: Path) -> dict[str, str]:
         folder = quality / task / cell
         if not (folder / "seed_0").exists():
             cmd = compare_args(task, folder, options, args, methods)
-            subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+            subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, *backend_args(backend)], check=True, cwd=REPO)
     return {"scripted expert": "expert", "BC": str(quality / task / "20_expert" / "seed_0" / "bc"),
             "BC→PPO": str(quality / task / "20_expert" / "seed_0" / "bc_ppo"),
             "PPO from scratch": str(quality / task / "scratch" / "seed_0" / "ppo")}
@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--quality", type=Path, default=Path("runs/quality"))
     ap.add_argument("--remake", nargs="+", default=list(KINDS), choices=KINDS,
                     help="maps to make afresh; the others are read from their CSVs in docs/maps")
+    add_backend_options(ap)
     args = ap.parse_args()
     images = REPO / "docs" / "maps"
     command = rerun_command("maps.py", args)
@@ -99,14 +100,14 @@ def main() -> None:
                  "| maps |", "|---|---:|---:|---:|---:|---|"]
         by_size = ["| policy | " + " | ".join(f"{v:g}×" for v in sizes) + " |", "|---|" + "---:|" * len(sizes)]
         commands = []
-        for label, model in policies(task, args.quality).items():
+        for label, model in policies(task, args.quality, args).items():
             slug = f"{task}_{label.split()[0].lower().replace('→', '_')}"
             cells = []
             for kind in KINDS:
                 cmd = ["map", model, "--task", task, *axes[kind], "--episodes-per-cell", str(args.episodes_per_cell),
                        "--out", str(images / f"{slug}_{kind}"), "--overwrite"]
                 if kind in args.remake or not (images / f"{slug}_{kind}.csv").exists():
-                    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+                    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, *backend_args(args)], check=True, cwd=REPO)
                 commands.append(f"- {label}, {kind.replace('_', ' × ')}: `python cli.py {shlex.join(cmd)}`")
                 cells += rate(images / f"{slug}_{kind}.csv", inside[kind])
             lines.append(f"| {label} | {' | '.join(cells)} "

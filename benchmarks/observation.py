@@ -16,7 +16,7 @@ import json
 import shlex
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 SETTINGS: dict[str, dict[str, dict]] = {
@@ -83,6 +83,7 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=list(SETTINGS))
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--timesteps", type=int, default=50_000)
+    add_backend_options(ap)
     args = ap.parse_args()
     lines = [f"Command: `python benchmarks/observation.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
              f"--timesteps {args.timesteps}`. Machine: {machine()}.", "",
@@ -98,14 +99,14 @@ def main() -> None:
             if options:
                 base += ["--env-kwargs", json.dumps(options)]
             bc_cmd = base + ["--methods", "bc", "--out", str(Path("runs/observation") / task / slug(name))]
-            bc = run_compare(bc_cmd)
+            bc = run_compare(bc_cmd, args)
             commands.append(f"- {task}, {name}, BC: `python cli.py {shlex.join(bc_cmd)}`")
             ppo_cells = ["–", "–"]
             if name in PPO_ROWS.get(task, ()):
                 folder = Path("runs/quality") / task / "scratch" if not options else Path("runs/observation") / task / f"{slug(name)}_ppo"
                 ppo_cmd = base + ["--methods", "ppo", "--timesteps", str(args.timesteps), "--eval-freq", "2000",
                                   "--eval-episodes", "50", "--out", str(folder)]
-                ppo = run_compare(ppo_cmd)
+                ppo = run_compare(ppo_cmd, args)
                 ppo_cells = [heldout_iqm(ppo, "ppo", "deterministic"), heldout_iqm(ppo, "ppo", "stochastic")]
                 commands.append(f"- {task}, {name}, PPO from scratch: `python cli.py {shlex.join(ppo_cmd)}`")
             lines.append(f"| {task} | {name} | {heldout_iqm(bc, 'bc', 'deterministic')} | {heldout_iqm(bc, 'bc', 'stochastic')} "

@@ -35,18 +35,40 @@ def write_section(name: str, body: str, doc: Path = DOC, header: str = HEADER) -
     return doc
 
 
+#: Options that choose where jobs run, not what they compute: left out of the rerun command.
+BACKEND_OPTIONS = ("backend", "ray_address")
+
+
+def add_backend_options(ap) -> None:
+    """``--backend local|ray`` and ``--ray-address``, passed on to every ``cli.py compare`` / ``map``."""
+    ap.add_argument("--backend", default="local", choices=("local", "ray"),
+                    help="where the compares' jobs run (cli.py compare --backend)")
+    ap.add_argument("--ray-address", default=None, help="with --backend ray: the cluster to join")
+
+
+def backend_args(args) -> list[str]:
+    """The ``--backend`` (and ``--ray-address``) arguments of ``cli.py compare`` / ``map`` for ``args``."""
+    if args is None or getattr(args, "backend", "local") == "local":
+        return []
+    return ["--backend", args.backend, *(["--ray-address", args.ray_address] if args.ray_address else [])]
+
+
 def rerun_command(script: str, args) -> str:
-    """The command that reruns ``benchmarks/<script>`` with every option of ``args`` spelled out."""
+    """The command that reruns ``benchmarks/<script>`` with every option of ``args`` spelled out
+    (but where its jobs ran)."""
     parts = [f"python benchmarks/{script}"]
     for key, value in vars(args).items():
+        if key in BACKEND_OPTIONS:
+            continue
         value = " ".join(map(str, value)) if isinstance(value, (list, tuple)) else value
         parts.append(f"--{key.replace('_', '-')} {value}")
     return " ".join(parts)
 
 
-def run_compare(cmd: list[str]) -> dict:
-    """Run (or resume) ``python cli.py compare …`` with these arguments; its results.json."""
-    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd], check=True, cwd=REPO)
+def run_compare(cmd: list[str], args=None) -> dict:
+    """Run (or resume) ``python cli.py compare …`` with these arguments (on ``args``'s backend);
+    its results.json."""
+    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, *backend_args(args)], check=True, cwd=REPO)
     return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
 
 

@@ -20,7 +20,7 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import REPO, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: name → (task, env options on top of the random variant, in words).
@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--eval-freq", type=int, default=5_000)
     ap.add_argument("--eval-episodes", type=int, default=30)
     ap.add_argument("--out", type=Path, default=Path("runs/residual"))
+    add_backend_options(ap)
     args = ap.parse_args()
     command = rerun_command("residual.py", args)
     labels = ("scripted expert", "PPO from scratch", "BC", "BC→PPO", "residual over the expert", "residual over BC")
@@ -91,7 +92,7 @@ def main() -> None:
     commands, first = [], None
     for name in args.configs:
         cmd = compare_args(name, args)
-        res = run_compare(cmd)
+        res = run_compare(cmd, args)
         m, p = res["methods"], res["probability_of_improvement"]
         mode = m["ppo"]["heldout"]["mode"]
         first = first or m["ppo"]["heldout"]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from report import REPO, heldout_iqm, machine, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 SETTINGS: dict[str, dict] = {
@@ -58,12 +58,13 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--timesteps", type=int, default=40_000)
     ap.add_argument("--out", type=Path, default=Path("runs/warm_start"))
+    add_backend_options(ap)
     args = ap.parse_args()
     root = args.out / args.task
     base = ["compare", "--task", args.task, "--variant", "random", "--seeds", str(args.seeds),
             "--timesteps", str(args.timesteps)]
     scratch_cmd = base + ["--methods", "ppo", "--out", str(root / "scratch")]
-    scratch = run_compare(scratch_cmd)
+    scratch = run_compare(scratch_cmd, args)
     diag = {"PPO from scratch": [first_updates(root / "scratch" / f"seed_{s}" / "ppo") for s in range(args.seeds)]}
     h = scratch["methods"]["ppo"]["heldout"]
     lines = [f"Command: `python benchmarks/warm_start.py --task {args.task} --seeds {args.seeds} --timesteps "
@@ -82,7 +83,7 @@ def main() -> None:
                           "--value-pretrain", str(opts["value_pretrain"]), "--out", str(folder)]
             for k, v in start_opts.items():
                 cmd += [f"--{k.replace('_', '-')}", str(v)]
-            res = run_compare(cmd)
+            res = run_compare(cmd, args)
             m = res["methods"]
             reports = [json.loads((folder / f"seed_{s}" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
                        for s in range(args.seeds)]

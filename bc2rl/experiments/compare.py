@@ -11,21 +11,21 @@ probability of improvement of BC→PPO over PPO from scratch).
 Layout of ``out``: ``dataset/`` (expert demonstrations, recorded once; none when only PPO from
 scratch runs), ``seed_<k>/<method>/`` (one BC or PPO run each, with ``done.json`` once finished,
 so an interrupted compare resumes where it stopped), ``results.json``, ``results.md`` and
-``curves.png``.
+``curves.png``. Each seed is one job (:mod:`bc2rl.experiments.backends`: local processes or Ray);
+a seed whose runs are all done is read back, not submitted again.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
 from bc2rl.envs.rollout import wilson_interval
+from bc2rl.experiments.backends import BackendError, check_backend, run_jobs
 
 METHODS = ("expert", "ppo", "bc", "bc_ppo", "bc_ppo_stab", "residual_expert", "residual_bc")
 LABELS = {"expert": "scripted expert", "ppo": "PPO from scratch", "bc": "BC alone", "bc_ppo": "BC→PPO",
@@ -43,7 +43,7 @@ RESIDUAL_VALUE_WARMUP = 5_000
 BASE_OF = {"bc_ppo": "bc", "bc_ppo_stab": "bc", "residual_expert": "expert", "residual_bc": "bc"}
 THRESHOLDS = (0.90, 0.95)
 #: Settings that may differ when a compare is resumed (each seed's and method's runs do not depend on them).
-RESUMABLE_CHANGES = ("seeds", "methods", "workers")
+RESUMABLE_CHANGES = ("seeds", "methods", "workers", "backend", "ray_address")
 
 
 def _default_warm_start() -> dict:
@@ -73,6 +73,8 @@ class CompareConfig:
     residual: dict = field(default_factory=lambda: {"temperature": 1.0, "std": 0.1,
                                                     "value_warmup": RESIDUAL_VALUE_WARMUP})  # the residual methods'
     workers: int = 0  # 0: one per core, at most one per seed
+    backend: str = "local"  # local | ray (bc2rl.experiments.backends)
+    ray_address: str | None = None  # a Ray cluster to join (None: RAY_ADDRESS, or an embedded Ray)
 
     def __post_init__(self) -> None:
         self.methods = tuple(self.methods)
@@ -83,6 +85,10 @@ class CompareConfig:
             raise ValueError("the BC→PPO and residual-over-BC methods start from BC's runs: add bc to --methods")
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
+        try:
+            check_backend(self.backend, self.ray_address)
+        except BackendError as e:
+            raise ValueError(str(e)) from None
 
     def env_options(self) -> dict:
         """The env kwargs every run of this compare uses: the variant's, updated by ``env_kwargs``."""
@@ -194,10 +200,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
 
 
 def run_seed(cfg: CompareConfig, seed: int, out: Path) -> dict:
-    """Every method of ``cfg`` on one seed (BC first: the warm starts need it)."""
-    import torch
-
-    torch.set_num_threads(1)  # seeds run in parallel processes, one core each
+    """Every method of ``cfg`` on one seed (BC first: the warm starts need it): one compare job."""
     env_kwargs = cfg.env_options()
     order = sorted(cfg.methods, key=lambda m: (m != "bc", METHODS.index(m)))  # BC first: others start from it
     return {m: run_method(m, cfg, seed, out / "dataset", out / f"seed_{seed}" / m, env_kwargs) for m in order}
@@ -312,7 +315,8 @@ def markdown_table(summary: dict, cfg: CompareConfig) -> str:
 
 
 def _config_record(cfg: CompareConfig) -> dict:
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items() if k != "workers"}
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()
+            if k not in ("workers", "backend", "ray_address")}
 
 
 #: Settings only some methods use: a compare whose finished runs used none of those methods may
@@ -361,23 +365,27 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     if cfg.uses_demos:
         record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
     seeds = list(range(cfg.seeds))
-    workers = cfg.workers or min(len(seeds), os.cpu_count() or 1)
     per_seed: dict[int, dict] = {}
-    if workers <= 1:
-        for s in seeds:
-            per_seed[s] = run_seed(cfg, s, out)
+    for s in seeds:  # a seed whose runs are all done is read back, not submitted again
+        runs = {m: _done(out / f"seed_{s}" / m) for m in cfg.methods}
+        if all(r is not None for r in runs.values()):
+            per_seed[s] = runs
             if on_seed_done:
                 on_seed_done(s)
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_seed, cfg, s, out): s for s in seeds}
-            for fut in as_completed(futures):
-                per_seed[futures[fut]] = fut.result()
-                if on_seed_done:
-                    on_seed_done(futures[fut])
+    todo = [s for s in seeds if s not in per_seed]
+
+    def finished(job) -> None:
+        per_seed[todo[job.index]] = job.value
+        if on_seed_done:
+            on_seed_done(todo[job.index])
+
+    ran = run_jobs(run_seed, [(cfg, s, out) for s in todo], backend=cfg.backend,
+                   workers=cfg.workers or max(1, min(len(todo), os.cpu_count() or 1)),
+                   address=cfg.ray_address, on_done=finished)
+    jobs = {"backend": cfg.backend, "submitted": todo, "nodes": {str(todo[j.index]): j.node for j in ran}}
     per_seed = dict(sorted(per_seed.items()))
     summary = summarise(per_seed, cfg)
-    results = {"config": mine, **summary, "curves": {str(s): per_seed[s] for s in seeds}}
+    results = {"config": mine, **summary, "curves": {str(s): per_seed[s] for s in seeds}, "jobs": jobs}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(markdown_table(summary, cfg))
     options = "".join(f", {k}={v}" for k, v in cfg.env_kwargs.items())  # what --env-kwargs changed

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import csv
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
@@ -22,6 +20,7 @@ import numpy as np
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.experts import make_expert
 from bc2rl.envs.rollout import run_episodes, wilson_interval
+from bc2rl.experiments.backends import run_jobs
 from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, predictor
 
 #: Map parameters: name → (the env option the cell pins, unit, the env's default value). An option
@@ -130,28 +129,19 @@ def _run_cell(model: str, task: str, env_kwargs: dict, cell: dict[str, float], e
 
 def run_map(model: str, task: str, env_kwargs: dict, axes: list[Axis], episodes_per_cell: int,
             deterministic: bool = True, seed: int = HELDOUT_SEED_BASE, workers: int = 0,
-            on_cell: Callable[[dict], None] | None = None) -> list[dict]:
-    """Every cell's row, in grid order (the first axis varies slowest); ``on_cell`` after each one."""
+            on_cell: Callable[[dict], None] | None = None, backend: str = "local",
+            ray_address: str | None = None) -> list[dict]:
+    """Every cell's row, in grid order (the first axis varies slowest); ``on_cell`` after each one.
+    Each cell is one job (:mod:`bc2rl.experiments.backends`); torch does not survive fork, so
+    local workers are spawned."""
     if not 1 <= len(axes) <= 2 or len({a.param for a in axes}) != len(axes):
         raise MapError("pass one axis (--x) for a curve or two different ones (--x and --y) for a map")
     grid = np.meshgrid(*(a.values() for a in axes), indexing="ij")
     cells = [{a.param: float(g.flat[i]) for a, g in zip(axes, grid)} for i in range(grid[0].size)]
-    workers = workers or min(len(cells), os.cpu_count() or 1)
     args = [(model, task, env_kwargs, cell, episodes_per_cell, seed, deterministic) for cell in cells]
-    rows: list[dict | None] = [None] * len(cells)
-    if workers <= 1:
-        for i, a in enumerate(args):
-            rows[i] = _run_cell(*a)
-            if on_cell:
-                on_cell(rows[i])
-        return rows  # type: ignore[return-value]
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:  # torch does not survive fork
-        futures = {pool.submit(_run_cell, *a): i for i, a in enumerate(args)}
-        for f in as_completed(futures):
-            rows[futures[f]] = f.result()
-            if on_cell:
-                on_cell(rows[futures[f]])
-    return rows  # type: ignore[return-value]
+    jobs = run_jobs(_run_cell, args, backend=backend, workers=workers or min(len(cells), os.cpu_count() or 1),
+                    address=ray_address, on_done=(lambda job: on_cell(job.value)) if on_cell else None)
+    return [job.value for job in jobs]
 
 
 def write_csv(rows: list[dict], path: Path) -> None:

@@ -1,0 +1,72 @@
+"""The experiments' job backends: local processes and Ray (embedded, and a simulated two-node cluster)."""
+
+import json
+
+import pytest
+
+from bc2rl.experiments.backends import BackendError, check_backend, run_jobs
+from bc2rl.experiments.compare import CompareConfig, run_compare
+
+ray = pytest.importorskip("ray")
+
+TINY = dict(task="reach-valve", seeds=2, timesteps=256, eval_freq=128, eval_episodes=2, heldout_episodes=2,
+            methods=("ppo",))
+
+
+@pytest.fixture(autouse=True)
+def _no_usage_stats(monkeypatch):
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+
+
+def test_both_backends_run_every_job_in_order():
+    for backend in ("local", "ray"):  # jobs are pickled by reference: a function workers can import
+        jobs = run_jobs(pow, [(k, 2) for k in range(4)], backend=backend, workers=2)
+        assert [j.value for j in jobs] == [0, 1, 4, 9] and [j.index for j in jobs] == [0, 1, 2, 3]
+    assert all(j.node != "local" for j in run_jobs(pow, [(1, 2)], backend="ray", workers=1))
+    with pytest.raises(BackendError, match="unknown backend 'spark'"):
+        check_backend("spark")
+    with pytest.raises(BackendError, match="--ray-address goes with --backend ray"):
+        check_backend("local", "127.0.0.1:6379")
+
+
+def test_a_compare_on_ray_matches_local_and_a_rerun_submits_nothing(tmp_path, monkeypatch):
+    cfg = dict(TINY)  # the default preset: Ray's workers import the package afresh
+    local = run_compare(CompareConfig(**cfg, workers=1), tmp_path / "local")
+    on_ray = run_compare(CompareConfig(**cfg, backend="ray", workers=2), tmp_path / "ray")
+    assert on_ray["jobs"]["backend"] == "ray" and on_ray["jobs"]["submitted"] == [0, 1]
+    assert set(on_ray) == set(local) and set(on_ray["methods"]["ppo"]) == set(local["methods"]["ppo"])
+    assert on_ray["methods"]["ppo"]["heldout"]["per_seed"] == local["methods"]["ppo"]["heldout"]["per_seed"]
+    again = run_compare(CompareConfig(**cfg, backend="ray"), tmp_path / "ray")
+    assert again["jobs"]["submitted"] == [] and again["methods"] == on_ray["methods"]
+
+
+def test_a_two_node_cluster_runs_a_compare_on_both_nodes(tmp_path):
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    try:
+        results = run_compare(CompareConfig(**TINY, backend="ray", ray_address=cluster.address),
+                              tmp_path / "cmp")
+    finally:
+        cluster.shutdown()
+    nodes = results["jobs"]["nodes"]
+    assert sorted(nodes) == ["0", "1"] and len(set(nodes.values())) == 2  # one seed on each node
+    saved = json.loads((tmp_path / "cmp" / "results.json").read_text())
+    assert saved["jobs"]["nodes"] == nodes
+
+
+def test_bad_backends_are_refused_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cli = Path(__file__).resolve().parent.parent / "cli.py"
+    for args, message in ((["--backend", "spark"], "unknown backend 'spark'"),
+                          (["--ray-address", "10.0.0.1:6379"], "--ray-address goes with --backend ray")):
+        for command in (["compare", "--task", "reach-valve", "--out", str(tmp_path / "c")],
+                        ["map", "expert", "--task", "reach-valve", "--x", "valve_x:0:0.01:2", "--out", str(tmp_path / "m")]):
+            r = subprocess.run([sys.executable, str(cli), *command, *args], capture_output=True, text=True)
+            assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "c").exists()
