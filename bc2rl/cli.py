@@ -657,6 +657,54 @@ def compare(
 
 
 @app.command()
+def sweep(
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Sweep folder (resumable: rerun with the same settings; --trials is the total)."),
+    trials: int = typer.Option(20, min=1, help="Finished trials the study aims at."),
+    init: Path | None = typer.Option(None, help="BC run to fine-tune (sweeps the warm start's settings too); "
+                                     "without it, PPO from scratch."),
+    variant: str = typer.Option("random", help=VARIANT_HELP + " (PPO from scratch; a BC run keeps its own)"),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
+    timesteps: int = typer.Option(30_000, min=1, help="Env steps per trial."),
+    eval_freq: int = typer.Option(2_000, min=1, help="Env steps between a trial's curve evaluations."),
+    eval_episodes: int = typer.Option(30, min=1, help="Curve episodes per evaluation (the score's episodes)."),
+    heldout_episodes: int = typer.Option(100, min=1, help="Held-out episodes of each trial's final policy."),
+    seed: int = typer.Option(0, help="PPO seed of every trial; the sampler's seed."),
+    storage: str | None = typer.Option(None, help="Optuna storage URL shared by many workers, e.g. "
+                                       "sqlite:///sweep.db (default: a journal file in --out)."),
+    study_name: str = typer.Option("bc2rl", help="The study's name in the storage."),
+    workers: int = typer.Option(1, min=1, help="Trials at once (local processes or Ray tasks)."),
+    backend: str = typer.Option("local", help=BACKEND_HELP),
+    ray_address: str | None = typer.Option(None, help=RAY_ADDRESS_HELP),
+) -> None:
+    """Search PPO's (and the warm start's) settings with Optuna; prints the best as a command line."""
+    from rich.progress import Progress
+
+    from bc2rl.experiments.backends import BackendError, check_backend
+    from bc2rl.experiments.sweep import SweepConfig, SweepError, run_sweep
+
+    _check_task(task, variant)
+    try:
+        check_backend(backend, ray_address)
+        cfg = SweepConfig(task=task, trials=trials, init=None if init is None else str(init), variant=variant,
+                          env_kwargs=_parse_env_kwargs(env_kwargs, task, variant), timesteps=timesteps,
+                          eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
+                          seed=seed, storage=storage, study_name=study_name)
+        with Progress(console=console) as progress:
+            bar = progress.add_task(f"sweep {task}", total=None)
+            result = run_sweep(cfg, out, backend=backend, workers=workers, address=ray_address,
+                               on_trial=lambda _: progress.advance(bar))
+    except (BackendError, SweepError, ValueError) as e:
+        raise UserError(str(e)) from None
+    console.print((out / "trials.md").read_text(), soft_wrap=True)
+    best = result["best"]
+    if best:
+        console.print(f"best: trial {best['trial']}, curve AUC {best['curve_auc']:.3f}, held-out "
+                      f"{best['heldout_success']:.1%}", soft_wrap=True)
+    console.print(f"wrote {out / 'trials.csv'}, {out / 'trials.md'}, {out / 'best.json'}")
+
+
+@app.command()
 def pipeline(
     task: str = typer.Option("reach-valve", help=TASK_HELP),
     out: Path = typer.Option(Path("runs/pipeline"), help="Run folder for every stage's output."),

@@ -1,0 +1,259 @@
+"""Hyper-parameter sweeps with Optuna: PPO's and the warm start's settings for one task.
+
+Each trial is one run (``finetune`` from the BC run ``init``, or ``train`` from scratch without
+it) on the sweep's budget, its settings drawn by Optuna's TPE sampler from :data:`SPACE` (and
+:data:`WARM_SPACE` for warm starts). A trial's score is its learning curve's area: the mean
+success over every curve evaluation (the curve episodes, disjoint from the held-out ones), so
+the search rewards learning fast and staying up; each trial's final policy is also measured on
+held-out episodes, which choose nothing and report how the chosen settings generalise.
+
+The study lives in an Optuna storage: by default a journal file in the sweep folder
+(``optuna.journal``), or any storage URL (``sqlite:///…``, ``postgresql://…``) that workers on
+many machines share. Trials run as jobs of :mod:`bc2rl.experiments.backends` (local processes or
+Ray tasks), each loading the study, so a sweep resumes where it stopped: ``trials`` is the total
+it aims at, and finished trials count. Writes ``trials.csv`` and ``trials.md`` (one row per
+trial) and ``best.json`` (the best trial's settings and the command that reruns them).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+#: PPO's settings a sweep draws: name → (kind, choices or (low, high)); "log": log-uniform float.
+SPACE: dict[str, tuple[str, object]] = {
+    "learning_rate": ("log", (1e-5, 1e-3)),
+    "ent_coef": ("log", (1e-6, 1e-2)),
+    "clip_range": ("float", (0.1, 0.3)),
+    "n_steps": ("choice", (128, 256, 512)),
+    "n_epochs": ("int", (3, 15)),
+}
+#: The warm start's settings (sweeps from a BC run only).
+WARM_SPACE: dict[str, tuple[str, object]] = {
+    "target_entropy": ("choice", (0.0, 0.05, 0.1, 0.25)),
+    "value_pretrain_epochs": ("choice", (0, 20)),
+    "critic_warmup_steps": ("choice", (0, 2_000, 5_000)),
+}
+#: The command-line option of each setting in ``finetune``/``train``.
+OPTIONS = {"learning_rate": "--learning-rate", "ent_coef": "--ent-coef", "clip_range": "--clip-range",
+           "n_steps": "--n-steps", "n_epochs": "--n-epochs", "target_entropy": "--target-entropy",
+           "value_pretrain_epochs": "--value-pretrain", "critic_warmup_steps": "--critic-warmup"}
+JOURNAL = "optuna.journal"
+
+
+class SweepError(Exception):
+    """A sweep that cannot run as asked; the message says why and what to do."""
+
+
+@dataclass
+class SweepConfig:
+    task: str
+    trials: int
+    init: str | None = None  # BC run to fine-tune; None: PPO from scratch
+    variant: str = "random"
+    env_kwargs: dict = field(default_factory=dict)  # on top of the variant's (a BC run's own when init is given)
+    timesteps: int = 30_000
+    eval_freq: int = 2_000
+    eval_episodes: int = 30
+    heldout_episodes: int = 100
+    seed: int = 0  # every trial's PPO seed; the sampler's seed
+    storage: str | None = None  # None: a journal file in the sweep folder
+    study_name: str = "bc2rl"
+
+    def space(self) -> dict[str, tuple[str, object]]:
+        return {**SPACE, **(WARM_SPACE if self.init else {})}
+
+
+def storage_for(cfg: SweepConfig, out: Path):
+    """The Optuna storage: ``cfg.storage`` (a URL), or the journal file in ``out``."""
+    if cfg.storage:
+        return cfg.storage
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    return JournalStorage(JournalFileBackend(str(out / JOURNAL)))
+
+
+def suggest(trial, space: dict[str, tuple[str, object]]) -> dict:
+    """One trial's settings drawn from ``space``."""
+    out = {}
+    for name, (kind, spec) in space.items():
+        if kind == "log":
+            out[name] = trial.suggest_float(name, *spec, log=True)
+        elif kind == "float":
+            out[name] = trial.suggest_float(name, *spec)
+        elif kind == "int":
+            out[name] = trial.suggest_int(name, *spec)
+        else:
+            out[name] = trial.suggest_categorical(name, list(spec))
+    return out
+
+
+def env_options(cfg: SweepConfig) -> dict:
+    """The env options every trial uses: the BC run's (warm starts) or the variant's, with ``env_kwargs``."""
+    if cfg.init:
+        from bc2rl.bc.trainer import BCError, load_bc
+
+        try:
+            base = load_bc(cfg.init)[1]["env_kwargs"]
+        except BCError as e:
+            raise SweepError(str(e)) from None
+    else:
+        from bc2rl.envs import get_task
+
+        base = get_task(cfg.task).env_kwargs(cfg.variant)
+    return {**base, **cfg.env_kwargs}
+
+
+def run_config(cfg: SweepConfig, params: dict):
+    """The RunConfig of a trial with these settings."""
+    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, RunConfig, resolve_ppo
+
+    ppo = resolve_ppo("default", {k: v for k, v in params.items() if k in SPACE})  # n_steps ≥ its batch of 128
+    warm = {k: params.get(k, v) for k, v in NO_WARM_START_PREP.items()}
+    stabilisers = {**NO_STABILISERS, "critic_warmup_steps": int(params.get("critic_warmup_steps", 0))}
+    return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_options(cfg), ppo=ppo,
+                     stabilisers=stabilisers, warm_start=warm, init=cfg.init, n_envs=1, seed=cfg.seed,
+                     eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes, checkpoint_freq=10**9)
+
+
+def _objective(cfg: SweepConfig, out: Path):
+    def objective(trial) -> float:
+        from bc2rl.policy.evaluation import evaluate
+        from bc2rl.rl.models import load_model
+        from bc2rl.rl.training import run_training
+
+        params = suggest(trial, cfg.space())
+        run = run_config(cfg, params)
+        folder = out / "trials" / f"trial_{trial.number}"
+        summary = run_training(run, folder, overwrite=True, progress_bar=False)
+        curve = [row["success_rate"] for row in summary["curve"]]
+        model = load_model(folder / "ppo.zip", cfg.task)
+        mode = "deterministic" if run.eval_deterministic else "stochastic"
+        final = evaluate(model.policy, cfg.task, run.env_kwargs, cfg.heldout_episodes, modes=(mode,), wrap=model.wrap)[mode]
+        trial.set_user_attr("heldout_success", final["success_rate"])
+        trial.set_user_attr("heldout_ci95", list(final["success_ci95"]))
+        trial.set_user_attr("final_curve_success", curve[-1])
+        trial.set_user_attr("wall_time", summary["wall_time"])
+        return float(sum(curve) / len(curve))
+
+    return objective
+
+
+def run_trial(cfg: SweepConfig, out: Path, sampler_seed: int) -> int:
+    """One trial of the study (a backend job): load the study, draw, run, record; its number."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(study_name=cfg.study_name, storage=storage_for(cfg, out),
+                              sampler=optuna.samplers.TPESampler(seed=sampler_seed))
+    numbers: list[int] = []
+    study.optimize(_objective(cfg, out), n_trials=1, callbacks=[lambda s, t: numbers.append(t.number)])
+    return numbers[0]
+
+
+def _check(cfg: SweepConfig) -> None:
+    from bc2rl.envs import get_task
+
+    if cfg.trials < 1 or cfg.timesteps < 1:
+        raise SweepError("--trials and --timesteps must be positive")
+    try:
+        get_task(cfg.task)
+    except ValueError as e:
+        raise SweepError(str(e)) from None
+    if cfg.init:
+        from bc2rl.bc.trainer import BCError, load_bc
+
+        try:
+            meta = load_bc(cfg.init)[1]
+        except BCError as e:
+            raise SweepError(str(e)) from None
+        if meta["task"] != cfg.task:
+            raise SweepError(f"the BC run {cfg.init} was trained for {meta['task']}, not {cfg.task}: "
+                             f"pass --task {meta['task']} or a BC run of {cfg.task}")
+
+
+def run_sweep(cfg: SweepConfig, out: Path | str, backend: str = "local", workers: int = 1,
+              address: str | None = None, on_trial=None) -> dict:
+    """Run the study up to ``cfg.trials`` finished trials; write the tables; the best trial."""
+    import optuna
+
+    from bc2rl.experiments.backends import run_jobs
+
+    _check(cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = out / "sweep.json"
+    mine = asdict(cfg) | {"trials": None}  # the target count may grow on a rerun
+    if record.exists() and json.loads(record.read_text()) != mine:
+        raise SweepError(f"{out} holds a sweep with other settings: pass the same settings to resume, or another --out")
+    record.write_text(json.dumps(mine, indent=1))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name=cfg.study_name, storage=storage_for(cfg, out), direction="maximize",
+                                load_if_exists=True)
+    finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    todo = max(0, cfg.trials - len(finished))
+    run_jobs(run_trial, [(cfg, out, cfg.seed + len(study.trials) + k) for k in range(todo)], backend=backend,
+             workers=workers, address=address, on_done=(lambda job: on_trial(job.value)) if on_trial else None)
+    return write_tables(cfg, out, optuna.load_study(study_name=cfg.study_name, storage=storage_for(cfg, out)))
+
+
+def best_command(cfg: SweepConfig, params: dict) -> str:
+    """The ``finetune`` (or ``train``) command line that reruns a trial's settings."""
+    cmd = ["python", "cli.py", "finetune" if cfg.init else "train", "--task", cfg.task]
+    if cfg.init:
+        cmd += ["--init", cfg.init]
+    else:
+        cmd += ["--variant", cfg.variant]
+    if cfg.env_kwargs:
+        cmd += ["--env-kwargs", json.dumps(cfg.env_kwargs)]
+    cmd += ["--timesteps", str(cfg.timesteps), "--n-envs", "1", "--seed", str(cfg.seed)]
+    for name, value in params.items():
+        cmd += [OPTIONS[name], f"{value:.3g}" if isinstance(value, float) else str(value)]
+    return shlex.join(cmd + ["--out", "runs/best"])
+
+
+def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
+    """trials.csv, trials.md and best.json from the study; returns best.json's content."""
+    import optuna
+
+    names = list(cfg.space())
+    rows = []
+    for t in sorted(study.trials, key=lambda t: t.number):
+        rows.append({"trial": t.number, "state": t.state.name, "curve_auc": t.value,
+                     "heldout_success": t.user_attrs.get("heldout_success"),
+                     "final_curve_success": t.user_attrs.get("final_curve_success"),
+                     "wall_time": t.user_attrs.get("wall_time"), **{n: t.params.get(n) for n in names}})
+    with (out / "trials.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["trial"])
+        w.writeheader()
+        w.writerows(rows)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    best = max(complete, key=lambda t: t.value) if complete else None
+
+    def fmt(v) -> str:
+        return "–" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
+
+    lines = [f"Sweep of {cfg.task} ({'BC→PPO from ' + cfg.init if cfg.init else 'PPO from scratch'}): "
+             f"{len(complete)} finished trials of {cfg.timesteps:,} env steps; score: the curve's mean success "
+             f"({cfg.eval_episodes} curve episodes every {cfg.eval_freq:,} steps); held out: {cfg.heldout_episodes} "
+             "episodes from seed 1,000,000.", "",
+             "| trial | state | curve AUC | held-out success | " + " | ".join(names) + " |",
+             "|---:|---|---:|---:|" + "---:|" * len(names)]
+    for r in rows:
+        mark = " (best)" if best is not None and r["trial"] == best.number else ""
+        lines.append(f"| {r['trial']}{mark} | {r['state']} | {fmt(r['curve_auc'])} | {fmt(r['heldout_success'])} | "
+                     + " | ".join(fmt(r[n]) for n in names) + " |")
+    result = {"best": None}
+    if best is not None:
+        result = {"best": {"trial": best.number, "curve_auc": best.value, "params": best.params,
+                           "heldout_success": best.user_attrs.get("heldout_success"),
+                           "heldout_ci95": best.user_attrs.get("heldout_ci95"),
+                           "command": best_command(cfg, best.params)}}
+        lines += ["", f"Best settings: `{result['best']['command']}`"]
+    (out / "trials.md").write_text("\n".join(lines) + "\n")
+    (out / "best.json").write_text(json.dumps(result, indent=1))
+    return result

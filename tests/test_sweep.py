@@ -1,0 +1,53 @@
+"""Optuna sweeps: trials, resuming, the tables and the best command, refusals."""
+
+import csv
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+TINY = ["--task", "reach-valve", "--variant", "thesis", "--timesteps", "256", "--eval-freq", "128", "--eval-episodes",
+        "3", "--heldout-episodes", "4"]
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
+
+
+def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path):
+    out = tmp_path / "sweep"
+    r = _cli("sweep", *TINY, "--trials", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "optuna.journal").exists()
+    first = list(csv.DictReader((out / "trials.csv").open()))
+    assert [row["trial"] for row in first] == ["0", "1"] and all(row["state"] == "COMPLETE" for row in first)
+    r = _cli("sweep", *TINY, "--trials", "3", "--out", str(out))  # one more trial, the first two kept
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert len(rows) == 3 and rows[:2] == first
+    assert sorted(p.name for p in (out / "trials").iterdir()) == ["trial_0", "trial_1", "trial_2"]
+    best = json.loads((out / "best.json").read_text())["best"]
+    assert best["curve_auc"] == max(float(row["curve_auc"]) for row in rows)
+    assert f"| {best['trial']} (best) |" in (out / "trials.md").read_text()
+    cmd = shlex.split(best["command"])
+    assert cmd[:3] == ["python", "cli.py", "train"] and f"{best['params']['learning_rate']:.3g}" in cmd
+    cmd[cmd.index("--out") + 1] = str(tmp_path / "best")
+    rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    config = json.loads((tmp_path / "best" / "config.json").read_text())
+    assert config["ppo"]["n_steps"] == best["params"]["n_steps"] and config["ppo"]["n_epochs"] == best["params"]["n_epochs"]
+
+
+def test_bad_sweeps_are_refused_in_one_line(tmp_path):
+    out = tmp_path / "sweep"
+    assert _cli("sweep", *TINY, "--trials", "1", "--out", str(out)).returncode == 0
+    cases = [([*TINY[:-6], "--timesteps", "512", "--trials", "1", "--out", str(out)], "holds a sweep with other settings"),
+             (["--task", "lift-valve", "--trials", "1", "--out", str(tmp_path / "x")], "unknown task 'lift-valve'"),
+             ([*TINY, "--trials", "1", "--init", str(tmp_path), "--out", str(tmp_path / "y")], "is not a BC run"),
+             ([*TINY, "--trials", "1", "--backend", "spark", "--out", str(tmp_path / "z")], "unknown backend")]
+    for args, message in cases:
+        r = _cli("sweep", *args)
+        assert r.returncode == 2 and message in r.stderr, r.stderr
+        assert len([line for line in r.stderr.strip().splitlines() if line.startswith("error")]) == 1
