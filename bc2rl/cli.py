@@ -304,6 +304,8 @@ WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS
 RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
                              "(below 1: rollouts keep closer to the base).")
 RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."
+VEC_ENV_HELP = "auto (SubprocVecEnv with more than one env) | dummy (every env in this process) | subproc."
+TORCH_THREADS_HELP = "Torch threads while training (0: torch's default, one per core); docs/BENCHMARKS.md says why 1."
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")
 
@@ -311,7 +313,7 @@ EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
              overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
-             residual: dict | None = None) -> None:
+             residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 1) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -332,7 +334,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
                     stabilisers=stabilisers, warm_start=warm_start,
                     init=None if init is None or residual else str(init), residual=residual,
-                    n_envs=n_envs, seed=seed,
+                    n_envs=n_envs, vec_env=vec_env, torch_threads=torch_threads or None, seed=seed,
                     eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                     checkpoint_freq=checkpoint_freq)
     try:
@@ -384,7 +386,9 @@ def finetune(
                                                 "the demonstration states, greedy actions unchanged (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="Epochs of regressing the critic on the demonstrations' "
                                               "discounted returns before PPO starts (0: off). " + WARM_START_HELP),
-    n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
+    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
+    torch_threads: int = typer.Option(1, min=0, help=TORCH_THREADS_HELP),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
@@ -423,7 +427,7 @@ def finetune(
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs,
-             residual=spec)
+             residual=spec, vec_env=vec_env, torch_threads=torch_threads)
 
 
 @app.command()
@@ -434,7 +438,9 @@ def train(
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
-    n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
+    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
+    torch_threads: int = typer.Option(1, min=0, help=TORCH_THREADS_HELP),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
@@ -458,7 +464,7 @@ def train(
     _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
-             env_kwargs)
+             env_kwargs, vec_env=vec_env, torch_threads=torch_threads)
 
 
 @app.command("eval")

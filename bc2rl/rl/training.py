@@ -96,6 +96,8 @@ class RunConfig:
     init: str | None = None  # BC run folder
     residual: dict | None = None  # a residual run's base (bc2rl.rl.residual.ResidualSpec as a dict)
     n_envs: int = 2
+    vec_env: str = "auto"  # auto (subproc with more than one env) | dummy (all in this process) | subproc
+    torch_threads: int | None = 1  # torch's threads while training (None: torch's default, one per core)
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 50  # curve episodes per evaluation
@@ -160,8 +162,12 @@ def make_run_env(task: str, env_kwargs: dict, residual: dict | None = None):
     return env if residual is None else ResidualObservation(env, ResidualSpec(**residual))
 
 
+VEC_ENVS = ("auto", "dummy", "subproc")
+
+
 def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
-    cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
+    subproc = cfg.vec_env == "subproc" or (cfg.vec_env == "auto" and n_envs > 1)
+    cls = SubprocVecEnv if subproc else DummyVecEnv
     return make_vec_env(make_run_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
                         env_kwargs={"task": cfg.task, "env_kwargs": cfg.env_kwargs, "residual": cfg.residual})
 
@@ -297,6 +303,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(cfg.env_kwargs)
     if cfg.timesteps < 1 or cfg.n_envs < 1:
         raise RunError("--timesteps and --n-envs must be positive")
+    if cfg.vec_env not in VEC_ENVS:
+        raise RunError(f"unknown --vec-env {cfg.vec_env!r}: choose {', '.join(VEC_ENVS)}")
     if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
         raise RunError(f"batch size {cfg.ppo['batch_size']} exceeds a rollout of n_steps × n_envs = "
                        f"{cfg.ppo['n_steps'] * cfg.n_envs}: lower --batch-size or raise --n-steps")
@@ -348,10 +356,15 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                                          name_prefix="ppo")
         t0 = time.perf_counter()
         interrupted = False
+        threads = th.get_num_threads()
+        if cfg.torch_threads:  # small networks gain nothing from more, and the env workers need the cores
+            th.set_num_threads(cfg.torch_threads)
         try:
             model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar)
         except KeyboardInterrupt:
             interrupted = True
+        finally:
+            th.set_num_threads(threads)
         model.save(str(out / "ppo.zip"))
         model.logger.close()
         summary = {"env_steps": int(model.num_timesteps), "wall_time": time.perf_counter() - t0,
