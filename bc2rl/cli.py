@@ -548,7 +548,6 @@ def map_cmd(
 
     from rich.progress import Progress
 
-    from bc2rl.envs import make_env
     from bc2rl.experiments.maps import EXPERT, Axis, MapError, plot_map, run_map, training_range, write_csv
     from bc2rl.policy.evaluation import ModelError, check_spaces
     from bc2rl.rl.models import load_model

@@ -44,7 +44,6 @@ def greedy_failures(folder: Path, method: str, seeds: int, episodes: int = 200) 
     of the joint: the arm presses on something), leaving the work area, or another time-out."""
     import numpy as np
 
-    from bc2rl.envs import make_env
     from bc2rl.policy.evaluation import HELDOUT_SEED_BASE
     from bc2rl.rl.models import load_model
 

@@ -93,6 +93,28 @@ def training_run(task: str, timesteps: int, n_envs: int, vec_env: str, evaluate:
     return {"wall": wall, "steps": summary["env_steps"], "evaluations": len(summary["curve"]), **TIMED}
 
 
+def learning_check(task: str, timesteps: int, seeds: int) -> list[str]:
+    """The same runs with one torch thread and with torch's default: their curves, side by side."""
+    from bc2rl.envs import get_task
+    from bc2rl.rl.training import NO_WARM_START_PREP, RunConfig, run_training
+
+    lines = ["", f"What the thread count changes in what PPO learns: {task} (random variant), PPO from scratch, "
+             f"{timesteps:,} env steps, 2 envs (the default), the curve's 50 episodes every 2,000 steps.", "",
+             "| seed | torch threads | curve (success every 2,000 steps) | mean | steps/s |", "|---:|---|---|---:|---:|"]
+    for seed in range(seeds):
+        for threads in (1, None):
+            cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=get_task(task).env_kwargs("random"),
+                            warm_start=dict(NO_WARM_START_PREP), seed=seed, torch_threads=threads,
+                            checkpoint_freq=10**9)
+            with tempfile.TemporaryDirectory() as tmp:
+                s = run_training(cfg, Path(tmp) / "run", progress_bar=False)
+            curve = [r["success_rate"] for r in s["curve"]]
+            lines.append(f"| {seed} | {threads or 'default'} | {' '.join(f'{c:.0%}' for c in curve)} "
+                         f"| {np.mean(curve):.1%} | {s['env_steps'] / s['wall_time']:,.0f} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="reach-valve")
@@ -101,6 +123,8 @@ def main() -> None:
     ap.add_argument("--n-envs", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--torch-threads", type=int, nargs="+", default=[1, 0],
                     help="torch threads while training (0: torch's default, one per core)")
+    ap.add_argument("--check-seeds", type=int, default=3, help="seeds of the learning check (0: none)")
+    ap.add_argument("--check-timesteps", type=int, default=20_000)
     args = ap.parse_args()
     rate = env_rate(args.task, args.env_steps)
     print(f"env alone: {rate:,.0f} steps/s")
@@ -134,6 +158,8 @@ def main() -> None:
               "step); vec env step: the main process's wait for the envs' step, which for subprocesses includes the "
               "inter-process communication; policy forward: the rollouts' forward passes. Other: set-up, the final "
               "save and what the timers do not cover."]
+    if args.check_seeds:
+        lines += learning_check(args.task, args.check_timesteps, args.check_seeds)
     write_section("train_speed", "## PPO training throughput (`benchmarks/train_speed.py`)\n\n" + "\n".join(lines))
     print("wrote docs/BENCHMARKS.md")
 

@@ -1,7 +1,6 @@
 """Behaviour cloning: the PPO actor's shapes, learning, determinism, success, and bad input."""
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path

@@ -20,7 +20,7 @@ the policy is SB3's own otherwise and a saved model opens with ``PPO.load``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -59,9 +59,6 @@ class ResidualSpec:
             raise ResidualError("--residual expert takes no --init (the base is the task's scripted expert)")
         if not self.temperature > 0 or not self.std > 0:
             raise ResidualError("--residual-temperature and --residual-std must be positive")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def base_size(action_space: spaces.Space) -> int:
