@@ -41,7 +41,7 @@ def main() -> None:
     missing = [t for t in TOOLS if shutil.which(t) is None]
     if missing:
         raise SystemExit(f"needs {', '.join(missing)}: apt install xvfb xdotool xterm imagemagick")
-    env = {**os.environ, "DISPLAY": args.display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1"}
+    env = {**os.environ, "DISPLAY": args.display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1", "LP_NUM_THREADS": "1"}
     xvfb = subprocess.Popen(["Xvfb", args.display, "-screen", "0", "2260x790x24"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     term = None

@@ -453,7 +453,8 @@ def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
     display = ":97"
     xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x800x24"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    env = {**os.environ, "DISPLAY": display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1"}
+    # LP_NUM_THREADS: Mesa's software renderer on one thread, not one per core (it starves the rest)
+    env = {**os.environ, "DISPLAY": display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1", "LP_NUM_THREADS": "1"}
     rec = None
     try:
         time.sleep(1.0)
@@ -462,13 +463,14 @@ def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline, window = time.monotonic() + 60, ""
         while not window and time.monotonic() < deadline and rec.poll() is None:
-            found = subprocess.run(["xdotool", "search", "--name", "Bullet"], env=env, capture_output=True, text=True)
+            found = subprocess.run(["xdotool", "search", "--name", "Bullet"], env=env, capture_output=True, text=True,
+                                   timeout=20)
             window = found.stdout.split()[0] if found.stdout.split() else ""
             time.sleep(0.5)
         assert window, rec.stderr.read() if rec.poll() is not None else "no PyBullet window appeared"
         time.sleep(1.0)  # the window opens once the keys answer
         for key in ("u", "u", "i", "j", "k", "u", "i", "j", "q"):  # eight moves, typed as a person types
-            subprocess.run(["xdotool", "windowfocus", "--sync", window, "key", key], env=env, check=True)
+            subprocess.run(["xdotool", "windowfocus", "--sync", window, "key", key], env=env, check=True, timeout=20)
             time.sleep(0.4)
         assert rec.wait(timeout=60) == 0, rec.stderr.read()
     finally:
