@@ -23,6 +23,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from env_speed import env_rate
 from report import machine, rerun_command, write_section
 
 TIMED = defaultdict(float)
@@ -51,22 +52,6 @@ def timed(obj, name: str, key: str):
         yield
     finally:
         setattr(obj, name, original)
-
-
-def env_rate(task: str, steps: int) -> float:
-    from bc2rl.envs import make_env
-
-    env = make_env(task)
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).integers(0, env.action_space.n, size=steps)
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(int(a))
-        if term or trunc:
-            env.reset()
-    rate = steps / (time.perf_counter() - t0)
-    env.close()
-    return rate
 
 
 def training_run(task: str, timesteps: int, n_envs: int, vec_env: str, evaluate: bool, threads: int | None) -> dict:
@@ -126,7 +111,7 @@ def main() -> None:
     ap.add_argument("--check-seeds", type=int, default=3, help="seeds of the learning check (0: none)")
     ap.add_argument("--check-timesteps", type=int, default=20_000)
     args = ap.parse_args()
-    rate = env_rate(args.task, args.env_steps)
+    rate = env_rate(args.task, args.env_steps)[0]  # env_speed.py's one-process rate
     print(f"env alone: {rate:,.0f} steps/s")
     rows = []
     for threads in args.torch_threads:
