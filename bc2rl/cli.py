@@ -304,7 +304,8 @@ WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS
 RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
                              "(below 1: rollouts keep closer to the base).")
 RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."
-VEC_ENV_HELP = "auto (SubprocVecEnv with more than one env) | dummy (every env in this process) | subproc."
+VEC_ENV_HELP = ("auto (SubprocVecEnv when each env can have a core of its own, else DummyVecEnv) | dummy "
+                "(every env in this process) | subproc.")
 TORCH_THREADS_HELP = "Torch threads while training (0: torch's default, one per core); docs/BENCHMARKS.md says why 1."
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")

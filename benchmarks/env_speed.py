@@ -21,9 +21,9 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 from bc2rl.envs import TASKS, make_env
 
 
-def env_rate(task: str, steps: int) -> tuple[float, float]:
+def env_rate(task: str, steps: int, **env_kwargs) -> tuple[float, float]:
     """(env steps/s, env steps/s if only the physics ran): the physics is timed in the same run."""
-    env = make_env(task)
+    env = make_env(task, **env_kwargs)
     env.reset(seed=0)
     client = env.unwrapped.client
     step_simulation, physics = client.stepSimulation, [0.0]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import shutil
 import time
 import warnings
@@ -96,7 +97,7 @@ class RunConfig:
     init: str | None = None  # BC run folder
     residual: dict | None = None  # a residual run's base (bc2rl.rl.residual.ResidualSpec as a dict)
     n_envs: int = 2
-    vec_env: str = "auto"  # auto (subproc with more than one env) | dummy (all in this process) | subproc
+    vec_env: str = "auto"  # auto (subproc when every env can have a core of its own) | dummy | subproc
     torch_threads: int | None = 1  # torch's threads while training (None: torch's default, one per core)
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
@@ -165,8 +166,17 @@ def make_run_env(task: str, env_kwargs: dict, residual: dict | None = None):
 VEC_ENVS = ("auto", "dummy", "subproc")
 
 
+def uses_subprocesses(vec_env: str, n_envs: int) -> bool:
+    """Whether a run's envs step in subprocesses. ``auto``: only when each env can have a core of
+    its own beside the learner's; with fewer cores, inter-process traffic costs more than the
+    parallel stepping gains (docs/BENCHMARKS.md, "PPO training throughput")."""
+    if vec_env == "auto":
+        return 1 < n_envs < (os.cpu_count() or 1)
+    return vec_env == "subproc"
+
+
 def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
-    subproc = cfg.vec_env == "subproc" or (cfg.vec_env == "auto" and n_envs > 1)
+    subproc = uses_subprocesses(cfg.vec_env, n_envs)
     cls = SubprocVecEnv if subproc else DummyVecEnv
     return make_vec_env(make_run_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
                         env_kwargs={"task": cfg.task, "env_kwargs": cfg.env_kwargs, "residual": cfg.residual})
@@ -356,15 +366,17 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                                          name_prefix="ppo")
         t0 = time.perf_counter()
         interrupted = False
-        threads = th.get_num_threads()
+        threads, validate = th.get_num_threads(), th.distributions.Distribution._validate_args
         if cfg.torch_threads:  # small networks gain nothing from more, and the env workers need the cores
             th.set_num_threads(cfg.torch_threads)
+        th.distributions.Distribution.set_default_validate_args(False)  # SB3 builds valid ones: 19 % of a forward pass
         try:
             model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar)
         except KeyboardInterrupt:
             interrupted = True
         finally:
             th.set_num_threads(threads)
+            th.distributions.Distribution.set_default_validate_args(validate)
         model.save(str(out / "ppo.zip"))
         model.logger.close()
         summary = {"env_steps": int(model.num_timesteps), "wall_time": time.perf_counter() - t0,
