@@ -1,7 +1,7 @@
 """Residual PPO against the scripted expert, BC, BC→PPO and PPO from scratch, where the expert is
 imperfect.
 
-    python benchmarks/residual.py --configs push-heavy push-wide --seeds 5 --timesteps 50000
+    python benchmarks/residual.py --configs push-heavy push-wide push-wide-t3 reach-noise --seeds 5 --timesteps 50000
 
 Each configuration is one ``cli.py compare`` folder (``runs/residual/<config>``) running the
 expert, PPO from scratch, BC (20 expert demonstrations), BC→PPO (the default warm start), and
@@ -23,23 +23,44 @@ from pathlib import Path
 from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
-#: name → (task, env options on top of the random variant, in words).
-CONFIGS: dict[str, tuple[str, dict, str]] = {
+_WIDE = {"valve_x_range": [-0.03, 0.03], "valve_z_range": [-0.03, 0.03]}
+#: name → (task, env options on top of the random variant, in words, compare's residual options).
+CONFIGS: dict[str, tuple[str, dict, str, list[str]]] = {
     "push-heavy": ("push-valve", {"valve_friction_range": [0.002, 0.2], "valve_damping_range": [0.001, 0.1]},
-                   "push-valve, friction 0.002–0.2 N·m and damping 0.001–0.1 N·m·s/rad"),
-    "push-wide": ("push-valve", {"valve_x_range": [-0.03, 0.03], "valve_z_range": [-0.03, 0.03]},
-                  "push-valve, valve pose ±3 cm (twice the variant's)"),
-    "reach-noise": ("reach-valve", {"obs_noise": 0.02}, "reach-valve, observation noise 0.02"),
+                   "push-valve, friction 0.002–0.2 N·m and damping 0.001–0.1 N·m·s/rad", []),
+    "push-wide": ("push-valve", _WIDE, "push-valve, valve pose ±3 cm (twice the variant's)", []),
+    "push-wide-t3": ("push-valve", _WIDE, "the same, residual temperature 3", ["--residual-temperature", "3"]),
+    "reach-noise": ("reach-valve", {"obs_noise": 0.02}, "reach-valve, observation noise 0.02", []),
 }
+#: A configuration that differs from another only in the residual options reuses that one's runs of
+#: the other methods (copied: they do not depend on the residual options).
+REUSES = {"push-wide-t3": "push-wide"}
+NOT_RESIDUAL = ("expert", "ppo", "bc", "bc_ppo")
 METHODS = ("expert", "ppo", "bc", "bc_ppo", "residual_expert", "residual_bc")
 
 
 def compare_args(name: str, args) -> list[str]:
-    task, options, _ = CONFIGS[name]
+    task, options, _, residual = CONFIGS[name]
     return ["compare", "--task", task, "--variant", "random", "--env-kwargs", json.dumps(options),
             "--seeds", str(args.seeds), "--timesteps", str(args.timesteps), "--methods", ",".join(METHODS),
-            "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
+            "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes), *residual,
             "--out", str(args.out / name)]
+
+
+def reuse_runs(name: str, args) -> None:
+    """Copy the finished runs of the methods that ignore the residual options from the configuration
+    ``name`` reuses (once: runs already there are kept)."""
+    source = args.out / REUSES[name]
+    if not (source / "results.json").exists():
+        raise SystemExit(f"{name} reuses {source}'s runs: run --configs {REUSES[name]} first")
+    target = args.out / name
+    if not (target / "dataset").exists():
+        shutil.copytree(source / "dataset", target / "dataset")
+    for seed in range(args.seeds):
+        for method in NOT_RESIDUAL:
+            run = source / f"seed_{seed}" / method
+            if (run / "done.json").exists() and not (target / f"seed_{seed}" / method).exists():
+                shutil.copytree(run, target / f"seed_{seed}" / method)
 
 
 def steps(v: dict) -> str:
@@ -92,6 +113,8 @@ def main() -> None:
     commands, first = [], None
     for name in args.configs:
         cmd = compare_args(name, args)
+        if name in REUSES:
+            reuse_runs(name, args)
         res = run_compare(cmd, args)
         m, p = res["methods"], res["probability_of_improvement"]
         mode = m["ppo"]["heldout"]["mode"]
@@ -105,8 +128,11 @@ def main() -> None:
         curves.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(args.out / name / "curves.png", curves)
         commands.append(f"- {name}: `python cli.py {shlex.join(cmd)}`; curves: [{curves.name}](residual/{curves.name})")
+    reused = [f"{n} (from {REUSES[n]})" for n in args.configs if n in REUSES]
     lines += ["", f"Held-out: {first['episodes_per_seed']} {first['mode']} episodes per seed from seed "
-              f"{first['first_seed']:,}. Each row's command:", "", *commands, ""]
+              f"{first['first_seed']:,}."
+              + (f" The expert, PPO from scratch, BC and BC→PPO runs of {', '.join(reused)} are copies: they do not "
+                 "depend on the residual options." if reused else "") + " Each row's command:", "", *commands, ""]
     write_section("residual", "\n".join(lines), doc=DOC)
     print("wrote", DOC)
 
