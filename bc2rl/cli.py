@@ -306,7 +306,8 @@ RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the r
 RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."
 VEC_ENV_HELP = ("auto (SubprocVecEnv when each env can have a core of its own, else DummyVecEnv) | dummy "
                 "(every env in this process) | subproc.")
-TORCH_THREADS_HELP = "Torch threads while training (0: torch's default, one per core); docs/BENCHMARKS.md says why 1."
+TORCH_THREADS_HELP = ("Torch threads while training (0: one beside env subprocesses, else torch's default; "
+                      "docs/BENCHMARKS.md, \"PPO training throughput\").")
 EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
                   "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")
 
@@ -314,7 +315,7 @@ EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
              overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
-             residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 1) -> None:
+             residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 0) -> None:
     from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
 
     try:
@@ -389,7 +390,7 @@ def finetune(
                                               "discounted returns before PPO starts (0: off). " + WARM_START_HELP),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
     vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
-    torch_threads: int = typer.Option(1, min=0, help=TORCH_THREADS_HELP),
+    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
@@ -441,7 +442,7 @@ def train(
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
     vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
-    torch_threads: int = typer.Option(1, min=0, help=TORCH_THREADS_HELP),
+    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
     seed: int = typer.Option(0),
     eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
     eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),

@@ -16,6 +16,7 @@ the evaluations. Writes its tables into docs/BENCHMARKS.md. Target: training (ev
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from collections import defaultdict
@@ -87,14 +88,14 @@ def learning_check(task: str, timesteps: int, seeds: int) -> list[str]:
              f"{timesteps:,} env steps, 2 envs (the default), the curve's 50 episodes every 2,000 steps.", "",
              "| seed | torch threads | curve (success every 2,000 steps) | mean | steps/s |", "|---:|---|---|---:|---:|"]
     for seed in range(seeds):
-        for threads in (1, None):
+        for threads in (1, os.cpu_count()):
             cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=get_task(task).env_kwargs("random"),
                             warm_start=dict(NO_WARM_START_PREP), seed=seed, torch_threads=threads,
                             checkpoint_freq=10**9)
             with tempfile.TemporaryDirectory() as tmp:
                 s = run_training(cfg, Path(tmp) / "run", progress_bar=False)
             curve = [r["success_rate"] for r in s["curve"]]
-            lines.append(f"| {seed} | {threads or 'default'} | {' '.join(f'{c:.0%}' for c in curve)} "
+            lines.append(f"| {seed} | {'default' if threads != 1 else 1} | {' '.join(f'{c:.0%}' for c in curve)} "
                          f"| {np.mean(curve):.1%} | {s['env_steps'] / s['wall_time']:,.0f} |")
             print(lines[-1], flush=True)
     return lines
@@ -118,7 +119,7 @@ def main() -> None:
         for n in args.n_envs:
             for vec in ("dummy", "subproc"):
                 for evaluate in (False, True):
-                    r = training_run(args.task, args.timesteps, n, vec, evaluate, threads or None)
+                    r = training_run(args.task, args.timesteps, n, vec, evaluate, threads or os.cpu_count())
                     rows.append((threads, n, vec, evaluate, r))
                     print(threads, n, vec, evaluate, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()},
                           flush=True)

@@ -98,7 +98,7 @@ class RunConfig:
     residual: dict | None = None  # a residual run's base (bc2rl.rl.residual.ResidualSpec as a dict)
     n_envs: int = 2
     vec_env: str = "auto"  # auto (subproc when every env can have a core of its own) | dummy | subproc
-    torch_threads: int | None = 1  # torch's threads while training (None: torch's default, one per core)
+    torch_threads: int | None = None  # torch's threads while training (None: 1 beside env subprocesses, else torch's default)
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 50  # curve episodes per evaluation
@@ -367,8 +367,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         t0 = time.perf_counter()
         interrupted = False
         threads, validate = th.get_num_threads(), th.distributions.Distribution._validate_args
-        if cfg.torch_threads:  # small networks gain nothing from more, and the env workers need the cores
-            th.set_num_threads(cfg.torch_threads)
+        if cfg.torch_threads or uses_subprocesses(cfg.vec_env, cfg.n_envs):  # the env workers need the cores
+            th.set_num_threads(cfg.torch_threads or 1)
         th.distributions.Distribution.set_default_validate_args(False)  # SB3 builds valid ones: 19 % of a forward pass
         try:
             model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar)
