@@ -258,7 +258,8 @@ def test_a_publication_cut_off_is_finished_or_rolled_back(tmp_path, make, cut_af
     child = subprocess.run([sys.executable, "-c", _CUT_OFF, str(root), cut_after], cwd=REPO, capture_output=True,
                            text=True)
     assert child.returncode == 9, child.stderr
-    assert open_dataset(root).num_episodes == 1 + committed  # LeRobot opens it either way
+    cut = open_dataset(root)  # LeRobot opens it either way, with the committed episodes' frames only
+    assert cut.num_episodes == 1 + committed and len(load_arrays(cut)["action"]) == cut.num_frames
     assert len(read_sidecar(root)["episodes"]) == 1 + committed
     env = make("reach-valve")
     record(env, ExpertCommands(env), DatasetWriter(root, "reach-valve", env, {}, resume=True), episodes=1)

@@ -141,6 +141,13 @@ def _info_total(root: Path) -> int:
     return int(json.loads(path.read_text())["total_episodes"])
 
 
+def _has_uncommitted_frames(root: Path, total: int) -> bool:
+    """Whether the episode log lists more episodes than ``meta/info.json`` commits (a publication
+    a crash cut off, whose frames may already be in the data files)."""
+    log = Path(root) / EPISODE_LOG
+    return log.exists() and len(_parse_log(log.read_text())) > total
+
+
 def _parse_log(text: str) -> list[dict]:
     """The episode log's complete lines (a last line without its newline was cut off by a crash)."""
     return [json.loads(line) for line in text.split("\n")[:-1]]
@@ -306,12 +313,19 @@ def _clone_for_writing(src: Path, dst: Path) -> None:
 
 def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[int] | None = None,
                  repo_id: str | None = None):
-    """Open a local LeRobot dataset with a one-line error if it is missing or not a LeRobot dataset."""
+    """Open a local LeRobot dataset with a one-line error if it is missing or not a LeRobot dataset.
+
+    Only committed episodes are read (by default all that ``meta/info.json`` counts): a recording
+    killed while publishing an episode can leave that episode's frames in the data files until
+    ``record --resume`` rolls it back, and they are not part of the dataset."""
     root = Path(root)
     if not root.exists():
         raise DatasetError(f"no dataset at {root}: record one with `python cli.py record --dataset {root}`")
-    if _info_total(root) == 0:  # LeRobot would look for the missing files on the hub
+    total = _info_total(root)
+    if total == 0:  # LeRobot would look for the missing files on the hub
         raise DatasetError(f"{root} holds no episodes: record into it with `python cli.py record --dataset {root} --overwrite`")
+    if episodes is None and _has_uncommitted_frames(root, total):
+        episodes = list(range(total))
     try:
         return _lerobot()(repo_id or repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
     except Exception as e:  # LeRobot raises many kinds; the user needs one line
