@@ -34,6 +34,7 @@ LABELS = {"expert": "scripted expert", "ppo": "PPO from scratch", "bc": "BC alon
 #: What ``compare`` runs unless told otherwise.
 DEFAULT_METHODS = ("ppo", "bc", "bc_ppo")
 WARM_METHODS = ("bc_ppo", "bc_ppo_stab")
+RESIDUAL_METHODS = ("residual_expert", "residual_bc")
 #: Methods that start from the seed's BC run (as warm start or as residual base).
 BC_METHODS = (*WARM_METHODS, "residual_bc")
 #: Residual runs' critic warm-up (env steps with the actor frozen) unless ``value_warmup`` says otherwise.
@@ -185,7 +186,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
             env.close()
         curve = [_curve_point(point[cfg.mode])]
     else:
-        if method.startswith("residual"):
+        if method in RESIDUAL_METHODS:
             run = residual_run_config(cfg, method, seed, env_kwargs, folder.parent / "bc")
         else:
             init = None if method == "ppo" else str(folder.parent / "bc")
@@ -339,7 +340,7 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(DEMO_SETTINGS)
         if not ran & set(WARM_METHODS):
             unused |= set(WARM_SETTINGS)
-        if not ran & {"residual_expert", "residual_bc"}:
+        if not ran & set(RESIDUAL_METHODS):
             unused |= set(RESIDUAL_SETTINGS)
         defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
         diff = sorted(k for k in mine if k not in unused and theirs.get(k, defaults[k]) != mine[k])
