@@ -471,17 +471,19 @@ def train(
 
 @app.command("eval")
 def eval_cmd(
-    model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, or BC run folder."),
+    model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, BC run folder, or LeRobot pretrained_model "
+                                 "folder (or the lerobot-train output holding it)."),
     task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's)"),
     episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Seeded episodes per mode."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the env options the model was trained with)"),
     gui: bool = typer.Option(False, help="Watch in the PyBullet GUI (deterministic mode only)."),
-    video: Path | None = typer.Option(None, help="Write the deterministic episodes to this .mp4."),
+    video: Path | None = typer.Option(None, help="Write the deterministic episodes (a LeRobot policy's) to this .mp4."),
     overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
     seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed (default: the first held-out seed, "
                              "disjoint from demonstrations, curves and expert development)."),
 ) -> None:
-    """Success rate (95 % CI), mean return and length, deterministic and stochastic."""
+    """Success rate (95 % CI), mean return and length, deterministic and stochastic (a LeRobot
+    policy: the one way it acts, its select_action)."""
     from bc2rl.envs import make_env
     from bc2rl.envs.video import FrameRecorder, VideoWriter
     from bc2rl.policy.evaluation import ModelError, check_spaces, evaluate
@@ -506,10 +508,10 @@ def eval_cmd(
     except (ModelError, FileExistsError, ValueError) as e:
         raise UserError(str(e)) from None
     try:
-        modes = ("deterministic",) if gui else ("deterministic", "stochastic")
+        modes = loaded.modes[:1] if gui else loaded.modes
         metrics = {}
         for mode in modes:
-            wrapped = FrameRecorder(env, writer) if writer and mode == "deterministic" else env
+            wrapped = FrameRecorder(env, writer) if writer and mode == modes[0] else env
             metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped, seed=seed))
         if writer:
             writer.close()

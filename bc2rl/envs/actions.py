@@ -83,6 +83,17 @@ def increments_to_index(increments: np.ndarray, delta: float = DEFAULT_DELTA, gr
     return 2 * i + (0 if cmd[i] > 0 else 1)
 
 
+def nearest_index(command: np.ndarray, delta: float = DEFAULT_DELTA, gripper: bool = False) -> int:
+    """The discrete action whose command lies nearest ``command`` once each component is measured in
+    its own unit (joint increments in ``delta``, the gripper command in 1): the largest such component
+    decides, with its sign. Unlike :func:`increments_to_index` it never refuses, so it maps any
+    policy's output (a LeRobot policy's action vector, say) onto the discrete actions."""
+    cmd = np.asarray(command, dtype=np.float64).reshape(-1)
+    units = np.r_[np.full(len(cmd) - int(gripper), delta), np.ones(int(gripper))]
+    i = int(np.argmax(np.abs(cmd / units)))
+    return 2 * i + (0 if cmd[i] >= 0 else 1)
+
+
 def to_increments(action, n_joints: int, continuous: bool, delta: float = DEFAULT_DELTA,
                   gripper: bool = False) -> np.ndarray:
     """The command (float32: joint increments in rad, then the gripper command) of an action of either space."""

@@ -22,8 +22,12 @@ class EpisodeResult:
 
 
 def run_episode(env: gym.Env, policy: Policy, seed: int) -> EpisodeResult:
-    """Roll out one episode from ``env.reset(seed=seed)`` with ``policy(obs, info) -> action``."""
+    """Roll out one episode from ``env.reset(seed=seed)`` with ``policy(obs, info) -> action``
+    (after ``policy.reset()``, where it has one: a policy with memory starts afresh)."""
     obs, info = env.reset(seed=seed)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset()
     configuration = dict(info.get("configuration") or {})
     ret, length, done = 0.0, 0, False
     while not done:

@@ -18,6 +18,7 @@ ever touches (a test checks the ranges are disjoint).
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -64,14 +65,36 @@ class SeedCycle(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def predictor(policy, deterministic: bool) -> Callable[[np.ndarray, dict], object]:
-    """``policy(obs, info) -> action`` from anything with SB3's ``predict`` (a policy or a PPO model)."""
+class Predictor:
+    """``policy(obs, info) -> action`` from anything with SB3's ``predict`` (a policy, a PPO model,
+    an expert, a LeRobot policy). At each episode's start :meth:`reset` clears the policy's memory
+    when it has one (LeRobot policies queue observations and actions); the calls are timed."""
 
-    def act(obs: np.ndarray, info: dict):
-        action, _ = policy.predict(obs, deterministic=deterministic)
+    def __init__(self, policy, deterministic: bool) -> None:
+        self.policy, self.deterministic = policy, deterministic
+        self.seconds, self.calls = 0.0, 0
+
+    def reset(self) -> None:
+        reset = getattr(self.policy, "reset", None)
+        if callable(reset):
+            reset()
+
+    def __call__(self, obs, info: dict):
+        start = time.perf_counter()
+        action, _ = self.policy.predict(obs, deterministic=self.deterministic)
+        self.seconds += time.perf_counter() - start
+        self.calls += 1
         return action
 
-    return act
+    @property
+    def ms_per_step(self) -> float:
+        """Mean time of one call, ms."""
+        return 1000 * self.seconds / self.calls if self.calls else 0.0
+
+
+def predictor(policy, deterministic: bool) -> Predictor:
+    """The :class:`Predictor` of ``policy`` in one mode."""
+    return Predictor(policy, deterministic)
 
 
 def distinct_configurations(results: list[EpisodeResult]) -> int:
@@ -83,8 +106,8 @@ def distinct_configurations(results: list[EpisodeResult]) -> int:
 def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[str, ...] = ("deterministic", "stochastic"),
              env=None, seed: int = HELDOUT_SEED_BASE, wrap: Callable[[gym.Env], gym.Env] | None = None) -> dict[str, dict]:
     """Success rate (95 % Wilson interval), mean return and length per mode on episodes seeded
-    ``seed``, ``seed + 1``, ... (default: the held-out range), with the seeds and the number of
-    distinct initial configurations they covered.
+    ``seed``, ``seed + 1``, ... (default: the held-out range), with the seeds, the number of
+    distinct initial configurations they covered and the policy's mean time per step (ms).
 
     ``policy`` needs SB3's ``predict``; ``wrap`` turns the task env into the one it observes (a
     residual policy's: :meth:`bc2rl.rl.models.LoadedModel.wrap`). Torch's global generator is seeded before each mode, so
@@ -101,9 +124,11 @@ def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[st
         out = {}
         for mode in modes:
             th.manual_seed(seed)
-            results = run_episodes(env, predictor(policy, mode == "deterministic"), seeds)
+            act = predictor(policy, mode == "deterministic")
+            results = run_episodes(env, act, seeds)
             out[mode] = {**summarise(results), "first_seed": seed,
-                         "distinct_configurations": distinct_configurations(results)}
+                         "distinct_configurations": distinct_configurations(results),
+                         "policy_ms_per_step": act.ms_per_step}
         return out
     finally:
         if own:

@@ -79,7 +79,9 @@ def deterministic_actions(policy: ActorCriticPolicy, obs: np.ndarray) -> np.ndar
 
 
 def describe_space(space: spaces.Space) -> dict:
-    """A JSON description of a Discrete or Box space (to check a checkpoint fits a task)."""
+    """A JSON description of a Discrete, Box or Dict space (to check a checkpoint fits a task)."""
+    if isinstance(space, spaces.Dict):
+        return {"type": "Dict", "spaces": {k: describe_space(v) for k, v in space.spaces.items()}}
     if isinstance(space, spaces.Discrete):
         return {"type": "Discrete", "n": int(space.n)}
     return {"type": "Box", "shape": list(space.shape), "low": np.asarray(space.low).tolist(),

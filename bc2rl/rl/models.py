@@ -1,5 +1,5 @@
-"""Opening any policy bc2rl trains — a PPO ``.zip`` or run folder (plain or residual), or a BC
-run — for evaluation, with the env it acts in."""
+"""Opening any policy bc2rl evaluates — a PPO ``.zip`` or run folder (plain or residual), a BC
+run, or a LeRobot policy ``lerobot-train`` wrote — with the env it acts in."""
 
 from __future__ import annotations
 
@@ -10,7 +10,10 @@ from pathlib import Path
 import gymnasium as gym
 
 from bc2rl.bc.trainer import META_FILE, POLICY_FILE, BCError, load_bc
-from bc2rl.envs import make_env
+from bc2rl.datasets.lerobot_io import DatasetError, read_sidecar
+from bc2rl.envs import get_task, make_env
+from bc2rl.lerobot_env.adapter import LeRobotEnv
+from bc2rl.lerobot_env.policy import LeRobotPolicy, LeRobotPolicyError, find_pretrained
 from bc2rl.policy.evaluation import ModelError
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualSpec
 
@@ -20,14 +23,22 @@ class LoadedModel:
     """A trained policy and what it needs to act: ``policy.predict(obs)`` on the observations of
     :meth:`make_env` (or of any task env passed through :meth:`wrap`)."""
 
-    policy: object  # an SB3 PPO model or a BC ActorCriticPolicy: anything with ``predict``
+    policy: object  # an SB3 PPO model, a BC ActorCriticPolicy or a LeRobotPolicy: anything with ``predict``
     task: str
     env_kwargs: dict
-    kind: str  # "bc", "ppo" or "residual"
+    kind: str  # "bc", "ppo", "residual" or "lerobot-<type>" (e.g. "lerobot-diffusion")
     residual: ResidualSpec | None = None
 
+    @property
+    def modes(self) -> tuple[str, ...]:
+        """The evaluation modes that differ: a LeRobot policy acts one way (``select_action``)."""
+        return ("stochastic",) if isinstance(self.policy, LeRobotPolicy) else ("deterministic", "stochastic")
+
     def wrap(self, env: gym.Env) -> gym.Env:
-        """``env`` as the policy observes it: a residual policy's gets its base's output appended."""
+        """``env`` as the policy observes it: a residual policy's gets its base's output appended, a
+        LeRobot policy's is LeRobot's dict observations and command actions."""
+        if isinstance(self.policy, LeRobotPolicy):
+            return LeRobotEnv(env, self.policy.camera)
         return env if self.residual is None else ResidualObservation(env, self.residual)
 
     def make_env(self, **overrides) -> gym.Env:
@@ -37,11 +48,17 @@ class LoadedModel:
 
 def load_model(path, task: str | None = None) -> LoadedModel:
     """The policy in a PPO ``.zip``, a PPO run folder (a residual run's opens with ``PPO.load``
-    and its base), or a BC run folder / ``bc_policy.pth``. The task and env options come from the
-    run's own config when it has one; ``task`` must agree with them."""
+    and its base), a BC run folder / ``bc_policy.pth``, or a LeRobot ``pretrained_model`` folder
+    (or the ``lerobot-train`` output holding it). The task and env options come from the run's own
+    config when it has one (a LeRobot policy's: from the bc2rl dataset it was trained on); ``task``
+    must agree with them."""
     path = Path(path)
     if not path.exists():
-        raise ModelError(f"no model at {path}: pass a PPO .zip, a PPO run folder or a BC run folder")
+        raise ModelError(f"no model at {path}: pass a PPO .zip, a PPO run folder, a BC run folder or a LeRobot "
+                         "pretrained_model folder")
+    pretrained = find_pretrained(path) if path.is_dir() else None
+    if pretrained is not None:
+        return _load_lerobot(pretrained, task)
     if path.is_dir() and (path / META_FILE).exists() or path.name == POLICY_FILE:
         try:
             policy, meta = load_bc(path)
@@ -74,3 +91,23 @@ def load_model(path, task: str | None = None) -> LoadedModel:
     if task is not None and task != run_task:
         raise ModelError(f"{path} was trained for {run_task}, not {task}: pass --task {run_task}")
     return LoadedModel(policy, run_task, env_kwargs, kind, residual)
+
+
+def _load_lerobot(folder: Path, task: str | None) -> LoadedModel:
+    try:
+        policy = LeRobotPolicy(folder)
+    except LeRobotPolicyError as e:
+        raise ModelError(str(e)) from None
+    root = policy.dataset_root
+    try:
+        sidecar = read_sidecar(root) if root is not None and root.exists() else None
+    except DatasetError as e:
+        raise ModelError(str(e)) from None
+    run_task, env_kwargs = (sidecar["task"], sidecar.get("env_kwargs", {})) if sidecar else (task, {})
+    if run_task is None:
+        raise ModelError(f"{folder} was trained on {root or 'a dataset'}, which is not a bc2rl dataset here: "
+                         "pass --task (and --variant)")
+    if task is not None and task != run_task:
+        raise ModelError(f"{folder} was trained on {run_task} demonstrations ({root}), not {task}: pass --task {run_task}")
+    policy.task_text = get_task(run_task).description
+    return LoadedModel(policy, run_task, env_kwargs, f"lerobot-{policy.type}")
