@@ -624,6 +624,8 @@ def compare(
     residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
     residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
     value_warmup: int = typer.Option(RESIDUAL_VALUE_WARMUP, min=0, help="Residual methods: env steps that train only the critic."),
+    lerobot_steps: int | None = typer.Option(None, min=1, help="LeRobot methods: lerobot-train steps (default: "
+                                             "bc2rl.lerobot_env.train.CPU_SETTINGS)."),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between curve evaluations."),
     eval_episodes: int = typer.Option(50, min=1, help="Curve episodes per evaluation (fixed seeds)."),
@@ -634,7 +636,7 @@ def compare(
     ray_address: str | None = typer.Option(None, help=RAY_ADDRESS_HELP),
 ) -> None:
     """PPO from scratch vs BC vs BC→PPO (and optionally BC→PPO with stabilisers, the scripted
-    expert and residual PPO over it or over BC), over seeds."""
+    expert, residual PPO over it or over BC, and LeRobot's Diffusion and ACT), over seeds."""
     from rich.progress import Progress
 
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
@@ -654,8 +656,9 @@ def compare(
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
                             residual={"temperature": residual_temperature, "std": residual_std,
-                                      "value_warmup": value_warmup}, workers=workers, backend=backend,
-                            ray_address=ray_address)
+                                      "value_warmup": value_warmup},
+                            lerobot={} if lerobot_steps is None else {p: {"steps": lerobot_steps} for p in ("diffusion", "act")},
+                            workers=workers, backend=backend, ray_address=ray_address)
         with Progress(console=console) as progress:
             bar = progress.add_task(f"compare {task} ({variant})", total=seeds)
             results = run_compare(cfg, out, on_seed_done=lambda s: progress.advance(bar))

@@ -33,3 +33,17 @@ def test_bad_actions_are_refused():
 def test_action_spaces():
     assert action_space(2, False).n == 4
     assert action_space(3, True).shape == (3,)
+
+
+def test_nearest_index_maps_any_command_onto_a_discrete_action():
+    from bc2rl.envs.actions import nearest_index
+
+    for k in range(4):  # a recorded command maps back to its own action
+        assert nearest_index(index_to_increments(k, 2)) == k
+    for k in range(6):
+        assert nearest_index(index_to_increments(k, 2, gripper=True), gripper=True) == k
+    assert nearest_index([0.004, -0.011]) == 3  # the largest increment, with its sign
+    assert nearest_index([0.0, 0.0]) == 0  # a command that moves nothing still gets an action
+    # each component in its own unit: 0.02 rad is 2/3 of a step, a 0.4 gripper command 2/5 of one
+    assert nearest_index([0.02, 0.0, -0.4], gripper=True) == 0
+    assert nearest_index([0.01, 0.0, -0.6], gripper=True) == 5

@@ -27,14 +27,17 @@ import numpy as np
 from bc2rl.envs.rollout import wilson_interval
 from bc2rl.experiments.backends import BackendError, check_backend, run_jobs
 
-METHODS = ("expert", "ppo", "bc", "bc_ppo", "bc_ppo_stab", "residual_expert", "residual_bc")
+METHODS = ("expert", "ppo", "bc", "bc_ppo", "bc_ppo_stab", "residual_expert", "residual_bc", "lerobot_diffusion",
+           "lerobot_act")
 LABELS = {"expert": "scripted expert", "ppo": "PPO from scratch", "bc": "BC alone", "bc_ppo": "BC→PPO",
           "bc_ppo_stab": "BC→PPO + stabilisers", "residual_expert": "residual PPO over the expert",
-          "residual_bc": "residual PPO over BC"}
+          "residual_bc": "residual PPO over BC", "lerobot_diffusion": "LeRobot Diffusion", "lerobot_act": "LeRobot ACT"}
 #: What ``compare`` runs unless told otherwise.
 DEFAULT_METHODS = ("ppo", "bc", "bc_ppo")
 WARM_METHODS = ("bc_ppo", "bc_ppo_stab")
 RESIDUAL_METHODS = ("residual_expert", "residual_bc")
+#: LeRobot's policies trained on the same demonstrations with ``lerobot-train`` (slow on a CPU: opt in).
+LEROBOT_METHODS = {"lerobot_diffusion": "diffusion", "lerobot_act": "act"}
 #: Methods that start from the seed's BC run (as warm start or as residual base).
 BC_METHODS = (*WARM_METHODS, "residual_bc")
 #: Residual runs' critic warm-up (env steps with the actor frozen) unless ``value_warmup`` says otherwise.
@@ -73,6 +76,7 @@ class CompareConfig:
     warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
     residual: dict = field(default_factory=lambda: {"temperature": 1.0, "std": 0.1,
                                                     "value_warmup": RESIDUAL_VALUE_WARMUP})  # the residual methods'
+    lerobot: dict = field(default_factory=dict)  # lerobot-train settings over bc2rl.lerobot_env.train.CPU_SETTINGS
     workers: int = 0  # 0: one per core, at most one per seed
     backend: str = "local"  # local | ray (bc2rl.experiments.backends)
     ray_address: str | None = None  # a Ray cluster to join (None: RAY_ADDRESS, or an embedded Ray)
@@ -103,7 +107,7 @@ class CompareConfig:
 
     @property
     def uses_demos(self) -> bool:
-        return "bc" in self.methods
+        return "bc" in self.methods or bool(set(self.methods) & set(LEROBOT_METHODS))
 
 
 def _done(folder: Path) -> dict | None:
@@ -170,10 +174,17 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
     done = _done(folder)
     if done is not None:
         return done
-    if method in ("bc", "expert"):
+    if method in ("bc", "expert", *LEROBOT_METHODS):
         if method == "bc":
             report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs), overwrite=True, tensorboard=False)
             policy, env, wall = load_bc(folder)[0], make_env(cfg.task, **env_kwargs), report["train_seconds"]
+        elif method in LEROBOT_METHODS:  # lerobot-train on the same demonstrations, then the same measurements
+            from bc2rl.lerobot_env.train import train_policy
+
+            wall = train_policy(dataset, folder / "train", LEROBOT_METHODS[method], seed,
+                                cfg.lerobot.get(LEROBOT_METHODS[method]), overwrite=True)
+            loaded = load_model(folder / "train", cfg.task)
+            policy, env = loaded.policy, loaded.make_env()
         else:  # nothing to train: the same measurements of the scripted expert
             folder.mkdir(parents=True, exist_ok=True)
             env = make_env(cfg.task, **env_kwargs)
@@ -181,7 +192,8 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
         try:
             point = evaluate(policy, cfg.task, env_kwargs, cfg.eval_episodes, modes=(cfg.mode,), env=env,
                              seed=CURVE_SEED_BASE)
-            final = evaluate(policy, cfg.task, env_kwargs, cfg.heldout_episodes, env=env)
+            modes = (cfg.mode,) if method in LEROBOT_METHODS else ("deterministic", "stochastic")  # it acts one way
+            final = evaluate(policy, cfg.task, env_kwargs, cfg.heldout_episodes, modes=modes, env=env)
         finally:
             env.close()
         curve = [_curve_point(point[cfg.mode])]
@@ -251,6 +263,8 @@ def summarise(per_seed: dict[int, dict], cfg: CompareConfig) -> dict:
                      for s, low in zip(seeds, entry["lowest_success"]["per_seed"])]
             entry["worst_drop_below_base"] = {"base": base, "per_seed": drops, "max": float(max(drops))}
         entry["wall_time"] = {"mean": float(np.mean([r["wall_time"] for r in runs]))}
+        timed = [f["policy_ms_per_step"] for f in finals if "policy_ms_per_step" in f]
+        entry["policy_ms_per_step"] = {"mean": float(np.mean(timed))} if timed else None
         out[method] = entry
     comparisons = {}
     for method in (m for m in BASE_OF if m in out):
@@ -299,15 +313,18 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
 def markdown_table(summary: dict, cfg: CompareConfig) -> str:
     lines = [describe(cfg, summary), "",
              "| method | steps to 90 % | steps to 95 % | held-out success, IQM over seeds [95 % CI] "
-             "| held-out success, all episodes [95 % CI] | worst drop below its base (curve) | wall time, s |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "| held-out success, all episodes [95 % CI] | worst drop below its base (curve) | training wall time, s "
+             "| policy time per step, ms |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for method, e in summary["methods"].items():
         h = e["heldout"]
         drop = f"{e['worst_drop_below_base']['max'] * 100:.0f} points" if "worst_drop_below_base" in e else "–"
+        timed = e.get("policy_ms_per_step")
+        per_step = f"{timed['mean']:.2f}" if timed else "–"
         lines.append(f"| {e['label']} | {_fmt_steps(e['steps_to_90'])} | {_fmt_steps(e['steps_to_95'])} "
                      f"| {fmt_interval(h['iqm']['iqm'], h['iqm']['ci95'])} "
                      f"| {fmt_interval(h['pooled']['rate'], h['pooled']['ci95'])} ({h['pooled']['episodes']:,} episodes) "
-                     f"| {drop} | {e['wall_time']['mean']:.0f} |")
+                     f"| {drop} | {e['wall_time']['mean']:.0f} | {per_step} |")
     for key, p in summary["probability_of_improvement"].items():
         warm, base = key.split(">")
         lines += ["", f"Probability that {LABELS[warm]} ends above {LABELS[base]} (held-out success, over seeds): "
@@ -325,6 +342,7 @@ def _config_record(cfg: CompareConfig) -> dict:
 DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "bc_epochs")
 WARM_SETTINGS = ("warm_start",)
 RESIDUAL_SETTINGS = ("residual",)
+LEROBOT_SETTINGS = ("lerobot",)
 
 
 def check_resumable(cfg: CompareConfig, out: Path) -> dict:
@@ -336,8 +354,10 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
         theirs = json.loads(path.read_text())
         ran = set(theirs.get("methods", METHODS))
         unused = set(RESUMABLE_CHANGES)
-        if "bc" not in ran:
+        if "bc" not in ran and not ran & set(LEROBOT_METHODS):
             unused |= set(DEMO_SETTINGS)
+        if not ran & set(LEROBOT_METHODS):
+            unused |= set(LEROBOT_SETTINGS)
         if not ran & set(WARM_METHODS):
             unused |= set(WARM_SETTINGS)
         if not ran & set(RESIDUAL_METHODS):

@@ -20,8 +20,8 @@ POLICY_TYPES: tuple[str, ...] = ("diffusion", "act")
 #: Settings that make each policy train and act in reasonable time on a CPU (LeRobot's defaults
 #: are sized for a GPU: Diffusion's default U-Net denoises in 100 steps, ACT acts in 100-step chunks). ``steps`` and ``batch_size`` are lerobot-train's; the rest are ``--policy.*`` options.
 CPU_SETTINGS: dict[str, dict] = {
-    "diffusion": {"steps": 5000, "batch_size": 64, "down_dims": [64, 128, 256], "num_inference_steps": 10},
-    "act": {"steps": 5000, "batch_size": 64, "dim_model": 128, "dim_feedforward": 512, "chunk_size": 16,
+    "diffusion": {"steps": 3000, "batch_size": 64, "down_dims": [64, 128, 256], "num_inference_steps": 10},
+    "act": {"steps": 3000, "batch_size": 64, "dim_model": 128, "dim_feedforward": 512, "chunk_size": 16,
             "n_action_steps": 8},
 }
 
@@ -57,11 +57,14 @@ def train_command(dataset: Path | str, out: Path | str, policy: str = "diffusion
 
 
 def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion", seed: int = 0,
-                 settings: dict | None = None, overwrite: bool = False) -> float:
+                 settings: dict | None = None, overwrite: bool = False, threads: int | None = None) -> float:
     """Run ``lerobot-train`` (its log in ``OUT.log``); return its wall time in seconds.
 
     ``out`` must not exist unless ``overwrite`` (then it is replaced: lerobot-train cannot resume a
-    run without its last checkpoint)."""
+    run without its last checkpoint). It computes on ``threads`` threads (default: as many as torch
+    uses here, one inside a compare job; more threads than cores slow it down many times over)."""
+    import torch
+
     out = Path(out)
     if out.exists():
         if not overwrite:
@@ -71,7 +74,9 @@ def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion"
     log = out.with_name(out.name + ".log")
     cmd = [sys.executable, "-m", "lerobot.scripts.lerobot_train",
            *train_command(dataset, out, policy, seed, settings)]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    threads = str(threads or torch.get_num_threads())
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": threads,
+           "MKL_NUM_THREADS": threads}
     start = time.perf_counter()
     with log.open("w") as f:
         code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
