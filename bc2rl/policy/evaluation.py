@@ -22,7 +22,6 @@ import time
 from collections.abc import Callable
 
 import gymnasium as gym
-import numpy as np
 
 from bc2rl.envs import make_env
 from bc2rl.envs.rollout import EpisodeResult, run_episodes, summarise
