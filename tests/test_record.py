@@ -5,6 +5,7 @@ import json
 import os
 import re
 import shutil
+import select
 import signal
 import subprocess
 import sys
@@ -361,7 +362,10 @@ def test_camera_frames_decode(tmp_path, make):
 
     env = make("reach-valve")
     u = env.unwrapped
+    scheduling = os.sched_getscheduler(0)
     record(env, ExpertCommands(env), _writer(tmp_path, env, camera=(48, 48)), episodes=3, camera=(48, 48))
+    # SVT-AV1, LeRobot's encoder, makes a root process's thread real-time: the writer puts it back
+    assert os.sched_getscheduler(0) == scheduling
     ds = open_dataset(tmp_path / "ds")
     side = read_sidecar(tmp_path / "ds")
     arrays = load_arrays(ds)
@@ -451,33 +455,42 @@ def test_the_first_key_of_a_terminal_session_is_recorded_and_shown(tmp_path):
 def test_gui_key_source_in_a_real_pybullet_window(tmp_path):
     """The PyBullet GUI key source for real: a virtual X display, the record command with --gui,
     and key presses sent to the window as a person types them."""
-    display = ":97"
-    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x800x24"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    # LP_NUM_THREADS: Mesa's software renderer on one thread, not one per core (it starves the rest)
-    env = {**os.environ, "DISPLAY": display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1", "LP_NUM_THREADS": "1"}
-    rec = None
+    # Xvfb picks a free display itself (a fixed one may be held by a stale server) and names it on a pipe
+    read_fd, write_fd = os.pipe()
+    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                            pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    rec, log = None, tmp_path / "record.log"
     try:
-        time.sleep(1.0)
-        rec = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve", "--dataset",
-                                str(tmp_path / "ds"), "--episodes", "1", "--keyboard", "gui", "--gui", "--no-display"],
-                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ready, _, _ = select.select([read_fd], [], [], 30)
+        assert ready, "Xvfb did not start"
+        display = ":" + os.read(read_fd, 64).decode().strip()
+        # LP_NUM_THREADS: Mesa's software renderer on one thread, not one per core (it starves the rest)
+        env = {**os.environ, "DISPLAY": display, "MPLBACKEND": "Agg", "HF_HUB_OFFLINE": "1", "LP_NUM_THREADS": "1"}
+        with log.open("w") as out:  # a file, not a pipe: PyBullet's GUI talks a lot, and a full pipe blocks it
+            rec = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve",
+                                    "--dataset", str(tmp_path / "ds"), "--episodes", "1", "--keyboard", "gui", "--gui",
+                                    "--no-display"], env=env, stdout=out, stderr=subprocess.STDOUT,
+                                   stdin=subprocess.DEVNULL)
         deadline, window = time.monotonic() + 60, ""
         while not window and time.monotonic() < deadline and rec.poll() is None:
             found = subprocess.run(["xdotool", "search", "--name", "Bullet"], env=env, capture_output=True, text=True,
                                    timeout=20)
             window = found.stdout.split()[0] if found.stdout.split() else ""
             time.sleep(0.5)
-        assert window, rec.stderr.read() if rec.poll() is not None else "no PyBullet window appeared"
+        assert window, log.read_text()[-3000:] if rec.poll() is not None else "no PyBullet window appeared"
         time.sleep(1.0)  # the window opens once the keys answer
         for key in ("u", "u", "i", "j", "k", "u", "i", "j", "q"):  # eight moves, typed as a person types
             subprocess.run(["xdotool", "windowfocus", "--sync", window, "key", key], env=env, check=True, timeout=20)
             time.sleep(0.4)
-        assert rec.wait(timeout=60) == 0, rec.stderr.read()
+        assert rec.wait(timeout=60) == 0, log.read_text()[-3000:]
     finally:
         if rec is not None and rec.poll() is None:
             rec.kill()
+            rec.wait()
+        os.close(read_fd)
         xvfb.terminate()
+        xvfb.wait(timeout=10)
     arrays = load_arrays(open_dataset(tmp_path / "ds"))
     up, down, bend, unbend = [0.03, 0], [-0.03, 0], [0, 0.03], [0, -0.03]
     np.testing.assert_allclose(arrays["action"], [up, up, bend, down, unbend, up, bend, down], atol=1e-7)

@@ -30,6 +30,7 @@ import json
 import os
 import shutil
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,23 @@ def _lerobot():
 
 #: The camera's feature (``--camera``).
 IMAGE_FEATURE = "observation.images.front"
+
+
+@contextmanager
+def own_scheduling():
+    """Keep this thread's CPU scheduling across LeRobot's video encoding.
+
+    LeRobot encodes with SVT-AV1, which, in a process run as root, moves the calling thread to
+    real-time scheduling (SCHED_FIFO, priority 99) and leaves it there: everything the process
+    computes afterwards, and every process it starts, would then starve the rest of the machine (a
+    recording's PyBullet GUI took both cores and stopped answering)."""
+    get = getattr(os, "sched_getscheduler", None)
+    before = (get(0), os.sched_getparam(0)) if get else None
+    try:
+        yield
+    finally:
+        if before and get(0) != before[0]:
+            os.sched_setscheduler(0, *before)
 
 
 def repo_id_for(root: Path) -> str:
@@ -446,8 +464,9 @@ class DatasetWriter:
     def save_episode(self, seed: int, configuration: dict) -> int:
         """Write the buffered episode and publish it into the dataset; returns its index."""
         ds = self._dataset()
-        ds.save_episode()
-        ds.finalize()
+        with own_scheduling():  # the videos are encoded here
+            ds.save_episode()
+            ds.finalize()
         touched = _episode_files(ds)
         _continue_after_finalize(ds)
         entry = {"episode_index": self.num_episodes, "seed": seed, "configuration": _jsonable(configuration)}
