@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import shutil
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, machine, rerun_command, run_compare,
+                    write_section)
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: task → (PPO env steps, the compare whose BC and BC→PPO runs are reused).
@@ -41,14 +41,7 @@ def reuse_runs(task: str, args) -> str | None:
     source = REPO / TASK_SETTINGS[task][1]
     if not (source / "results.json").exists():
         return None
-    target = args.out / task
-    if not (target / "dataset").exists():
-        shutil.copytree(source / "dataset", target / "dataset")
-    for seed in range(args.seeds):
-        for method in REUSED:
-            run = source / f"seed_{seed}" / method
-            if (run / "done.json").exists() and not (target / f"seed_{seed}" / method).exists():
-                shutil.copytree(run, target / f"seed_{seed}" / method)
+    copy_finished_runs(source, args.out / task, args.seeds, REUSED)
     return str(source.relative_to(REPO))
 
 
@@ -66,7 +59,7 @@ def policy_ms(task: str, method: str, args) -> float:
 
 
 def main() -> None:
-    from bc2rl.experiments.compare import LABELS
+    from bc2rl.experiments.compare import LABELS, fmt_interval
     from bc2rl.lerobot_env.train import CPU_SETTINGS, train_command
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -92,8 +85,6 @@ def main() -> None:
         reused = reuse_runs(task, args)
         cmd = compare_args(task, args)
         res = run_compare(cmd, args)
-        from bc2rl.experiments.compare import fmt_interval
-
         for method in args.methods:
             e = res["methods"][method]
             h = e["heldout"]

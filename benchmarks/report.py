@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import platform
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -79,3 +80,15 @@ def heldout_iqm(results: dict, method: str, mode: str) -> str:
 
     i = iqm_interval([seed[method]["final"][mode]["success_rate"] for seed in results["curves"].values()])
     return fmt_interval(i["iqm"], i["ci95"])
+
+
+def copy_finished_runs(source: Path, target: Path, seeds: int, methods) -> None:
+    """Copy a compare's dataset and the finished runs of ``methods`` on its first ``seeds`` seeds into
+    another compare's folder (once: what ``target`` holds already is kept)."""
+    if not (target / "dataset").exists():
+        shutil.copytree(source / "dataset", target / "dataset")
+    for seed in range(seeds):
+        for method in methods:
+            run = source / f"seed_{seed}" / method
+            if (run / "done.json").exists() and not (target / f"seed_{seed}" / method).exists():
+                shutil.copytree(run, target / f"seed_{seed}" / method)

@@ -20,7 +20,8 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, machine, rerun_command, run_compare,
+                    write_section)
 
 DOC = REPO / "docs" / "RESULTS.md"
 _WIDE = {"valve_x_range": [-0.03, 0.03], "valve_z_range": [-0.03, 0.03]}
@@ -53,14 +54,7 @@ def reuse_runs(name: str, args) -> None:
     source = args.out / REUSES[name]
     if not (source / "results.json").exists():
         raise SystemExit(f"{name} reuses {source}'s runs: run --configs {REUSES[name]} first")
-    target = args.out / name
-    if not (target / "dataset").exists():
-        shutil.copytree(source / "dataset", target / "dataset")
-    for seed in range(args.seeds):
-        for method in NOT_RESIDUAL:
-            run = source / f"seed_{seed}" / method
-            if (run / "done.json").exists() and not (target / f"seed_{seed}" / method).exists():
-                shutil.copytree(run, target / f"seed_{seed}" / method)
+    copy_finished_runs(source, args.out / name, args.seeds, NOT_RESIDUAL)
 
 
 def steps(v: dict) -> str:
