@@ -1,6 +1,7 @@
 """The experiments' job backends: local processes and Ray (embedded, and a simulated two-node cluster)."""
 
 import json
+import sys
 
 import pytest
 
@@ -70,3 +71,37 @@ def test_bad_backends_are_refused_in_one_line(tmp_path):
             r = subprocess.run([sys.executable, str(cli), *command, *args], capture_output=True, text=True)
             assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signals and /proc are Linux's")
+def test_local_workers_end_with_a_killed_parent(tmp_path):
+    """A compare killed outright (SIGKILL, a closed session) leaves no pool worker running its jobs on."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    pids = tmp_path / "pids"
+    script = ("import os; from bc2rl.experiments.backends import run_jobs\n"
+              f"run_jobs(os.system, [('echo $PPID >> {pids}; exec sleep 30',)] * 2, workers=2)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 60
+    while (not pids.exists() or len(pids.read_text().split()) < 2) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    workers = [int(p) for p in pids.read_text().split()]
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 20
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        alive = [p for p in workers if _running(p)]
+        time.sleep(0.2)
+    assert not alive, f"workers {alive} outlived their parent"
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -18,6 +18,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 
+from bc2rl.processes import die_with_parent
+
 BACKENDS = ("local", "ray")
 
 
@@ -74,7 +76,8 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], backend: str = "local", worker
             for i, args in enumerate(jobs):
                 done(JobResult(i, _one_thread(fn, args), "local"))
         else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                     initializer=die_with_parent) as pool:  # no orphans if this process is killed
                 futures = {pool.submit(_one_thread, fn, args): i for i, args in enumerate(jobs)}
                 for fut in as_completed(futures):
                     done(JobResult(futures[fut], fut.result(), "local"))

@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from bc2rl.processes import die_with_parent
+
 #: LeRobot policy types bc2rl trains as baselines.
 POLICY_TYPES: tuple[str, ...] = ("diffusion", "act")
 #: Settings that make each policy train and act in reasonable time on a CPU (LeRobot's defaults
@@ -79,7 +81,7 @@ def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion"
            "MKL_NUM_THREADS": threads}
     start = time.perf_counter()
     with log.open("w") as f:
-        code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+        code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, preexec_fn=die_with_parent).returncode
     wall = time.perf_counter() - start
     if code != 0:
         raise LeRobotTrainError(f"lerobot-train exited with code {code}: see {log}")
