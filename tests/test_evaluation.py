@@ -11,7 +11,7 @@ import pytest
 from bc2rl.envs import get_task
 from bc2rl.experiments.stats import iqm_interval, probability_of_improvement
 from bc2rl.policy.evaluation import (CURVE_SEED_BASE, HELDOUT_EPISODES, HELDOUT_SEED_BASE, SEED_RANGES, curve_seeds,
-                                     evaluate)
+                                     evaluate, outcomes)
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -48,9 +48,9 @@ def test_held_out_seeds_are_disjoint_from_every_other_range():
 def test_evaluation_seed_changes_the_episodes_and_repeats(make):
     env = make("reach-valve", **get_task("reach-valve").env_kwargs("random"))
     policy = Expertish(env)
-    a = evaluate(policy, "reach-valve", {}, 6, modes=("deterministic",), env=env, seed=HELDOUT_SEED_BASE)
+    a = outcomes(evaluate(policy, "reach-valve", {}, 6, modes=("deterministic",), env=env, seed=HELDOUT_SEED_BASE))
     policy = Expertish(env)
-    b = evaluate(policy, "reach-valve", {}, 6, modes=("deterministic",), env=env, seed=HELDOUT_SEED_BASE)
+    b = outcomes(evaluate(policy, "reach-valve", {}, 6, modes=("deterministic",), env=env, seed=HELDOUT_SEED_BASE))
     policy = Expertish(env)
     c = evaluate(policy, "reach-valve", {}, 6, modes=("deterministic",), env=env, seed=HELDOUT_SEED_BASE + 50)
     assert a == b

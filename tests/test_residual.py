@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
 from bc2rl.envs.experts import make_expert
 from bc2rl.experiments.compare import CompareConfig, run_compare
-from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, evaluate
+from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, evaluate, outcomes
 from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES
 from bc2rl.rl.models import load_model
 from bc2rl.rl.residual import EXPERT_CONFIDENCE, ResidualObservation, ResidualSpec
@@ -129,7 +129,7 @@ def test_residual_runs_save_load_and_evaluate(bc_runs, tmp_path):
     assert loaded.kind == "residual" and loaded.residual.init == str(bc_runs[False])
     mine = evaluate(loaded.policy, "reach-valve", {}, 10, modes=("deterministic",), wrap=loaded.wrap)
     base = evaluate(load_bc(bc_runs[False])[0], "reach-valve", {}, 10, modes=("deterministic",))
-    assert mine == base  # still the base: the actor never moved
+    assert outcomes(mine) == outcomes(base)  # still the base: the actor never moved
     r = _cli("eval", str(out), "--episodes", "10", "--video", str(tmp_path / "res.mp4"))
     assert r.returncode == 0, r.stderr[-3000:]
     line = next(x for x in r.stdout.splitlines() if "deterministic" in x)

@@ -14,7 +14,7 @@ import torch as th
 from stable_baselines3 import PPO
 
 from bc2rl.bc.trainer import BCConfig, load_bc, load_demonstrations, run_bc
-from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
+from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate, outcomes
 from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, deterministic_actions
 from bc2rl.rl.ppo import Stabilisers
 from bc2rl.rl.training import NO_STABILISERS, RunConfig, RunError, build_model, resolve_ppo, run_training
@@ -48,7 +48,7 @@ def test_warm_started_ppo_acts_exactly_as_bc(bc_run, make):
     demos, denv = load_demonstrations(meta["dataset"]["path"], "reach-valve")
     denv.close()
     np.testing.assert_array_equal(deterministic_actions(model.policy, demos.obs), deterministic_actions(bc_policy, demos.obs))
-    assert evaluate(model, "reach-valve", {}, 20) == evaluate(bc_policy, "reach-valve", {}, 20)
+    assert outcomes(evaluate(model, "reach-valve", {}, 20)) == outcomes(evaluate(bc_policy, "reach-valve", {}, 20))
 
 
 def test_finetune_starts_at_the_bc_policy(bc_run, tmp_path):

@@ -134,6 +134,16 @@ def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[st
             env.close()
 
 
+#: Keys of :func:`evaluate`'s metrics that measure the machine, not the episodes.
+TIMING_KEYS: tuple[str, ...] = ("policy_ms_per_step",)
+
+
+def outcomes(metrics: dict[str, dict]) -> dict[str, dict]:
+    """:func:`evaluate`'s metrics without the timings: what two evaluations of the same policy on the
+    same seeds share exactly."""
+    return {mode: {k: v for k, v in m.items() if k not in TIMING_KEYS} for mode, m in metrics.items()}
+
+
 class ModelError(Exception):
     """A model path that cannot be evaluated as asked."""
 
