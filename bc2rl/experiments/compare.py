@@ -293,6 +293,8 @@ def describe_demos(cfg: CompareConfig) -> str:
     who = f"{cfg.demos} {'human-like ' if cfg.demo_style == 'human' else ''}expert demonstrations"
     if cfg.demo_noise:
         who += f" with {cfg.demo_noise:.0%} random actions"
+    if "bc" not in cfg.methods:
+        return who
     if cfg.bc_epochs is None:
         return f"{who}, BC to early stopping"
     return f"{who}, BC for {cfg.bc_epochs} epoch{'s' if cfg.bc_epochs != 1 else ''}"
@@ -305,7 +307,10 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
     options = f" with {json.dumps(cfg.env_kwargs)}" if cfg.env_kwargs else ""
     demos = f"{describe_demos(cfg)}, " if cfg.uses_demos else ""
     configs = f" ({h['distinct_configurations']:,} distinct initial configurations)" if h.get("distinct_configurations") else ""
-    return (f"**{cfg.task}**, {cfg.variant} variant{options}: {first['seeds']} seeds, {cfg.timesteps:,} PPO env steps, "
+    ppo = f"{cfg.timesteps:,} PPO env steps, " if set(cfg.methods) - {"bc", "expert", *LEROBOT_METHODS} else ""
+    lerobot = [LABELS[m] for m in cfg.methods if m in LEROBOT_METHODS]
+    demos += f"{' and '.join(lerobot)} trained by lerobot-train on them, " if lerobot else ""
+    return (f"**{cfg.task}**, {cfg.variant} variant{options}: {first['seeds']} seeds, {ppo}"
             f"{demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
             f"steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed from seed {h['first_seed']:,}{configs}.")
 
