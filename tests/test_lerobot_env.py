@@ -149,3 +149,17 @@ def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(tmp_path):
     assert (run / "done.json").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match=r"other settings \(lerobot\)"):
         run_compare(CompareConfig(**{**cfg, "lerobot": {"diffusion": {**TINY_DIFFUSION, "steps": 5}}}), out)
+
+
+def test_lerobot_training_refuses_a_dataset_whose_environment_state_is_one_value(expert_dataset, tmp_path):
+    from bc2rl.lerobot_env.train import LeRobotTrainError, train_policy
+
+    with pytest.raises(LeRobotTrainError, match="observation.environment_state has one value.*--variant random"):
+        train_policy(expert_dataset("push-valve", 1), tmp_path / "out", "diffusion", settings=TINY_DIFFUSION)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(LeRobotTrainError, match="not a LeRobot dataset"):
+        train_policy(tmp_path, tmp_path / "out", "diffusion")
+    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "compare", "--task", "push-valve", "--variant", "thesis",
+                           "--methods", "lerobot_diffusion", "--seeds", "1", "--demos", "1", "--out", str(tmp_path / "c")],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode != 0 and "has one value" in proc.stderr and "Traceback" not in proc.stderr

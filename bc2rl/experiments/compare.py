@@ -390,6 +390,13 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
     if cfg.uses_demos:
         record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
+    if set(cfg.methods) & set(LEROBOT_METHODS):  # before any job: a dataset LeRobot cannot train on fails them all
+        from bc2rl.lerobot_env.train import LeRobotTrainError, check_trainable
+
+        try:
+            check_trainable(out / "dataset")
+        except LeRobotTrainError as e:
+            raise ValueError(str(e)) from None
     seeds = list(range(cfg.seeds))
     per_seed: dict[int, dict] = {}
     for s in seeds:  # a seed whose runs are all done is read back, not submitted again

@@ -58,6 +58,20 @@ def train_command(dataset: Path | str, out: Path | str, policy: str = "diffusion
             f"--output_dir={out}"]
 
 
+def check_trainable(dataset: Path | str) -> None:
+    """Refuse a dataset LeRobot's policies cannot train on: LeRobot 0.4.4 stores a one-value
+    feature as a scalar, and Diffusion and ACT then fail to stack it with the others."""
+    info = Path(dataset) / "meta" / "info.json"
+    if not info.exists():
+        raise LeRobotTrainError(f"{dataset} is not a LeRobot dataset (no meta/info.json)")
+    features = json.loads(info.read_text())["features"]
+    for key in ("observation.state", "observation.environment_state"):
+        if key in features and list(features[key]["shape"]) == [1]:
+            raise LeRobotTrainError(f"{dataset}'s {key} has one value, which LeRobot 0.4.4 reads as a scalar that its "
+                                    "policies cannot take (the thesis push-valve and turn-valve observe only the "
+                                    "valve's progress): record with --variant random, which observes the valve's pose too")
+
+
 def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion", seed: int = 0,
                  settings: dict | None = None, overwrite: bool = False, threads: int | None = None) -> float:
     """Run ``lerobot-train`` (its log in ``OUT.log``); return its wall time in seconds.
@@ -67,6 +81,7 @@ def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion"
     uses here, one inside a compare job; more threads than cores slow it down many times over)."""
     import torch
 
+    check_trainable(dataset)
     out = Path(out)
     if out.exists():
         if not overwrite:
