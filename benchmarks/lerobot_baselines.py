@@ -46,9 +46,14 @@ def reuse_runs(task: str, args) -> str | None:
 
 
 def policy_ms(task: str, method: str, args) -> float:
-    """Seed 0's ``method`` policy: mean time of one action on the first held-out episodes, ms."""
+    """Seed 0's ``method`` policy: mean time of one action on the first held-out episodes, ms, on one
+    torch thread (as a compare job acts: more threads than free cores slow torch down many times)."""
+    import torch
+
     from bc2rl.policy.evaluation import evaluate
     from bc2rl.rl.models import load_model
+
+    torch.set_num_threads(1)
 
     run = args.out / task / "seed_0" / method
     loaded = load_model(run / "train" if (run / "train").exists() else run / "ppo.zip" if (run / "ppo.zip").exists()
@@ -76,7 +81,7 @@ def main() -> None:
              "200 episodes per seed from seed 1,000,000. Training time: wall time of one seed's training on this "
              "machine (BC→PPO: its PPO run; its BC is BC's row), with the other seed jobs running beside it. "
              f"Policy time per step: mean time of one action of seed 0's policy over {TIMING_EPISODES} held-out "
-             "episodes, in this process (LeRobot policies act in chunks: most steps pop a queued action, one in "
+             "episodes, on one torch thread (LeRobot policies act in chunks: most steps pop a queued action, one in "
              "`n_action_steps` runs the network).", "",
              "| task | method | held-out success, IQM [95 % CI] | held-out, all episodes [95 % CI] "
              "| training time, s | policy time per step, ms |", "|---|---|---:|---:|---:|---:|"]
