@@ -142,7 +142,9 @@ def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(tmp_path):
     run = out / "seed_0" / "lerobot_diffusion"
     train_config = json.loads((run / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text())
     assert Path(train_config["dataset"]["root"]) == out / "dataset"  # BC's demonstrations
-    row = next(line for line in markdown_table(results, CompareConfig(**cfg)).splitlines() if "LeRobot Diffusion" in line)
+    table = markdown_table(results, CompareConfig(**cfg))
+    assert "LeRobot Diffusion trained by lerobot-train on them" in table.splitlines()[0]
+    row = next(line for line in table.splitlines() if line.startswith("| LeRobot Diffusion |"))
     assert row.count("|") == 9
     stamp = (run / "done.json").stat().st_mtime_ns
     run_compare(CompareConfig(**cfg), out)  # resumed: nothing retrained
