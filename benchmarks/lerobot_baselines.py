@@ -56,8 +56,7 @@ def policy_ms(task: str, method: str, args) -> float:
     torch.set_num_threads(1)
 
     run = args.out / task / "seed_0" / method
-    loaded = load_model(run / "train" if (run / "train").exists() else run / "ppo.zip" if (run / "ppo.zip").exists()
-                        else run, task)
+    loaded = load_model(run / "train" if (run / "train").exists() else run, task)  # a LeRobot run's policy is in train/
     mode = loaded.modes[0]
     metrics = evaluate(loaded.policy, task, loaded.env_kwargs, TIMING_EPISODES, modes=(mode,), wrap=loaded.wrap)
     return metrics[mode]["policy_ms_per_step"]

@@ -184,7 +184,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
             wall = train_policy(dataset, folder / "train", LEROBOT_METHODS[method], seed,
                                 cfg.lerobot.get(LEROBOT_METHODS[method]), overwrite=True)
             loaded = load_model(folder / "train", cfg.task)
-            policy, env = loaded.policy, loaded.make_env()
+            policy, env = loaded.policy, loaded.wrap(make_env(cfg.task, **env_kwargs))
         else:  # nothing to train: the same measurements of the scripted expert
             folder.mkdir(parents=True, exist_ok=True)
             env = make_env(cfg.task, **env_kwargs)

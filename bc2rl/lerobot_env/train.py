@@ -81,6 +81,7 @@ def train_policy(dataset: Path | str, out: Path | str, policy: str = "diffusion"
     uses here, one inside a compare job; more threads than cores slow it down many times over)."""
     import torch
 
+    dataset = Path(dataset).resolve()  # train_config.json records it: cli.py eval finds it from any folder
     check_trainable(dataset)
     out = Path(out)
     if out.exists():
