@@ -363,8 +363,6 @@ class ValveEnv(gym.Env):
     def close(self) -> None:
         if getattr(self, "client", None) is not None:
             try:
-                if self.render_mode == "human":  # the GUI stops drawing first: its shutdown can hang mid-frame
-                    self.client.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0)
                 self.client.disconnect()
             except p.error:  # already disconnected
                 pass
