@@ -1,0 +1,24 @@
+"""The bc2rl command line (typer). ``python cli.py --help`` from a checkout, or ``bc2rl --help``.
+
+One module per area, each adding its commands to the one app (``common.app``); importing them here
+registers the commands in the order ``--help`` lists them.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from bc2rl.cli import collect, learn, experiments, data  # noqa: F401, I001  (register the commands, in --help's order)
+from bc2rl.cli.common import UserError, app, err_console
+
+__all__ = ["app", "main"]
+
+
+def main() -> None:
+    """Console-script entry point: user errors become one line on stderr and exit code 2."""
+    try:
+        app()
+    except UserError as e:
+        err_console.print(f"[bold red]error:[/] {e}", soft_wrap=True, highlight=False)
+        sys.exit(2)
+

@@ -1,0 +1,147 @@
+"""Commands that produce demonstrations: ``experts`` (the scripted experts' table) and ``record``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from bc2rl.cli.common import (TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console)
+from bc2rl.envs import TASKS
+
+
+@app.command()
+def experts(
+    episodes: int = typer.Option(200, help="Seeded episodes per task."),
+    task: list[str] = typer.Option(list(TASKS), help=TASK_HELP),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    seed: int = typer.Option(0, help="First episode seed."),
+    noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Probability of a random action instead of the expert's."),
+    style: str = typer.Option("precise", help="precise (the expert itself) | human (the keyboard operator model)."),
+) -> None:
+    """Roll out the scripted experts (or an imperfect operator driving them) and print their success table."""
+    from rich.progress import Progress
+
+    from bc2rl.envs import make_env
+    from bc2rl.envs.experts import make_expert
+    from bc2rl.envs.rollout import run_episode, summarise
+
+    check_style(style, "--style")
+    who = "Scripted experts" if style == "precise" and not noise else f"Expert, {style}, noise {noise:g}"
+    table = Table(title=f"{who} ({variant} variant, {episodes} seeded episodes each)")
+    for col in ("task", "success", "95 % CI", "mean return", "mean length"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    with Progress(console=console, transient=True) as progress:
+        for name in task:
+            env = make_env(name, **check_task(name, variant))
+            expert = make_expert(env, epsilon=noise, seed=seed, style=style)
+            bar = progress.add_task(name, total=episodes)
+            results = []
+            for s in range(seed, seed + episodes):
+                results.append(run_episode(env, expert, s))
+                progress.advance(bar)
+            env.close()
+            m = summarise(results)
+            lo, hi = m["success_ci95"]
+            table.add_row(name, f"{m['success_rate']:.1%}", f"{lo:.1%}–{hi:.1%}",
+                          f"{m['mean_return']:.2f}", f"{m['mean_length']:.1f}")
+    console.print(table)
+
+
+@app.command()
+def record(
+    task: str = typer.Option(..., help=TASK_HELP),
+    dataset: Path = typer.Option(..., help="Dataset folder (LeRobot v3.0)."),
+    episodes: int = typer.Option(20, min=1, help="Episodes to record in this session."),
+    source: str = typer.Option("keys", help="keys (a person, or --keys-file) | expert (the scripted expert)."),
+    keys_file: Path | None = typer.Option(None, help="Scripted key sequence (whitespace-separated key names)."),
+    keyboard: str = typer.Option("auto", help="Key source: auto | pynput | terminal | gui."),
+    keymap: str | None = typer.Option(None, help="Remap joints, e.g. '2=w/s,3=e/d' (raise/lower keys)."),
+    noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
+    expert_style: str = typer.Option("precise", help="Expert source: precise (the expert itself) | human (a "
+                                     "keyboard operator model: overshoot, slips, hesitations; see the README)."),
+    camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
+    camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
+    gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window (default: when a display exists)."),
+    display: bool = typer.Option(True, help="Show the live operator panel."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    seed: int = typer.Option(0, help="Episode k of the dataset starts from seed + k."),
+    resume: bool = typer.Option(False, help="Append to an existing dataset (same task and features)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing dataset."),
+) -> None:
+    """Record demonstrations (keyboard, scripted keys or the scripted expert) into a LeRobot dataset."""
+    from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter
+    from bc2rl.envs import make_env
+    from bc2rl.teleop.display import OperatorDisplay
+    from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
+    from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, RecordingStats, expert_source
+    from bc2rl.teleop.recorder import record as record_loop
+
+    env_kwargs = check_task(task, variant)
+    if source not in ("keys", "expert"):
+        raise UserError(f"unknown --source {source!r}: choose keys or expert")
+    if keys_file is not None and source != "keys":
+        raise UserError("--keys-file goes with --source keys")
+    if expert_style != "precise" and source != "expert":
+        raise UserError("--expert-style goes with --source expert")
+    show_gui = has_display() if gui is None else gui
+    if show_gui and not has_display():
+        raise UserError("--gui needs a display (none found): drop --gui")
+    env = make_env(task, **env_kwargs)
+    cam = (camera_size, camera_size) if camera else None
+    keys = None
+    try:
+        try:
+            who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
+            writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite,
+                                   source=who)
+            if show_gui:  # the window opens once keys answer: keys pressed into a window still busy are lost
+                writer.prepare()
+                env.close()
+                env = make_env(task, render_mode="human", **env_kwargs)
+            keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap, gripper=env.unwrapped.gripper_actions)
+            if source == "expert":
+                commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)
+            else:
+                keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
+                commands = KeyboardCommands(keys, keymap_obj, env.unwrapped.delta)
+        except (DatasetError, KeySourceError, ValueError) as e:
+            raise UserError(str(e)) from None
+        panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
+                                console, env=env) if display else None
+        stats = RecordingStats()
+        try:
+            if panel:
+                with panel:
+                    record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel, stats=stats)
+            else:
+                record_loop(env, commands, writer, episodes, seed=seed, camera=cam, stats=stats)
+        except KeyboardInterrupt:
+            console.print("[yellow]interrupted:[/] the current episode was discarded")
+            _session_summary(stats, writer.num_episodes, dataset)
+            raise typer.Exit(130) from None
+    finally:
+        if keys is not None:
+            keys.close()
+        env.close()
+    _session_summary(stats, writer.num_episodes, dataset)
+
+
+def _session_summary(stats, total: int, dataset: Path) -> None:
+    """The table a recording session ends with: what it saved, and how to look at it."""
+    import numpy as np
+
+    n = len(stats.saved)
+    table = Table(title="recording session", show_header=False)
+    table.add_row("episodes saved", f"{n} (the dataset now holds {total})")
+    table.add_row("episodes discarded", str(stats.discarded))
+    table.add_row("success rate", f"{stats.successes / n:.0%} ({stats.successes} of {n})" if n else "–")
+    table.add_row("mean length", f"{np.mean(stats.lengths):.1f} frames" if n else "–")
+    table.add_row("mean time per episode", f"{np.mean(stats.seconds):.1f} s" if n else "–")
+    table.add_row("dataset", str(dataset))
+    table.add_row("look at it", f"python cli.py datasets info {dataset}\n"
+                                f"lerobot-dataset-viz --repo-id local/{dataset.resolve().name} --root {dataset} "
+                                f"--episode-index 0 --save 1 --output-dir viz/")
+    console.print(table)
+

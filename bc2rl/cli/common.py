@@ -1,0 +1,93 @@
+"""What every command module of the command line shares: the typer app, the consoles, user errors, the
+shared option helps and input checks."""
+
+from __future__ import annotations
+
+import typer
+from rich.console import Console
+
+from bc2rl.envs import TASKS, get_task
+from bc2rl.envs.tasks import VARIANTS
+
+app = typer.Typer(
+    help="From keyboard demonstrations to a fine-tuned PPO policy on OpenManipulator-X valve tasks.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+console = Console()
+err_console = Console(stderr=True)
+
+TASK_HELP = f"Task: {' | '.join(TASKS)}."
+VARIANT_HELP = f"Task variant: {' | '.join(VARIANTS)} (random: valve position, handle angle, joint noise)."
+
+
+class UserError(Exception):
+    """A problem with the user's input: printed as one line, exit code 2."""
+
+
+@app.callback()
+def _root() -> None:
+    """From keyboard demonstrations to a fine-tuned PPO policy on OpenManipulator-X valve tasks."""
+
+
+def check_style(style: str, flag: str) -> None:
+    """Refuse an unknown expert operator style, naming the flag it came from."""
+    from bc2rl.envs.experts import EXPERT_STYLES
+
+    if style not in EXPERT_STYLES:
+        raise UserError(f"unknown {flag} {style!r}: choose {' or '.join(EXPERT_STYLES)}")
+
+
+def warm_start_options(target_entropy: float | None, value_pretrain: int | None) -> dict:
+    """The warm-start preparations asked for, each unset one at its default (WARM_START_DEFAULTS)."""
+    from bc2rl.rl.training import WARM_START_DEFAULTS
+
+    given = {"target_entropy": target_entropy, "value_pretrain_epochs": value_pretrain}
+    return {k: WARM_START_DEFAULTS[k] if v is None else v for k, v in given.items()}
+
+
+def check_task(task: str, variant: str = "thesis") -> dict:
+    try:
+        return get_task(task).env_kwargs(variant)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def parse_env_kwargs(text: str | None, task: str, variant: str) -> dict:
+    """``--env-kwargs`` JSON, checked by building the task's env with it once."""
+    import json
+
+    from bc2rl.envs import make_env
+
+    if not text:
+        return {}
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UserError(f"--env-kwargs is not JSON ({e.msg}): pass an object such as '{{\"observe_valve\": false}}'") from None
+    if not isinstance(kwargs, dict):
+        raise UserError("--env-kwargs must be a JSON object of env options, e.g. '{\"observe_valve\": false}'")
+    try:
+        make_env(task, **{**check_task(task, variant), **kwargs}).close()
+    except (TypeError, ValueError) as e:
+        raise UserError(f"--env-kwargs {text}: {str(e).split(' was raised')[0]} (the README lists the env options)") from None
+    return kwargs
+
+
+# ---------------------------------------------------------------------------------------- PPO
+PPO_OPTION_HELP = "(default: the preset's)"
+ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
+                   "(the README lists them).")
+STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
+RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
+                             "(below 1: rollouts keep closer to the base).")
+RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."
+VEC_ENV_HELP = ("auto (SubprocVecEnv when each env can have a core of its own, else DummyVecEnv) | dummy "
+                "(every env in this process) | subproc.")
+TORCH_THREADS_HELP = ("Torch threads while training (0: one beside env subprocesses, else torch's default; "
+                      "docs/BENCHMARKS.md, \"PPO training throughput\").")
+EVAL_MODE_HELP = ("Curves evaluate the stochastic policy (the one PPO trains) or the greedy one "
+                  "(default: greedy, except on push-valve without observe_targets, where greedy policies stall).")
+

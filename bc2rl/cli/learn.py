@@ -1,0 +1,307 @@
+"""Commands that learn and evaluate one policy: ``bc``, ``finetune``, ``train`` and ``eval``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from bc2rl.cli.common import (ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
+                              RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP,
+                              UserError, VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task,
+                              parse_env_kwargs, warm_start_options, app, console)
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
+
+
+def _parse_hidden(hidden: str) -> list[int]:
+    try:
+        return [int(h) for h in hidden.split(",")]
+    except ValueError:
+        raise UserError(f"--hidden {hidden!r}: give layer sizes separated by commas, e.g. 400,400") from None
+
+
+@app.command()
+def bc(
+    dataset: Path = typer.Option(..., help="LeRobot dataset of demonstrations."),
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Run folder for bc_policy.pth, bc_meta.json, bc_report.json, tensorboard/."),
+    epochs: int = typer.Option(30, help="Epochs at most (early stopping may end sooner)."),
+    batch_size: int = typer.Option(32, help="Minibatch size."),
+    lr: float = typer.Option(3e-3, help="Adam learning rate."),
+    seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
+    loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
+    val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation."),
+    patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
+    log_std: float | None = typer.Option(None, help="Box actions: log std of the policy (default: from the demonstrations' spread)."),
+    eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=0, help="Held-out evaluation episodes after training (0: none)."),
+    hidden: str = typer.Option("400,400", help="Hidden layer sizes of the actor and of the critic."),
+    activation: str = typer.Option("tanh", help="tanh | relu | elu."),
+    ortho_init: bool = typer.Option(True, help="SB3's orthogonal initialisation."),
+    continuous: bool | None = typer.Option(None, help="Train a Box-action policy (or --no-continuous: Discrete) (default: as recorded)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """Behaviour cloning: train the PPO actor on a dataset's demonstrations."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from bc2rl.bc.trainer import BCConfig, BCError, run_bc
+    from bc2rl.policy.network import architecture
+
+    check_task(task)
+    try:
+        arch = architecture(_parse_hidden(hidden), activation, ortho_init)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    cfg = BCConfig(epochs=epochs, batch_size=batch_size, learning_rate=lr, seed=seed, loss=loss,
+                   val_fraction=val_fraction, patience=patience, log_std=log_std, eval_episodes=eval_episodes, arch=arch)
+    env_kwargs = {} if continuous is None else {"continuous": continuous}
+    columns = (TextColumn("BC"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[losses]}"), TimeElapsedColumn())
+    progress = Progress(*columns, console=console)  # started at the first epoch: input errors print alone
+    bar = progress.add_task("bc", total=epochs, losses="")
+
+    def on_epoch(log) -> None:
+        if not progress.live.is_started:
+            progress.start()
+        val = "–" if log.val_loss is None else f"{log.val_loss:.4f}"
+        progress.update(bar, completed=log.epoch, losses=f"train {log.train_loss:.4f}  val {val}")
+
+    try:
+        report = run_bc(dataset, task, out, cfg, overwrite=overwrite, env_kwargs=env_kwargs, on_epoch=on_epoch)
+    except BCError as e:
+        raise UserError(str(e)) from None
+    finally:
+        if progress.live.is_started:
+            progress.stop()
+    _print_eval(f"BC policy {out} (best epoch {report['best_epoch']} of {report['epochs_run']})", report)
+
+
+def _print_eval(title: str, metrics: dict) -> None:
+    """A rich table of deterministic / stochastic evaluation metrics, with the episodes' seeds and
+    how many distinct initial configurations they covered."""
+    first = next((m for m in (metrics.get("deterministic"), metrics.get("stochastic")) if m), None)
+    if first and "first_seed" in first:
+        title += (f" (seeds {first['first_seed']:,}–{first['first_seed'] + first['episodes'] - 1:,}: "
+                  f"{first['distinct_configurations']:,} distinct initial configurations)")
+    table = Table(title=title)
+    for col in ("mode", "episodes", "success", "95 % CI", "mean return", "mean length"):
+        table.add_column(col, justify="left" if col == "mode" else "right", no_wrap=True)
+    for mode in ("deterministic", "stochastic"):
+        m = metrics.get(mode)
+        if m:
+            lo, hi = m["success_ci95"]
+            table.add_row(mode, str(m["episodes"]), f"{m['success_rate']:.1%}", f"{lo:.1%}–{hi:.1%}",
+                          f"{m['mean_return']:.2f}", f"{m['mean_length']:.1f}")
+    console.print(table)
+
+
+def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
+             n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
+             overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
+             residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 0) -> None:
+    from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
+
+    try:
+        ppo = resolve_ppo(preset, overrides)
+    except RunError as e:
+        raise UserError(str(e)) from None
+    if init is not None:
+        from bc2rl.bc.trainer import BCError, load_bc
+
+        try:
+            _, meta = load_bc(init)
+        except BCError as e:
+            raise UserError(str(e)) from None
+        env_kwargs = check_task(task, variant) if variant else meta["env_kwargs"]
+    else:
+        env_kwargs = check_task(task, variant or "thesis")
+    env_kwargs = {**env_kwargs, **parse_env_kwargs(env_options, task, variant or "thesis")}
+    cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
+                    stabilisers=stabilisers, warm_start=warm_start,
+                    init=None if init is None or residual else str(init), residual=residual,
+                    n_envs=n_envs, vec_env=vec_env, torch_threads=torch_threads or None, seed=seed,
+                    eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
+                    checkpoint_freq=checkpoint_freq)
+    try:
+        summary = run_training(cfg, out, overwrite=overwrite)
+    except RunError as e:
+        raise UserError(str(e)) from None
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted:[/] the model so far is in {out / 'ppo.zip'}")
+        raise typer.Exit(130) from None
+    what = f"residual PPO over {'BC' if residual['base'] == 'bc' else 'the expert'}" if residual else \
+        ("BC→PPO" if init else "PPO")
+    table = Table(title=f"{what} on {task}: {out}")
+    for col in ("env steps", "success", "mean return", "mean length", "wall time, s"):
+        table.add_column(col, justify="right")
+    for row in summary["curve"]:
+        table.add_row(f"{int(row['env_steps']):,}", f"{row['success_rate']:.0%}", f"{row['mean_return']:.2f}",
+                      f"{row['mean_length']:.1f}", f"{row['wall_time']:.0f}")
+    console.print(table)
+    console.print(f"saved {out / 'ppo.zip'}, {out / 'best_model.zip'}, {out / 'curve.csv'}")
+
+
+def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps, n_epochs,
+                   batch_size, n_steps, gae_lambda) -> dict:
+    return {"learning_rate": learning_rate, "gamma": gamma, "ent_coef": ent_coef, "clip_range": clip_range,
+            "clip_range_end": clip_range_end, "clip_decay_steps": clip_decay_steps, "n_epochs": n_epochs,
+            "batch_size": batch_size, "n_steps": n_steps, "gae_lambda": gae_lambda}
+
+
+@app.command()
+def finetune(
+    task: str = typer.Option(..., help=TASK_HELP),
+    init: Path | None = typer.Option(None, help="BC run folder (from `cli.py bc`) whose actor starts PPO "
+                                     "(with --residual bc: the frozen base)."),
+    residual: str | None = typer.Option(None, help="Residual PPO: learn a correction to a base, `expert` (the "
+                                        "task's scripted expert) or `bc` (the --init BC policy, frozen)."),
+    residual_temperature: float = typer.Option(1.0, help="With --residual, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
+    residual_std: float = typer.Option(0.1, help="With --residual, Box actions: " + RESIDUAL_STD_HELP),
+    out: Path = typer.Option(..., help="Run folder."),
+    timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
+    preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    critic_warmup: int | None = typer.Option(None, "--critic-warmup", "--value-warmup",
+                                             help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
+    actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
+    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off). " + STABILISER_HELP),
+    bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
+    target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
+                                                "the demonstration states, greedy actions unchanged (0: off). " + WARM_START_HELP),
+    value_pretrain: int | None = typer.Option(None, help="Epochs of regressing the critic on the demonstrations' "
+                                              "discounted returns before PPO starts (0: off). " + WARM_START_HELP),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
+    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
+    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
+    seed: int = typer.Option(0),
+    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
+    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
+    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
+    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
+    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
+    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), or learn a
+    residual correction to the expert or to a frozen BC policy (--residual)."""
+    from bc2rl.rl.training import NO_WARM_START_PREP, STABILISER_DEFAULTS
+
+    given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
+             "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
+    stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
+    spec = None
+    if residual is None:
+        if init is None:
+            raise UserError("finetune needs --init RUN (a BC run to warm-start from) or --residual expert|bc")
+        warm_start = warm_start_options(target_entropy, value_pretrain)
+    else:
+        # the warm start's preparations are off; given explicitly, run_training refuses them in one line
+        warm_start = {**NO_WARM_START_PREP, **{k: v for k, v in (("target_entropy", target_entropy),
+                                                                   ("value_pretrain_epochs", value_pretrain)) if v}}
+        spec = {"base": residual, "init": None if init is None else str(init), "temperature": residual_temperature,
+                "std": residual_std}
+    _run_ppo(task, out, timesteps, init, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
+             checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs,
+             residual=spec, vec_env=vec_env, torch_threads=torch_threads)
+
+
+@app.command()
+def train(
+    task: str = typer.Option(..., help=TASK_HELP),
+    out: Path = typer.Option(..., help="Run folder."),
+    timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
+    variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
+    preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
+    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
+    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
+    seed: int = typer.Option(0),
+    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
+    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
+    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
+    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
+    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
+    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
+    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
+    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+) -> None:
+    """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
+    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP
+
+    _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
+             checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
+                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
+             env_kwargs, vec_env=vec_env, torch_threads=torch_threads)
+
+
+@app.command("eval")
+def eval_cmd(
+    model: Path = typer.Argument(..., help="PPO .zip, PPO run folder, BC run folder, or LeRobot pretrained_model "
+                                 "folder (or the lerobot-train output holding it)."),
+    task: str | None = typer.Option(None, help=TASK_HELP + " (default: the model's)"),
+    episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Seeded episodes per mode."),
+    variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the env options the model was trained with)"),
+    gui: bool = typer.Option(False, help="Watch in the PyBullet GUI (deterministic mode only)."),
+    video: Path | None = typer.Option(None, help="Write the deterministic episodes (a LeRobot policy's) to this .mp4."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
+    seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed (default: the first held-out seed, "
+                             "disjoint from demonstrations, curves and expert development)."),
+) -> None:
+    """Success rate (95 % CI), mean return and length, deterministic and stochastic (a LeRobot
+    policy: the one way it acts, its select_action)."""
+    from bc2rl.envs import make_env
+    from bc2rl.envs.video import FrameRecorder, VideoWriter
+    from bc2rl.policy.evaluation import ModelError, check_spaces, evaluate
+    from bc2rl.rl.models import load_model
+    from bc2rl.teleop.keys import has_display
+
+    if task is not None:
+        check_task(task)
+    if gui and video is not None:
+        raise UserError("--gui and --video are exclusive: the GUI renders no frames to record")
+    if gui and not has_display():
+        raise UserError("--gui needs a display (none found): use --video eval.mp4 instead")
+    try:
+        loaded = load_model(model, task)
+        policy, run_task, env_kwargs, kind = loaded.policy, loaded.task, loaded.env_kwargs, loaded.kind
+        if variant:
+            env_kwargs = {**env_kwargs, **check_task(run_task, variant)}
+        render_mode = "human" if gui else ("rgb_array" if video else None)
+        env = loaded.wrap(make_env(run_task, render_mode=render_mode, **env_kwargs))
+        writer = VideoWriter(video, fps=env.metadata["render_fps"], overwrite=overwrite) if video else None
+        check_spaces(policy, env)
+    except (ModelError, FileExistsError, ValueError) as e:
+        raise UserError(str(e)) from None
+    try:
+        modes = loaded.modes[:1] if gui else loaded.modes
+        metrics = {}
+        for mode in modes:
+            wrapped = FrameRecorder(env, writer) if writer and mode == modes[0] else env
+            metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped, seed=seed))
+        if writer:
+            writer.close()
+    finally:
+        if writer:
+            writer.abort()
+        env.close()
+    _print_eval(f"{kind.upper()} {model} on {run_task}", metrics)
+    if video:
+        console.print(f"video: {video}")
+
