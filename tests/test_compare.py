@@ -10,6 +10,7 @@ import pytest
 
 import bc2rl.experiments.compare as compare_mod
 from bc2rl.datasets.lerobot_io import read_sidecar
+from bc2rl.envs import get_task
 from bc2rl.experiments.compare import CompareConfig, run_compare
 from bc2rl.policy.evaluation import HELDOUT_SEED_BASE
 
@@ -101,17 +102,30 @@ def test_compare_resumes_without_rerunning_finished_runs(tmp_path, monkeypatch):
     assert len(three["methods"]["ppo"]["heldout"]["per_seed"]) == 3
 
 
-def test_scratch_only_compare_records_no_demonstrations(tmp_path):
+def test_scratch_only_compare_records_no_demonstrations(tmp_path, monkeypatch):
     out = tmp_path / "scratch"
     results = run_compare(CompareConfig(**{**TINY, "seeds": 1, "methods": ("ppo",)}), out)
     assert list(results["methods"]) == ["ppo"] and not (out / "dataset").exists()
     # settings no finished run used (demonstrations, the warm start) may differ when methods are added
-    more = run_compare(CompareConfig(**{**TINY, "seeds": 1, "demos": 3, "warm_start": {"target_entropy": 0.0,
-                                                                                        "value_pretrain_epochs": 1}}), out)
+    grown = {**TINY, "seeds": 1, "demos": 3, "warm_start": {"target_entropy": 0.0, "value_pretrain_epochs": 1}}
+    more = run_compare(CompareConfig(**grown), out)
     assert set(more["methods"]) == {"ppo", "bc", "bc_ppo"}
     assert more["methods"]["ppo"]["heldout"] == results["methods"]["ppo"]["heldout"]  # reused, not rerun
     with pytest.raises(ValueError, match="other settings"):
         run_compare(CompareConfig(**{**TINY, "seeds": 1, "demos": 4}), out)
+    # the runs' env options are checked as the runs got them: a variant whose defaults changed since
+    # (here: as if observe_valve had been off by default) is refused with the flag that resumes it...
+    with monkeypatch.context() as m:
+        m.setitem(get_task("reach-valve").random_kwargs, "observe_valve", False)
+        for record in (True, False):  # ... whether compare.json records them or (older compares) only the runs do
+            if not record:
+                saved = json.loads((out / "compare.json").read_text())
+                del saved["env_options"]
+                (out / "compare.json").write_text(json.dumps(saved))
+            with pytest.raises(ValueError, match=re.escape("""pass --env-kwargs '{"observe_valve": true}'""")):
+                run_compare(CompareConfig(**grown), out)
+        again = run_compare(CompareConfig(**{**grown, "env_kwargs": {"observe_valve": True}}), out)
+        assert again["methods"] == more["methods"]  # the same runs, resumed
     with pytest.raises(ValueError, match="add bc"):
         CompareConfig(**{**TINY, "methods": ("ppo", "bc_ppo")})
     with pytest.raises(ValueError, match="unknown methods"):

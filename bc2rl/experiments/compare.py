@@ -338,8 +338,30 @@ def markdown_table(summary: dict, cfg: CompareConfig) -> str:
 
 
 def _config_record(cfg: CompareConfig) -> dict:
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()
-            if k not in ("workers", "backend", "ray_address")}
+    record = {k: v for k, v in asdict(cfg).items() if k not in ("workers", "backend", "ray_address")}
+    record["env_options"] = cfg.env_options()  # what the runs get: a variant's defaults may change between versions
+    return json.loads(json.dumps(record))  # as compare.json holds it (tuples become lists)
+
+
+def env_default(option: str):
+    """The value a task env takes for ``option`` when it is not given."""
+    import inspect
+
+    from bc2rl.envs.valve_env import ValveEnv
+
+    return inspect.signature(ValveEnv.__init__).parameters[option].default
+
+
+def _recorded_env_options(theirs: dict, out: Path) -> dict | None:
+    """The env options a compare's runs used: as its compare.json records them, or (a compare written
+    before it did) as its first finished run's config records them; None if nothing ran yet."""
+    if "env_options" in theirs:
+        return theirs["env_options"]
+    for path in sorted(out.glob("seed_*/*/config.json")) + sorted(out.glob("seed_*/*/bc_meta.json")):
+        recorded = json.loads(path.read_text()).get("env_kwargs")
+        if recorded is not None:
+            return recorded
+    return None
 
 
 #: Settings only some methods use: a compare whose finished runs used none of those methods may
@@ -368,10 +390,20 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
         if not ran & set(RESIDUAL_METHODS):
             unused |= set(RESIDUAL_SETTINGS)
         defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
-        diff = sorted(k for k in mine if k not in unused and theirs.get(k, defaults[k]) != mine[k])
+        # the env options are compared as the runs got them, however they were asked for (variant and --env-kwargs)
+        diff = sorted(k for k in mine if k not in unused and k not in ("env_kwargs", "env_options")
+                      and theirs.get(k, defaults[k]) != mine[k])
         if diff:
             raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
                              f"pass the same settings to resume, or another --out")
+        recorded = _recorded_env_options(theirs, out)
+        if recorded is not None and recorded != mine["env_options"]:
+            changed = sorted(k for k in set(recorded) | set(mine["env_options"])
+                             if recorded.get(k) != mine["env_options"].get(k))
+            given = {k: recorded[k] if k in recorded else env_default(k) for k in changed}
+            raise ValueError(f"{out} holds runs made with other env options ({', '.join(changed)}; a variant's "
+                             f"defaults may have changed since): pass --env-kwargs '{json.dumps(given)}' to resume "
+                             "them, or another --out")
     return mine
 
 
