@@ -19,7 +19,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: The cells: name → compare options (the demonstrations and BC's epochs).
@@ -52,13 +52,6 @@ def compare_args(task: str, folder: Path, options: dict, args, methods: str) -> 
     for key, value in options.items():
         cmd += [f"--{key.replace('_', '-')}", str(value)]
     return cmd
-
-
-def steps(v: dict) -> str:
-    if v["reached"] == 0:
-        return "not reached"
-    n = len(v["per_seed"])
-    return f"{v['mean']:,.0f}" + ("" if v["reached"] == n else f" ({v['reached']}/{n})")
 
 
 def targets(cell: str, scratch: dict, m: dict) -> list[str]:

@@ -21,7 +21,7 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 REWARDS = ("sparse", "shaped")
@@ -32,13 +32,6 @@ def compare_args(task: str, reward: str, args) -> list[str]:
             "--seeds", str(args.seeds), "--timesteps", str(args.timesteps), "--methods", "ppo,bc,bc_ppo",
             "--demos", str(args.demos), "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
             "--out", str(args.out / task / reward)]
-
-
-def steps(v: dict) -> str:
-    if v["reached"] == 0:
-        return "not reached"
-    n = len(v["per_seed"])
-    return f"{v['mean']:,.0f}" + ("" if v["reached"] == n else f" ({v['reached']}/{n} seeds)")
 
 
 def target(reward: str, m: dict) -> str:

@@ -1,12 +1,12 @@
-"""What the policy must observe: BC (and, on reach-valve, PPO from scratch) with and without the
-valve's pose (``observe_valve``) and the joint targets' lag (``observe_targets``).
+"""What the policy must observe: BC (and, on reach-valve, BC→PPO and PPO from scratch) with and
+without the valve's pose (``observe_valve``) and the joint targets' lag (``observe_targets``).
 
-    python benchmarks/observation.py [--seeds 5] [--timesteps 50000]
+    python benchmarks/observation.py [--seeds 5] [--timesteps 80000]
 
-Each row is a ``cli.py compare`` folder under ``runs/observation/<task>/`` (resumable); PPO from
-scratch with the random variant's own observation shares ``runs/quality/<task>/scratch`` with
-``benchmarks/demo_quality.py``. Held-out success, greedy and stochastic, IQM over seeds with
-95 % intervals, goes into docs/RESULTS.md between this script's markers.
+Each row is a ``cli.py compare`` folder under ``runs/observation/<task>/`` (resumable): BC alone on
+push-valve; BC, BC→PPO and PPO from scratch on reach-valve. Held-out success, greedy and
+stochastic, IQM over seeds with 95 % intervals, goes into docs/RESULTS.md between this script's
+markers, with how the greedy reach policies fail.
 """
 
 from __future__ import annotations
@@ -16,17 +16,18 @@ import json
 import shlex
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, write_section
+from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, steps, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 SETTINGS: dict[str, dict[str, dict]] = {
-    "reach-valve": {"valve pose (the random variant's)": {}, "no valve pose": {"observe_valve": False},
-                    "valve pose + target lag": {"observe_targets": True}},
+    "reach-valve": {"valve pose + target lag (the random variant's)": {}, "valve pose, no target lag": {"observe_targets": False},
+                    "neither": {"observe_valve": False, "observe_targets": False}},
     "push-valve": {"valve pose + target lag (the random variant's)": {}, "valve pose, no target lag": {"observe_targets": False},
                    "neither": {"observe_valve": False, "observe_targets": False}},
 }
-#: Observations PPO from scratch is also trained with (the expensive rows).
-PPO_ROWS = {"reach-valve": ("valve pose (the random variant's)", "no valve pose")}
+#: Tasks whose rows also fine-tune BC and train PPO from scratch (the expensive rows).
+RL_TASKS = ("reach-valve",)
+RL_METHODS = (("BC", "bc"), ("BC→PPO", "bc_ppo"), ("PPO from scratch", "ppo"))
 
 
 def slug(name: str) -> str:
@@ -81,41 +82,40 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=list(SETTINGS))
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--timesteps", type=int, default=50_000)
+    ap.add_argument("--timesteps", type=int, default=80_000)
     add_backend_options(ap)
     args = ap.parse_args()
     lines = [f"Command: `python benchmarks/observation.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
              f"--timesteps {args.timesteps}`. Machine: {machine()}.", "",
              f"Random variants, {args.seeds} seeds; BC from 20 expert demonstrations recorded with each observation "
-             f"(to early stopping); PPO from scratch {args.timesteps:,} env steps; held-out success on 200 episodes per "
-             "seed and mode, IQM over seeds [95 % interval].", "",
-             "| task | observation | BC greedy | BC stochastic | PPO from scratch greedy | PPO from scratch stochastic |",
-             "|---|---|---:|---:|---:|---:|"]
+             f"(to early stopping); on reach-valve also BC→PPO (the default warm start) and PPO from scratch, "
+             f"{args.timesteps:,} env steps each, curves on 50 greedy episodes every 2,000 steps; held-out success on "
+             "200 episodes per seed and mode, IQM over seeds [95 % interval].", "",
+             "| task | observation | BC greedy | BC stochastic | BC→PPO greedy | BC→PPO stochastic | BC→PPO steps to 90 % "
+             "| PPO from scratch greedy | PPO from scratch stochastic | PPO from scratch steps to 90 % |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     commands, failures = [], []
     for task in args.tasks:
         for name, options in SETTINGS[task].items():
-            base = ["compare", "--task", task, "--variant", "random", "--seeds", str(args.seeds)]
+            cmd = ["compare", "--task", task, "--variant", "random", "--seeds", str(args.seeds)]
             if options:
-                base += ["--env-kwargs", json.dumps(options)]
-            bc_cmd = base + ["--methods", "bc", "--out", str(Path("runs/observation") / task / slug(name))]
-            bc = run_compare(bc_cmd, args)
-            commands.append(f"- {task}, {name}, BC: `python cli.py {shlex.join(bc_cmd)}`")
-            ppo_cells = ["–", "–"]
-            if name in PPO_ROWS.get(task, ()):
-                folder = Path("runs/quality") / task / "scratch" if not options else Path("runs/observation") / task / f"{slug(name)}_ppo"
-                ppo_cmd = base + ["--methods", "ppo", "--timesteps", str(args.timesteps), "--eval-freq", "2000",
-                                  "--eval-episodes", "50", "--out", str(folder)]
-                ppo = run_compare(ppo_cmd, args)
-                ppo_cells = [heldout_iqm(ppo, "ppo", "deterministic"), heldout_iqm(ppo, "ppo", "stochastic")]
-                commands.append(f"- {task}, {name}, PPO from scratch: `python cli.py {shlex.join(ppo_cmd)}`")
-            lines.append(f"| {task} | {name} | {heldout_iqm(bc, 'bc', 'deterministic')} | {heldout_iqm(bc, 'bc', 'stochastic')} "
-                         f"| {' | '.join(ppo_cells)} |")
-            if task == "reach-valve":
-                runs = [("BC", Path(bc_cmd[-1]), "bc")]
-                if name in PPO_ROWS.get(task, ()):
-                    runs.append(("PPO from scratch", folder, "ppo"))
-                for label, where, method in runs:
-                    k = greedy_failures(where, method, args.seeds)
+                cmd += ["--env-kwargs", json.dumps(options)]
+            rl = task in RL_TASKS
+            if rl:
+                cmd += ["--methods", "bc,bc_ppo,ppo", "--timesteps", str(args.timesteps), "--eval-freq", "2000",
+                        "--eval-episodes", "50", "--out", str(Path("runs/observation") / task / f"{slug(name)}_ppo")]
+            else:
+                cmd += ["--methods", "bc", "--out", str(Path("runs/observation") / task / slug(name))]
+            res = run_compare(cmd, args)
+            commands.append(f"- {task}, {name}: `python cli.py {shlex.join(cmd)}`")
+            cells = [heldout_iqm(res, "bc", "deterministic"), heldout_iqm(res, "bc", "stochastic")]
+            for method in ("bc_ppo", "ppo"):
+                cells += ([heldout_iqm(res, method, "deterministic"), heldout_iqm(res, method, "stochastic"),
+                           steps(res["methods"][method]["steps_to_90"])] if rl else ["–"] * 3)
+            lines.append(f"| {task} | {name} | {' | '.join(cells)} |")
+            if rl:
+                for label, method in RL_METHODS:
+                    k = greedy_failures(Path(cmd[-1]), method, args.seeds)
                     failed = sum(k[kind] for kind in FAILURE_KINDS)
                     failures.append(f"| {task} | {name} | {label} | {failed} of {k['episodes']:,} | "
                                     + " | ".join(str(k[kind]) for kind in FAILURE_KINDS) + " |")

@@ -82,6 +82,14 @@ def heldout_iqm(results: dict, method: str, mode: str) -> str:
     return fmt_interval(i["iqm"], i["ci95"])
 
 
+def steps(v: dict) -> str:
+    """A compare's steps to a success level over seeds: the mean over the seeds that reached it."""
+    if v["reached"] == 0:
+        return "not reached"
+    n = len(v["per_seed"])
+    return f"{v['mean']:,.0f}" + ("" if v["reached"] == n else f" ({v['reached']}/{n} seeds)")
+
+
 def copy_finished_runs(source: Path, target: Path, seeds: int, methods) -> None:
     """Copy a compare's dataset and the finished runs of ``methods`` on its first ``seeds`` seeds into
     another compare's folder (once: what ``target`` holds already is kept)."""

@@ -21,7 +21,7 @@ import shutil
 from pathlib import Path
 
 from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, machine, rerun_command, run_compare,
-                    write_section)
+                    steps, write_section)
 
 DOC = REPO / "docs" / "RESULTS.md"
 _WIDE = {"valve_x_range": [-0.03, 0.03], "valve_z_range": [-0.03, 0.03]}
@@ -55,13 +55,6 @@ def reuse_runs(name: str, args) -> None:
     if not (source / "results.json").exists():
         raise SystemExit(f"{name} reuses {source}'s runs: run --configs {REUSES[name]} first")
     copy_finished_runs(source, args.out / name, args.seeds, NOT_RESIDUAL)
-
-
-def steps(v: dict) -> str:
-    if v["reached"] == 0:
-        return "not reached"
-    n = len(v["per_seed"])
-    return f"{v['mean']:,.0f}" + ("" if v["reached"] == n else f" ({v['reached']}/{n} seeds)")
 
 
 def target(m: dict) -> str:

@@ -347,7 +347,8 @@ def test_cli_records_a_human_like_operator_with_its_source(tmp_path):
         assert text in summary, (text, summary)
     assert [e["seed"] for e in sidecar["episodes"]] == [5, 6]
     names = json.loads((ds_dir / "meta" / "info.json").read_text())["features"]["observation.environment_state"]["names"]
-    assert names == ["goal_dx", "goal_dz", "handle_sin", "handle_cos", "valve_dx", "valve_dz"]
+    assert names == ["goal_dx", "goal_dz", "handle_sin", "handle_cos", "valve_dx", "valve_dz",
+                     "joint2_target_lag", "joint3_target_lag"]
     bad = _cli("record", "--task", "reach-valve", "--dataset", str(tmp_path / "b"), "--expert-style", "human",
                "--keys-file", str(tmp_path / "none"))
     assert bad.returncode == 2 and "--expert-style goes with --source expert" in bad.stderr

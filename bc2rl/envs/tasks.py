@@ -64,9 +64,10 @@ class TaskSpec:
     description: str  # the LeRobot task string
     #: env kwargs of the randomised variant (valve position and handle angle within ranges,
     #: initial joint noise): the thesis configuration alone is too easy to separate methods on. The
-    #: valve then varies, so the policy observes its pose (``observe_valve``); push-valve's also
-    #: observes the joint targets' lag (``observe_targets``), without which greedy push policies
-    #: stall against the handle (docs/RESULTS.md).
+    #: valve then varies, so the policy observes its pose (``observe_valve``), and the joint
+    #: targets' lag (``observe_targets``), without which a greedy policy pressed against the handle
+    #: cannot tell that it is held there: push policies stall, and reach policies stop short of the
+    #: grip point (docs/RESULTS.md, "What the policy must observe").
     random_kwargs: dict = field(default_factory=dict)
     #: Whether learning curves evaluate the greedy policy even when the policy does not observe the
     #: joint targets. Without them, greedy push policies (BC's and PPO's alike) lock into repeating
@@ -101,7 +102,8 @@ TASKS: dict[str, TaskSpec] = {
         "reach-valve", "reach", "bc2rl/ReachValve-v0", 50,
         "Bring the gripper to the valve handle's grip point.",
         random_kwargs={"handle_angle_range": (-3.14, 0.1), "valve_x_range": (-0.02, 0.02),
-                       "valve_z_range": (-0.02, 0.02), "joint_noise": 0.05, "observe_valve": True},
+                       "valve_z_range": (-0.02, 0.02), "joint_noise": 0.05, "observe_valve": True,
+                       "observe_targets": True},
     ),
     "push-valve": TaskSpec(
         "push-valve", "push", "bc2rl/PushValve-v0", 100,
