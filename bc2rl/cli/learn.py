@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.table import Table
@@ -94,6 +95,21 @@ def _print_eval(title: str, metrics: dict) -> None:
     console.print(table)
 
 
+# The options finetune and train share (typer reads an Annotated alias like an inline typer.Option).
+NEnvs = Annotated[int, typer.Option(min=1, help="Parallel envs.")]
+VecEnvKind = Annotated[str, typer.Option(help=VEC_ENV_HELP)]
+TorchThreads = Annotated[int, typer.Option(min=0, help=TORCH_THREADS_HELP)]
+Seed = Annotated[int, typer.Option()]
+EvalFreq = Annotated[int, typer.Option(help="Env steps between evaluations.")]
+EvalEpisodes = Annotated[int, typer.Option(help="Curve episodes per evaluation (fixed seeds).")]
+StochasticEval = Annotated[bool | None, typer.Option("--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP)]
+CheckpointFreq = Annotated[int, typer.Option(help="Env steps between checkpoints.")]
+PPOFloat = Annotated[float | None, typer.Option(help=PPO_OPTION_HELP)]
+PPOInt = Annotated[int | None, typer.Option(help=PPO_OPTION_HELP)]
+PPOIntPerEnv = Annotated[int | None, typer.Option(help=PPO_OPTION_HELP + " (per env)")]
+Overwrite = Annotated[bool, typer.Option(help="Replace an existing run folder.")]
+
+
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
              n_envs: int, seed: int, eval_freq: int, eval_episodes: int, stochastic_eval: bool | None, checkpoint_freq: int,
              overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
@@ -170,25 +186,25 @@ def finetune(
                                                 "the demonstration states, greedy actions unchanged (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="Epochs of regressing the critic on the demonstrations' "
                                               "discounted returns before PPO starts (0: off). " + WARM_START_HELP),
-    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
-    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
-    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
-    seed: int = typer.Option(0),
-    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
-    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
-    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
-    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
-    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
-    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+    n_envs: NEnvs = 2,
+    vec_env: VecEnvKind = "auto",
+    torch_threads: TorchThreads = 0,
+    seed: Seed = 0,
+    eval_freq: EvalFreq = 2_000,
+    eval_episodes: EvalEpisodes = 50,
+    stochastic_eval: StochasticEval = None,
+    checkpoint_freq: CheckpointFreq = 20_000,
+    learning_rate: PPOFloat = None,
+    gamma: PPOFloat = None,
+    ent_coef: PPOFloat = None,
+    clip_range: PPOFloat = None,
+    clip_range_end: PPOFloat = None,
+    clip_decay_steps: PPOInt = None,
+    n_epochs: PPOInt = None,
+    batch_size: PPOInt = None,
+    n_steps: PPOIntPerEnv = None,
+    gae_lambda: PPOFloat = None,
+    overwrite: Overwrite = False,
 ) -> None:
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), or learn a
     residual correction to the expert or to a frozen BC policy (--residual)."""
@@ -222,25 +238,25 @@ def train(
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
-    n_envs: int = typer.Option(2, min=1, help="Parallel envs."),
-    vec_env: str = typer.Option("auto", help=VEC_ENV_HELP),
-    torch_threads: int = typer.Option(0, min=0, help=TORCH_THREADS_HELP),
-    seed: int = typer.Option(0),
-    eval_freq: int = typer.Option(2_000, help="Env steps between evaluations."),
-    eval_episodes: int = typer.Option(50, help="Curve episodes per evaluation (fixed seeds)."),
-    stochastic_eval: bool | None = typer.Option(None, "--stochastic-eval/--deterministic-eval", help=EVAL_MODE_HELP),
-    checkpoint_freq: int = typer.Option(20_000, help="Env steps between checkpoints."),
-    learning_rate: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    gamma: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    ent_coef: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_range: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_range_end: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    clip_decay_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    n_epochs: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    batch_size: int | None = typer.Option(None, help=PPO_OPTION_HELP),
-    n_steps: int | None = typer.Option(None, help=PPO_OPTION_HELP + " (per env)"),
-    gae_lambda: float | None = typer.Option(None, help=PPO_OPTION_HELP),
-    overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+    n_envs: NEnvs = 2,
+    vec_env: VecEnvKind = "auto",
+    torch_threads: TorchThreads = 0,
+    seed: Seed = 0,
+    eval_freq: EvalFreq = 2_000,
+    eval_episodes: EvalEpisodes = 50,
+    stochastic_eval: StochasticEval = None,
+    checkpoint_freq: CheckpointFreq = 20_000,
+    learning_rate: PPOFloat = None,
+    gamma: PPOFloat = None,
+    ent_coef: PPOFloat = None,
+    clip_range: PPOFloat = None,
+    clip_range_end: PPOFloat = None,
+    clip_decay_steps: PPOInt = None,
+    n_epochs: PPOInt = None,
+    batch_size: PPOInt = None,
+    n_steps: PPOIntPerEnv = None,
+    gae_lambda: PPOFloat = None,
+    overwrite: Overwrite = False,
 ) -> None:
     """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
     from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP
