@@ -349,7 +349,8 @@ def env_default(option: str):
 
     from bc2rl.envs.valve_env import ValveEnv
 
-    return inspect.signature(ValveEnv.__init__).parameters[option].default
+    parameter = inspect.signature(ValveEnv.__init__).parameters.get(option)
+    return None if parameter is None else parameter.default
 
 
 def _recorded_env_options(theirs: dict, out: Path) -> dict | None:
@@ -397,9 +398,10 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
                              f"pass the same settings to resume, or another --out")
         recorded = _recorded_env_options(theirs, out)
-        if recorded is not None and recorded != mine["env_options"]:
-            changed = sorted(k for k in set(recorded) | set(mine["env_options"])
-                             if recorded.get(k) != mine["env_options"].get(k))
+        now = mine["env_options"]
+        changed = [] if recorded is None else sorted(  # an option not given is the env's default
+            k for k in set(recorded) | set(now) if recorded.get(k, env_default(k)) != now.get(k, env_default(k)))
+        if changed:
             given = {k: recorded[k] if k in recorded else env_default(k) for k in changed}
             raise ValueError(f"{out} holds runs made with other env options ({', '.join(changed)}; a variant's "
                              f"defaults may have changed since): pass --env-kwargs '{json.dumps(given)}' to resume "
