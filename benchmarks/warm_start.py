@@ -3,7 +3,7 @@
     python benchmarks/warm_start.py [--task reach-valve] [--seeds 5] [--timesteps 40000]
 
 For a good BC policy (20 expert demonstrations, BC to early stopping) and a poor one (the same, 1
-epoch), fine-tunes with each warm-start preparation below (``cli.py compare`` folders under
+epoch), fine-tunes with each warm-start preparation or regulariser below (``cli.py compare`` folders under
 ``runs/warm_start/<task>/``, resumable), and reports held-out success (IQM over seeds with 95 %
 intervals) and what SB3 logs over PPO's first updates (entropy, approx KL, clip fraction,
 explained variance, value loss; from each run's ``progress.csv``), beside PPO from scratch. The
@@ -23,12 +23,16 @@ import numpy as np
 from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
+#: Each preparation's compare options (flag → value) beyond the defaults of ``cli.py compare``.
 SETTINGS: dict[str, dict] = {
     "weights only": {"target_entropy": 0, "value_pretrain": 0},
     "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0},
     "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20},
-    "tempered + critic pre-trained": {"target_entropy": 0.5, "value_pretrain": 20},
     "sharpened to 0.05 nats + critic pre-trained": {"target_entropy": 0.05, "value_pretrain": 20},
+    "KL-to-BC term (weight 0.1) + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
+                                                        "bc_reg_weight": 0.1, "bc_reg_loss": "kl"},
+    "actor learning rate × 0.3 + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
+                                                       "actor_lr_scale": 0.3},
 }
 STARTS: dict[str, dict] = {"good BC (to early stopping)": {}, "poor BC (1 epoch)": {"bc_epochs": 1}}
 #: SB3's logged quantities (progress.csv columns) and how the table names them.
@@ -79,10 +83,10 @@ def main() -> None:
     for start, start_opts in STARTS.items():
         for name, opts in SETTINGS.items():
             folder = root / slug(start) / slug(name)
-            cmd = base + ["--methods", "bc,bc_ppo", "--target-entropy", str(opts["target_entropy"]),
-                          "--value-pretrain", str(opts["value_pretrain"]), "--out", str(folder)]
-            for k, v in start_opts.items():
+            cmd = base + ["--methods", "bc,bc_ppo"]
+            for k, v in {**opts, **start_opts}.items():
                 cmd += [f"--{k.replace('_', '-')}", str(v)]
+            cmd += ["--out", str(folder)]
             res = run_compare(cmd, args)
             m = res["methods"]
             reports = [json.loads((folder / f"seed_{s}" / "bc_ppo" / "config.json").read_text())["warm_start_report"]

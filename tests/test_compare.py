@@ -152,7 +152,9 @@ def test_compare_cli_refuses_bad_options_in_one_line(tmp_path):
     for flags, says in ((["--methods", "ppo,bc_ppo"], "add bc to --methods"),
                         (["--env-kwargs", '{"observe_vale": false}'], "unexpected keyword argument 'observe_vale'"),
                         (["--env-kwargs", "[1]"], "must be a JSON object"),
-                        (["--demo-style", "sloppy"], "unknown --demo-style 'sloppy'")):
+                        (["--demo-style", "sloppy"], "unknown --demo-style 'sloppy'"),
+                        (["--bc-reg-loss", "l1"], "unknown BC term 'l1'"),
+                        (["--actor-lr-scale", "2"], "learning-rate scale must be in (0, 1]")):
         r = subprocess.run([sys.executable, str(REPO / "cli.py"), "compare", "--task", "reach-valve", "--out",
                             str(tmp_path / "c"), *flags], capture_output=True, text=True)
         assert r.returncode == 2 and says in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr

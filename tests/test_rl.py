@@ -135,11 +135,18 @@ def test_stabiliser_schedules():
     assert s.actor_factor(50) == 0.0 and s.bc_weight(50) == 0.0
     assert 0 < s.actor_factor(120) < 1 and s.actor_factor(250) == 1.0
     assert s.bc_weight(100) == 2.0 and s.bc_weight(200) == pytest.approx(1.0) and s.bc_weight(400) == 0.0
+    scaled = Stabilisers(critic_warmup_steps=100, actor_lr_scale=0.25)
+    assert scaled.actor_factor(50) == 0.0 and scaled.actor_factor(150) == 0.25
+    for bad in ({"bc_reg_loss": "l1"}, {"actor_lr_scale": 0.0}, {"actor_lr_scale": 1.5}):
+        with pytest.raises(ValueError):
+            Stabilisers(**bad)
 
 
-def test_bc_term_joins_the_optimiser_step(bc_run, make):
+@pytest.mark.parametrize("loss", ["mse", "kl"])
+def test_bc_term_joins_the_optimiser_step(bc_run, make, loss):
     """With PPO's own gradients zero, the wrapped optimiser step moves the actor toward the BC
-    targets when the BC weight is on, and leaves it alone when it is off."""
+    targets when the BC weight is on (either divergence), and leaves it alone when it is off; a
+    lower actor learning rate scales the actor's step."""
     from bc2rl.policy.network import action_targets
 
     bc_policy, meta = load_bc(bc_run)
@@ -147,22 +154,28 @@ def test_bc_term_joins_the_optimiser_step(bc_run, make):
     denv.close()
     obs = th.as_tensor(demos.obs)
     targets = np.full((len(demos.obs), 4), 0.25, dtype=np.float32)  # uniform: far from BC's peaked output
-    for weight in (0.0, 1.0):
+    first_steps = {}
+    for weight, scale in ((0.0, 1.0), (1.0, 1.0), (1.0, 0.5)):
         env = make("reach-valve")
         cfg = _cfg(arch=meta["architecture"], stabilisers={"critic_warmup_steps": 0, "actor_lr_ramp_steps": 0,
-                                                           "bc_reg_weight": weight, "bc_reg_steps": 0})
+                                                           "bc_reg_weight": weight, "bc_reg_steps": 0,
+                                                           "bc_reg_loss": loss, "actor_lr_scale": scale})
         model = build_model(cfg, env, demo_obs=demos.obs, demo_targets=targets)
         load_actor(model, bc_policy)
         mse = lambda: float(((action_targets(model.policy, obs).detach() - th.as_tensor(targets)) ** 2).mean())  # noqa: E731
-        before = mse()
-        for _ in range(20):
+        actor = lambda: th.cat([p.detach().flatten() for p in model._actor_params])  # noqa: E731
+        before, start = mse(), actor()
+        for k in range(20):
             model.policy.optimizer.zero_grad()
             model.policy.optimizer.step()
+            if k == 0:
+                first_steps[weight, scale] = float(th.linalg.norm(actor() - start))
         after = mse()
         if weight:
             assert after < 0.8 * before
         else:
             assert after == before
+    assert first_steps[1.0, 0.5] == pytest.approx(0.5 * first_steps[1.0, 1.0], rel=1e-3) and first_steps[0.0, 1.0] == 0.0
 
 
 def _cli(*args, **kw):

@@ -111,6 +111,9 @@ def compare(
                                                 "nats (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
                                               "returns (0: off). " + WARM_START_HELP),
+    bc_reg_weight: float = typer.Option(0.0, min=0.0, help="BC→PPO: weight of a constant BC term in PPO's loss (0: off)."),
+    bc_reg_loss: str = typer.Option("mse", help="BC→PPO: the BC term, mse | kl (KL divergence from BC's action distribution)."),
+    actor_lr_scale: float = typer.Option(1.0, help="BC→PPO: scale the actor's updates by this, in (0, 1]."),
     residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
     residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
     value_warmup: int = typer.Option(RESIDUAL_VALUE_WARMUP, min=0, help="Residual methods: env steps that train only the critic."),
@@ -129,7 +132,10 @@ def compare(
     expert, residual PPO over it or over BC, and LeRobot's Diffusion and ACT), over seeds."""
     from rich.progress import Progress
 
+    from dataclasses import fields
+
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
+    from bc2rl.rl.ppo import Stabilisers
     from bc2rl.rl.training import PRESETS
 
     check_task(task, variant)
@@ -137,6 +143,7 @@ def compare(
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     warm_start = warm_start_options(target_entropy, value_pretrain)
     check_style(demo_style, "--demo-style")
+    unchanged = {f.name: f.default for f in fields(Stabilisers)}  # only changed stabilisers go into compare.json
     try:
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant),
                             seeds=seeds,
@@ -145,6 +152,9 @@ def compare(
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
+                            stabilisers={k: v for k, v in (("bc_reg_weight", bc_reg_weight), ("bc_reg_loss", bc_reg_loss),
+                                                           ("actor_lr_scale", actor_lr_scale))
+                                         if v != unchanged[k]},
                             residual={"temperature": residual_temperature, "std": residual_std,
                                       "value_warmup": value_warmup},
                             lerobot={} if lerobot_steps is None else {p: {"steps": lerobot_steps} for p in ("diffusion", "act")},

@@ -180,8 +180,12 @@ def finetune(
     critic_warmup: int | None = typer.Option(None, "--critic-warmup", "--value-warmup",
                                              help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
-    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the MSE-to-BC term in PPO's loss (0: off). " + STABILISER_HELP),
+    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the BC term in PPO's loss (0: off). " + STABILISER_HELP),
     bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
+    bc_reg_loss: str | None = typer.Option(None, help="The BC term: mse (between the actor's and BC's outputs) | kl "
+                                           "(KL divergence from BC's action distribution). (default: mse)"),
+    actor_lr_scale: float | None = typer.Option(None, help="Scale the actor's updates by this, in (0, 1] (a lower "
+                                                "actor learning rate than the critic's). (default: 1)"),
     target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
                                                 "the demonstration states, greedy actions unchanged (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="Epochs of regressing the critic on the demonstrations' "
@@ -213,6 +217,7 @@ def finetune(
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
              "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
     stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
+    stabilisers.update({k: v for k, v in (("bc_reg_loss", bc_reg_loss), ("actor_lr_scale", actor_lr_scale)) if v is not None})
     spec = None
     if residual is None:
         if init is None:

@@ -74,6 +74,7 @@ class CompareConfig:
     heldout_episodes: int = 200  # final held-out episodes per run and mode
     methods: tuple[str, ...] = DEFAULT_METHODS
     warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
+    stabilisers: dict = field(default_factory=dict)  # BC→PPO's stabilisers over none (bc2rl.rl.ppo.Stabilisers)
     residual: dict = field(default_factory=lambda: {"temperature": 1.0, "std": 0.1,
                                                     "value_warmup": RESIDUAL_VALUE_WARMUP})  # the residual methods'
     lerobot: dict = field(default_factory=dict)  # lerobot-train settings over bc2rl.lerobot_env.train.CPU_SETTINGS
@@ -94,6 +95,12 @@ class CompareConfig:
             check_backend(self.backend, self.ray_address)
         except BackendError as e:
             raise ValueError(str(e)) from None
+        from bc2rl.rl.ppo import Stabilisers
+
+        try:
+            Stabilisers(**self.stabilisers)
+        except TypeError as e:
+            raise ValueError(f"unknown stabiliser ({e})") from None
 
     def env_options(self) -> dict:
         """The env kwargs every run of this compare uses: the variant's, updated by ``env_kwargs``."""
@@ -202,7 +209,8 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
             run = residual_run_config(cfg, method, seed, env_kwargs, folder.parent / "bc")
         else:
             init = None if method == "ppo" else str(folder.parent / "bc")
-            run = ppo_run_config(cfg, seed, env_kwargs, init, STABILISED if method == "bc_ppo_stab" else NO_STABILISERS)
+            run = ppo_run_config(cfg, seed, env_kwargs, init,
+                                 STABILISED if method == "bc_ppo_stab" else {**NO_STABILISERS, **cfg.stabilisers})
         summary = run_training(run, folder, overwrite=True, progress_bar=False)
         loaded = load_model(folder / "ppo.zip", cfg.task)
         curve, wall = summary["curve"], summary["wall_time"]
@@ -368,7 +376,7 @@ def _recorded_env_options(theirs: dict, out: Path) -> dict | None:
 #: Settings only some methods use: a compare whose finished runs used none of those methods may
 #: be resumed with other values for them.
 DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "bc_epochs")
-WARM_SETTINGS = ("warm_start",)
+WARM_SETTINGS = ("warm_start", "stabilisers")
 RESIDUAL_SETTINGS = ("residual",)
 LEROBOT_SETTINGS = ("lerobot",)
 

@@ -8,10 +8,14 @@ actor, each driven by the env-step count:
   of the demonstrated behaviour before the actor moves;
 - **actor learning-rate ramp** (``actor_lr_ramp_steps``): after the warm-up the actor's update is
   scaled from 0 up to 1 linearly (for Adam, scaling the update is scaling the learning rate);
-- **BC regularisation** (``bc_reg_weight``, ``bc_reg_steps``): a term ``w(t) · MSE(actor output,
-  BC actor output)`` on demonstration states is added to PPO's loss (its gradient joins PPO's
-  before the optimiser step), with ``w`` decaying linearly to 0 over ``bc_reg_steps`` after the
-  warm-up, in the spirit of DAPG.
+- **BC regularisation** (``bc_reg_weight``, ``bc_reg_steps``): a term ``w(t) · D(actor, BC actor)``
+  on demonstration states is added to PPO's loss (its gradient joins PPO's before the optimiser
+  step), with ``w`` decaying linearly to 0 over ``bc_reg_steps`` after the warm-up, in the spirit
+  of DAPG. ``D`` (``bc_reg_loss``) is the MSE between the two outputs (action probabilities or
+  Gaussian means), or the KL divergence from the BC policy's action distribution to the actor's
+  (discrete: from BC's probabilities; Box: between Gaussians of the actor's standard deviation);
+- **a lower actor learning rate** (``actor_lr_scale``): the actor's updates scaled by a constant
+  in (0, 1] throughout (the critic's are not).
 
 It hooks ``train()`` (freezing) and the policy optimiser's ``step`` (BC term and ramp), so the
 optimiser keeps SB3's single parameter group and a saved model opens with plain ``PPO.load``.
@@ -44,20 +48,32 @@ class StepDecay:
         return self.start + (self.end - self.start) * frac
 
 
+#: The divergences the BC term can measure (``Stabilisers.bc_reg_loss``).
+BC_REG_LOSSES = ("mse", "kl")
+
+
 @dataclass
 class Stabilisers:
     critic_warmup_steps: int = 0
     actor_lr_ramp_steps: int = 0
     bc_reg_weight: float = 0.0
     bc_reg_steps: int = 0
+    bc_reg_loss: str = "mse"
+    actor_lr_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.bc_reg_loss not in BC_REG_LOSSES:
+            raise ValueError(f"unknown BC term {self.bc_reg_loss!r}: choose {' or '.join(BC_REG_LOSSES)}")
+        if not 0.0 < self.actor_lr_scale <= 1.0:
+            raise ValueError(f"the actor's learning-rate scale must be in (0, 1], not {self.actor_lr_scale}")
 
     def actor_factor(self, t: int) -> float:
         """Scale of the actor's updates at env step ``t`` (0 while frozen)."""
         if t < self.critic_warmup_steps:
             return 0.0
         if self.actor_lr_ramp_steps <= 0:
-            return 1.0
-        return min(1.0, (t - self.critic_warmup_steps + 1) / self.actor_lr_ramp_steps)
+            return self.actor_lr_scale
+        return self.actor_lr_scale * min(1.0, (t - self.critic_warmup_steps + 1) / self.actor_lr_ramp_steps)
 
     def bc_weight(self, t: int) -> float:
         if self.bc_reg_weight <= 0 or t < self.critic_warmup_steps:
@@ -65,6 +81,17 @@ class Stabilisers:
         if self.bc_reg_steps <= 0:
             return self.bc_reg_weight
         return self.bc_reg_weight * max(0.0, 1.0 - (t - self.critic_warmup_steps) / self.bc_reg_steps)
+
+
+def bc_divergence(policy, obs: th.Tensor, targets: th.Tensor, loss: str = "mse") -> th.Tensor:
+    """The BC term on ``obs``: MSE between the actor's outputs and the BC ``targets`` (probabilities or
+    means, :func:`~bc2rl.policy.network.action_targets`), or KL(BC ‖ actor)."""
+    if loss == "mse":
+        return th.nn.functional.mse_loss(action_targets(policy, obs), targets)
+    dist = policy.get_distribution(obs).distribution
+    if isinstance(dist, th.distributions.Categorical):
+        return (targets * (th.log(targets.clamp_min(1e-8)) - dist.logits)).sum(-1).mean()
+    return ((dist.mean - targets) ** 2 / (2 * dist.stddev ** 2)).sum(-1).mean()  # equal standard deviations
 
 
 class WarmStartPPO(PPO):
@@ -108,7 +135,7 @@ class WarmStartPPO(PPO):
         if weight > 0:
             idx = self._demo_rng.integers(0, len(self._demo_obs), size=min(self.batch_size, len(self._demo_obs)))
             obs = self._demo_obs[idx].to(self.device)
-            bc_loss = th.nn.functional.mse_loss(action_targets(self.policy, obs), self._demo_targets[idx].to(self.device))
+            bc_loss = bc_divergence(self.policy, obs, self._demo_targets[idx].to(self.device), self.stabilisers.bc_reg_loss)
             (weight * bc_loss).backward()
             if getattr(self, "_logger", None) is not None:  # set up by learn(); a bare step has none
                 self.logger.record_mean("warmstart/bc_loss", bc_loss.item())

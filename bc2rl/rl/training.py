@@ -315,6 +315,10 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         raise RunError("--timesteps and --n-envs must be positive")
     if cfg.vec_env not in VEC_ENVS:
         raise RunError(f"unknown --vec-env {cfg.vec_env!r}: choose {', '.join(VEC_ENVS)}")
+    try:
+        Stabilisers(**cfg.stabilisers)
+    except (TypeError, ValueError) as e:
+        raise RunError(str(e)) from None
     if cfg.ppo["batch_size"] > cfg.ppo["n_steps"] * cfg.n_envs:
         raise RunError(f"batch size {cfg.ppo['batch_size']} exceeds a rollout of n_steps × n_envs = "
                        f"{cfg.ppo['n_steps'] * cfg.n_envs}: lower --batch-size or raise --n-steps")
