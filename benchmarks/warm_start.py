@@ -29,6 +29,7 @@ SETTINGS: dict[str, dict] = {
     "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0},
     "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20},
     "sharpened to 0.05 nats + critic pre-trained": {"target_entropy": 0.05, "value_pretrain": 20},
+    "tempered up to 1.2 nats + critic pre-trained": {"target_entropy": 1.2, "value_pretrain": 20},
     "KL-to-BC term (weight 0.1) + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
                                                         "bc_reg_weight": 0.1, "bc_reg_loss": "kl"},
     "actor learning rate × 0.3 + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
