@@ -15,12 +15,11 @@ steps.
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 from pathlib import Path
 
 from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
-from residual import CONFIGS, target
+from residual import CONFIGS, compare_args, target
 
 DOC = REPO / "docs" / "RESULTS.md"
 METHODS = ("expert", "ppo", "residual_expert")
@@ -48,12 +47,9 @@ def main() -> None:
              "|---|---:|---:|---:|---:|---:|---:|---|"]
     commands = []
     for name in args.configs:
-        task, options, words, _ = CONFIGS[name]
-        cmd = ["compare", "--task", task, "--variant", "random", "--env-kwargs", json.dumps(options),
-               "--seeds", str(args.seeds), "--timesteps", str(args.timesteps), "--methods", ",".join(METHODS),
-               "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
-               "--residual-temperature", f"{args.residual_temperature:g}", "--value-warmup", str(args.value_warmup),
-               "--out", str(args.out / name)]
+        words = CONFIGS[name][2]
+        cmd = compare_args(name, args, METHODS, ["--residual-temperature", f"{args.residual_temperature:g}",
+                                                 "--value-warmup", str(args.value_warmup)])
         res = run_compare(cmd, args)
         m, p = res["methods"], res["probability_of_improvement"]
         mode = m["ppo"]["heldout"]["mode"]

@@ -132,10 +132,7 @@ def compare(
     expert, residual PPO over it or over BC, and LeRobot's Diffusion and ACT), over seeds."""
     from rich.progress import Progress
 
-    from dataclasses import fields
-
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
-    from bc2rl.rl.ppo import Stabilisers
     from bc2rl.rl.training import PRESETS
 
     check_task(task, variant)
@@ -143,7 +140,6 @@ def compare(
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     warm_start = warm_start_options(target_entropy, value_pretrain)
     check_style(demo_style, "--demo-style")
-    unchanged = {f.name: f.default for f in fields(Stabilisers)}  # only changed stabilisers go into compare.json
     try:
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant),
                             seeds=seeds,
@@ -152,9 +148,8 @@ def compare(
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
-                            stabilisers={k: v for k, v in (("bc_reg_weight", bc_reg_weight), ("bc_reg_loss", bc_reg_loss),
-                                                           ("actor_lr_scale", actor_lr_scale))
-                                         if v != unchanged[k]},
+                            stabilisers={"bc_reg_weight": bc_reg_weight, "bc_reg_loss": bc_reg_loss,
+                                         "actor_lr_scale": actor_lr_scale},
                             residual={"temperature": residual_temperature, "std": residual_std,
                                       "value_warmup": value_warmup},
                             lerobot={} if lerobot_steps is None else {p: {"steps": lerobot_steps} for p in ("diffusion", "act")},

@@ -214,10 +214,9 @@ def finetune(
     residual correction to the expert or to a frozen BC policy (--residual)."""
     from bc2rl.rl.training import NO_WARM_START_PREP, STABILISER_DEFAULTS
 
-    given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp,
-             "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps}
-    stabilisers = {k: STABILISER_DEFAULTS[k] if v is None else v for k, v in given.items()}
-    stabilisers.update({k: v for k, v in (("bc_reg_loss", bc_reg_loss), ("actor_lr_scale", actor_lr_scale)) if v is not None})
+    given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
+             "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "actor_lr_scale": actor_lr_scale}
+    stabilisers = {**STABILISER_DEFAULTS, **{k: v for k, v in given.items() if v is not None}}
     spec = None
     if residual is None:
         if init is None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +101,10 @@ class CompareConfig:
             Stabilisers(**self.stabilisers)
         except TypeError as e:
             raise ValueError(f"unknown stabiliser ({e})") from None
+        # only the stabilisers that differ from none are kept: compare.json records them, and a
+        # resume given a default explicitly is the same compare
+        unchanged = {f.name: f.default for f in fields(Stabilisers)}
+        self.stabilisers = {k: v for k, v in self.stabilisers.items() if v != unchanged[k]}
 
     def env_options(self) -> dict:
         """The env kwargs every run of this compare uses: the variant's, updated by ``env_kwargs``."""
