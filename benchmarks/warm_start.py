@@ -34,6 +34,12 @@ SETTINGS: dict[str, dict] = {
                                                         "bc_reg_weight": 0.1, "bc_reg_loss": "kl"},
     "actor learning rate × 0.3 + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
                                                        "actor_lr_scale": 0.3},
+    "demo term, NLL (weight 0.1 → 0 over 20,000 steps) + critic pre-trained": {
+        "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 0.1, "bc_reg_steps": 20_000,
+        "bc_reg_loss": "kl", "bc_reg_target": "demos"},
+    "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained": {
+        "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000,
+        "bc_reg_target": "demos"},
 }
 STARTS: dict[str, dict] = {"good BC (to early stopping)": {}, "poor BC (1 epoch)": {"bc_epochs": 1}}
 #: SB3's logged quantities (progress.csv columns) and how the table names them.

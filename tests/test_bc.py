@@ -61,6 +61,29 @@ def test_loss_decreases_and_same_seed_same_weights(expert_dataset):
     assert not th.equal(p1.action_net.weight, p3.action_net.weight)
 
 
+def test_the_default_budget_gives_few_demonstrations_enough_steps_and_no_one_episode_split(expert_dataset, tmp_path):
+    """3 demonstrations: all three trained on (a 1-episode split would hold out a third), for as
+    many epochs as make MIN_STEPS gradient steps; an explicit --epochs is that many; 20 keep 2 to validate on."""
+    import math
+
+    from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, split_episodes
+
+    episodes = np.repeat(np.arange(20), 5)
+    assert len(np.unique(episodes[split_episodes(episodes, 0.1, 0)[1]])) == 2
+    assert not split_episodes(episodes[:15], 0.1, 0)[1].any()  # 10 % of 3 would be 1 episode
+    assert split_episodes(episodes[:15], 0.1, 0, min_val_episodes=1)[1].sum() == 5
+    root = expert_dataset("reach-valve", 3)
+    run_bc(root, "reach-valve", tmp_path / "bc", BCConfig(eval_episodes=0, patience=10_000), tensorboard=False)
+    meta = json.loads((tmp_path / "bc" / "bc_meta.json").read_text())
+    b = meta["budget"]
+    assert b["val_episodes"] == 0 and b["train_episodes"] == 3 and b["train_frames"] == meta["dataset"]["frames"]
+    assert b["steps_per_epoch"] == math.ceil(b["train_frames"] / 32)
+    assert b["max_epochs"] == max(DEFAULT_EPOCHS, math.ceil(MIN_STEPS / b["steps_per_epoch"])) > DEFAULT_EPOCHS
+    assert len(meta["epochs"]) == b["max_epochs"] and all(e["val_loss"] is None for e in meta["epochs"])
+    run_bc(root, "reach-valve", tmp_path / "bc5", BCConfig(epochs=5, eval_episodes=0, patience=10_000), tensorboard=False)
+    assert len(json.loads((tmp_path / "bc5" / "bc_meta.json").read_text())["epochs"]) == 5
+
+
 @pytest.mark.parametrize("loss", ["mse", "nll"])
 def test_bc_on_20_expert_demos_solves_reach_valve(expert_dataset, tmp_path, loss):
     root = expert_dataset("reach-valve", 20)

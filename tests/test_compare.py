@@ -38,7 +38,9 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
     is what results.json holds."""
     out = tmp_path / "cmp"
     cfg = CompareConfig(**TINY, demo_noise=0.3, demo_style="human", bc_epochs=1,
-                        warm_start={"target_entropy": 0.5, "value_pretrain_epochs": 2})
+                        warm_start={"target_entropy": 0.5, "value_pretrain_epochs": 2},
+                        stabilisers={"bc_reg_weight": 0.5, "bc_reg_steps": 128, "bc_reg_target": "demos",
+                                     "bc_reg_loss": "mse"})
     results = run_compare(cfg, out)
     for name in ("results.json", "results.md", "curves.png"):
         assert (out / name).stat().st_size > 0
@@ -49,6 +51,11 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
     assert len(json.loads((out / "seed_0" / "bc" / "bc_meta.json").read_text())["epochs"]) == 1
     report = json.loads((out / "seed_0" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
     assert report["entropy_after"] == pytest.approx(0.5, abs=1e-3) and "value_loss_after" in report
+    assert saved["config"]["stabilisers"] == {"bc_reg_weight": 0.5, "bc_reg_steps": 128, "bc_reg_target": "demos"}
+    run = json.loads((out / "seed_0" / "bc_ppo" / "config.json").read_text())["stabilisers"]
+    assert run["bc_reg_target"] == "demos" and run["bc_reg_weight"] == 0.5
+    scratch = json.loads((out / "seed_0" / "ppo" / "config.json").read_text())["stabilisers"]
+    assert scratch["bc_reg_weight"] == 0 and scratch.get("bc_reg_target", "bc") == "bc"  # BC→PPO's only
     table = (out / "results.md").read_text()
     assert "5 human-like expert demonstrations with 30% random actions" in table
     assert "BC for 1 epoch" in table
@@ -100,6 +107,22 @@ def test_compare_resumes_without_rerunning_finished_runs(tmp_path, monkeypatch):
     three = run_compare(CompareConfig(**{**TINY, "seeds": 3}), out)
     assert sorted(set(calls)) == [(2, m) for m in sorted(compare_mod.DEFAULT_METHODS)]
     assert len(three["methods"]["ppo"]["heldout"]["per_seed"]) == 3
+    # BC runs trained otherwise (here: as BC's defaults once did) are not resumed under today's BC
+    meta_path = out / "seed_0" / "bc" / "bc_meta.json"
+    meta = json.loads(meta_path.read_text())
+    before = (out / "compare.json").read_text()
+    for config, fix in (({"epochs": 7}, "pass --bc-epochs 7 to resume them"),  # BC's budget before: 1 val episode of 5
+                        ({"epochs": 30, "min_val_episodes": None, "min_steps": None}, "pass another --out")):
+        old = {k: v for k, v in {**meta["config"], **config}.items() if v is not None}
+        meta_path.write_text(json.dumps({**meta, "config": old}))
+        with pytest.raises(ValueError, match=r"holds BC runs trained otherwise \(at most \d+ epochs, not BC's default.*"
+                           + re.escape(fix)):
+            run_compare(CompareConfig(**{**TINY, "seeds": 3}), out)
+        assert (out / "compare.json").read_text() == before
+    meta_path.write_text(json.dumps({**meta, "config": {**meta["config"], "epochs": 7}}))
+    calls.clear()
+    run_compare(CompareConfig(**{**TINY, "seeds": 3, "bc_epochs": 7}), out)  # resumed: nothing re-runs
+    assert calls == [] and json.loads((out / "compare.json").read_text())["bc_epochs"] == 7
 
 
 def test_scratch_only_compare_records_no_demonstrations(tmp_path, monkeypatch):
@@ -154,6 +177,7 @@ def test_compare_cli_refuses_bad_options_in_one_line(tmp_path):
                         (["--env-kwargs", "[1]"], "must be a JSON object"),
                         (["--demo-style", "sloppy"], "unknown --demo-style 'sloppy'"),
                         (["--bc-reg-loss", "l1"], "unknown BC term 'l1'"),
+                        (["--bc-reg-target", "expert"], "unknown BC term target 'expert'"),
                         (["--actor-lr-scale", "2"], "learning-rate scale must be in (0, 1]")):
         r = subprocess.run([sys.executable, str(REPO / "cli.py"), "compare", "--task", "reach-valve", "--out",
                             str(tmp_path / "c"), *flags], capture_output=True, text=True)

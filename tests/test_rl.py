@@ -137,7 +137,7 @@ def test_stabiliser_schedules():
     assert s.bc_weight(100) == 2.0 and s.bc_weight(200) == pytest.approx(1.0) and s.bc_weight(400) == 0.0
     scaled = Stabilisers(critic_warmup_steps=100, actor_lr_scale=0.25)
     assert scaled.actor_factor(50) == 0.0 and scaled.actor_factor(150) == 0.25
-    for bad in ({"bc_reg_loss": "l1"}, {"actor_lr_scale": 0.0}, {"actor_lr_scale": 1.5}):
+    for bad in ({"bc_reg_loss": "l1"}, {"bc_reg_target": "expert"}, {"actor_lr_scale": 0.0}, {"actor_lr_scale": 1.5}):
         with pytest.raises(ValueError):
             Stabilisers(**bad)
 
@@ -176,6 +176,22 @@ def test_bc_term_joins_the_optimiser_step(bc_run, make, loss):
         else:
             assert after == before
     assert first_steps[1.0, 0.5] == pytest.approx(0.5 * first_steps[1.0, 1.0], rel=1e-3) and first_steps[0.0, 1.0] == 0.0
+
+
+def test_the_bc_term_targets_the_bc_policy_or_the_demonstrations(bc_run):
+    """``bc_reg_target`` bc: the frozen BC policy's probabilities on the demonstration states;
+    demos: the demonstrated actions, one-hot (the loss BC itself trained on)."""
+    from bc2rl.policy.network import action_targets
+    from bc2rl.rl.training import warm_start_inputs
+
+    stab = {**NO_STABILISERS, "bc_reg_weight": 1.0}
+    bc_policy, _, obs, to_bc, demos = warm_start_inputs(_cfg(init=str(bc_run), stabilisers=stab))
+    with th.no_grad():
+        np.testing.assert_allclose(to_bc, action_targets(bc_policy, th.as_tensor(obs)).numpy(), rtol=1e-6)
+    _, _, obs_d, to_demos, _ = warm_start_inputs(_cfg(init=str(bc_run), stabilisers={**stab, "bc_reg_target": "demos"}))
+    np.testing.assert_array_equal(obs_d, demos.obs)
+    np.testing.assert_array_equal(to_demos, np.eye(4, dtype=np.float32)[demos.actions])
+    assert not np.allclose(to_bc, to_demos)
 
 
 def _cli(*args, **kw):

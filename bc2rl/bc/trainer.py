@@ -22,11 +22,12 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from bc2rl.bc.budget import MIN_STEPS, MIN_VAL_EPISODES, epoch_budget, plan, split_episodes
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.actions import command_names
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
-from bc2rl.policy.network import action_targets, architecture, build_policy, describe_space
+from bc2rl.policy.network import action_targets, architecture, build_policy, demonstrated_targets, describe_space
 
 POLICY_FILE = "bc_policy.pth"
 META_FILE = "bc_meta.json"
@@ -40,7 +41,9 @@ class BCError(Exception):
 
 @dataclass
 class BCConfig:
-    epochs: int = 30
+    epochs: int | None = None  # None: the default budget (bc2rl.bc.budget); a number: that many at most
+    min_steps: int = MIN_STEPS
+    min_val_episodes: int = MIN_VAL_EPISODES
     batch_size: int = 32
     learning_rate: float = 3e-3
     seed: int = 0
@@ -129,28 +132,13 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         raise
 
 
-def split_episodes(episodes: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Frame masks (train, validation), split by whole episodes; no validation with one episode."""
-    ids = np.unique(episodes)
-    n_val = int(round(val_fraction * len(ids))) if len(ids) > 1 else 0
-    n_val = min(max(n_val, 1 if val_fraction > 0 and len(ids) > 1 else 0), len(ids) - 1)
-    val_ids = np.random.default_rng(seed).permutation(ids)[:n_val]
-    val = np.isin(episodes, val_ids)
-    return ~val, val
-
-
 def bc_loss(policy, obs: th.Tensor, actions: th.Tensor, loss: str) -> th.Tensor:
     """MSE to the one-hot demonstrated action (Discrete: on the probabilities) or to the
     demonstrated action (Box: on the Gaussian mean); or the negative log-likelihood."""
     if loss == "nll":
         _, log_prob, _ = policy.evaluate_actions(obs, actions)
         return -log_prob.mean()
-    pred = action_targets(policy, obs)
-    if isinstance(policy.action_space, spaces.Discrete):
-        target = th.nn.functional.one_hot(actions.long(), int(policy.action_space.n)).float()
-    else:
-        target = actions
-    return th.nn.functional.mse_loss(pred, target)
+    return th.nn.functional.mse_loss(action_targets(policy, obs), demonstrated_targets(policy.action_space, actions))
 
 
 @dataclass
@@ -159,6 +147,7 @@ class EpochLog:
     train_loss: float
     val_loss: float | None
     seconds: float
+    max_epochs: int = 0  # the run's budget (for progress bars; not saved per epoch)
 
 
 def train_policy(demos: Demonstrations, env, cfg: BCConfig,
@@ -177,14 +166,15 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
     params = [p for n, p in policy.named_parameters()
               if n.startswith(("mlp_extractor.policy_net.", "action_net.")) or (n == "log_std" and cfg.loss == "nll")]
     optimizer = th.optim.Adam(params, lr=cfg.learning_rate)
-    train_mask, val_mask = split_episodes(demos.episodes, cfg.val_fraction, cfg.seed)
+    train_mask, val_mask = split_episodes(demos.episodes, cfg.val_fraction, cfg.seed, cfg.min_val_episodes)
+    max_epochs = epoch_budget(cfg, int(train_mask.sum()))
     obs = th.as_tensor(demos.obs)
     act = th.as_tensor(demos.actions)
     tr_idx, val_idx = np.flatnonzero(train_mask), np.flatnonzero(val_mask)
     rng = np.random.default_rng(cfg.seed)
     logs: list[EpochLog] = []
     best, best_epoch, best_state, stale = float("inf"), 0, None, 0
-    for epoch in range(1, cfg.epochs + 1):
+    for epoch in range(1, max_epochs + 1):
         t0 = time.perf_counter()
         total, count = 0.0, 0
         order = rng.permutation(tr_idx)
@@ -199,7 +189,7 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
         train_loss = total / count
         with th.no_grad():
             val_loss = float(bc_loss(policy, obs[val_idx], act[val_idx], cfg.loss)) if len(val_idx) else None
-        log = EpochLog(epoch, train_loss, val_loss, time.perf_counter() - t0)
+        log = EpochLog(epoch, train_loss, val_loss, time.perf_counter() - t0, max_epochs)
         logs.append(log)
         if on_epoch:
             on_epoch(log)
@@ -244,8 +234,8 @@ def run_bc(dataset: Path | str, task: str, out: Path | str, cfg: BCConfig, overw
         architecture(**cfg.arch)
     except ValueError as e:
         raise BCError(str(e)) from None
-    if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.learning_rate <= 0:
-        raise BCError("--epochs, --batch-size and --lr must be positive")
+    if (cfg.epochs is not None and cfg.epochs < 1) or cfg.min_steps < 0 or cfg.batch_size < 1 or cfg.learning_rate <= 0:
+        raise BCError("--epochs, --batch-size and --lr must be positive (--min-steps at least 0)")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise BCError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
     demos, env = load_demonstrations(dataset, task, env_kwargs)
@@ -287,7 +277,8 @@ def run_bc(dataset: Path | str, task: str, out: Path | str, cfg: BCConfig, overw
             "log_std_init": float(policy.log_std.detach().mean()) if hasattr(policy, "log_std") else None,
             "dataset": demos.fingerprint,
             "config": {k: v for k, v in asdict(cfg).items() if k != "arch"},
-            "epochs": [asdict(log) for log in logs],
+            "budget": plan(demos.episodes, cfg),
+            "epochs": [{k: v for k, v in asdict(log).items() if k != "max_epochs"} for log in logs],
             "best_epoch": best_epoch,
             "metrics": report,
         }

@@ -80,6 +80,8 @@ PPO_OPTION_HELP = "(default: the preset's)"
 ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
                    "(the README lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+BC_REG_TARGET_HELP = ("what the BC term pulls toward: bc (the frozen BC policy's outputs) | demos (the demonstrated "
+                      "actions: BC keeps training on them while PPO learns, as in DAPG).")
 WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
 RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
                              "(below 1: rollouts keep closer to the base).")

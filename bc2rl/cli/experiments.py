@@ -7,9 +7,10 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
                               TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
+from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS, RESIDUAL_VALUE_WARMUP
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
@@ -91,7 +92,8 @@ def map_cmd(
 
 DEMO_NOISE_HELP = "Probability that the expert takes a random action instead (an imperfect operator)."
 DEMO_STYLE_HELP = "precise (the expert itself) | human (the keyboard operator model: overshoot, slips, hesitations)."
-BC_EPOCHS_HELP = "BC epochs (default: up to 30 with early stopping; the thesis warm-started from 1 and 10)."
+BC_EPOCHS_HELP = (f"BC epochs (default: BC's, at most {DEFAULT_EPOCHS} or {MIN_STEPS:,} gradient steps' worth, with early stopping; the "
+                  "thesis warm-started from 1 and 10).")
 
 
 @app.command()
@@ -111,8 +113,10 @@ def compare(
                                                 "nats (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
                                               "returns (0: off). " + WARM_START_HELP),
-    bc_reg_weight: float = typer.Option(0.0, min=0.0, help="BC→PPO: weight of a constant BC term in PPO's loss (0: off)."),
-    bc_reg_loss: str = typer.Option("mse", help="BC→PPO: the BC term, mse | kl (KL divergence from BC's action distribution)."),
+    bc_reg_weight: float = typer.Option(0.0, min=0.0, help="BC→PPO: initial weight of a BC term in PPO's loss (0: off)."),
+    bc_reg_steps: int = typer.Option(0, min=0, help="BC→PPO: env steps over which the BC term decays to 0 (0: constant)."),
+    bc_reg_loss: str = typer.Option("mse", help="BC→PPO: the BC term, mse | kl (KL divergence from the target's action distribution)."),
+    bc_reg_target: str = typer.Option("bc", help="BC→PPO: " + BC_REG_TARGET_HELP),
     actor_lr_scale: float = typer.Option(1.0, help="BC→PPO: scale the actor's updates by this, in (0, 1]."),
     residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
     residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
@@ -148,7 +152,8 @@ def compare(
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
-                            stabilisers={"bc_reg_weight": bc_reg_weight, "bc_reg_loss": bc_reg_loss,
+                            stabilisers={"bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps,
+                                         "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target,
                                          "actor_lr_scale": actor_lr_scale},
                             residual={"temperature": residual_temperature, "std": residual_std,
                                       "value_warmup": value_warmup},

@@ -8,10 +8,11 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP,
                               UserError, VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
+from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, MIN_VAL_EPISODES
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
 
 
@@ -27,12 +28,16 @@ def bc(
     dataset: Path = typer.Option(..., help="LeRobot dataset of demonstrations."),
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder for bc_policy.pth, bc_meta.json, bc_report.json, tensorboard/."),
-    epochs: int = typer.Option(30, help="Epochs at most (early stopping may end sooner)."),
+    epochs: int | None = typer.Option(None, help=f"Epochs at most (default: {DEFAULT_EPOCHS}, or as many as make --min-steps "
+                                      "gradient steps; early stopping may end sooner)."),
+    min_steps: int = typer.Option(MIN_STEPS, min=0, help="Without --epochs: train for at least this many gradient "
+                                  "steps' worth of epochs (a few demonstrations get as many updates as many do)."),
     batch_size: int = typer.Option(32, help="Minibatch size."),
     lr: float = typer.Option(3e-3, help="Adam learning rate."),
     seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
     loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
-    val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation."),
+    val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation "
+                                       f"(none when that is fewer than {MIN_VAL_EPISODES}: early stopping then watches the training loss)."),
     patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
     log_std: float | None = typer.Option(None, help="Box actions: log std of the policy (default: from the demonstrations' spread)."),
     eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=0, help="Held-out evaluation episodes after training (0: none)."),
@@ -53,18 +58,18 @@ def bc(
         arch = architecture(_parse_hidden(hidden), activation, ortho_init)
     except ValueError as e:
         raise UserError(str(e)) from None
-    cfg = BCConfig(epochs=epochs, batch_size=batch_size, learning_rate=lr, seed=seed, loss=loss,
+    cfg = BCConfig(epochs=epochs, min_steps=min_steps, batch_size=batch_size, learning_rate=lr, seed=seed, loss=loss,
                    val_fraction=val_fraction, patience=patience, log_std=log_std, eval_episodes=eval_episodes, arch=arch)
     env_kwargs = {} if continuous is None else {"continuous": continuous}
     columns = (TextColumn("BC"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[losses]}"), TimeElapsedColumn())
     progress = Progress(*columns, console=console)  # started at the first epoch: input errors print alone
-    bar = progress.add_task("bc", total=epochs, losses="")
+    bar = progress.add_task("bc", total=None, losses="")
 
     def on_epoch(log) -> None:
         if not progress.live.is_started:
             progress.start()
         val = "–" if log.val_loss is None else f"{log.val_loss:.4f}"
-        progress.update(bar, completed=log.epoch, losses=f"train {log.train_loss:.4f}  val {val}")
+        progress.update(bar, completed=log.epoch, total=log.max_epochs, losses=f"train {log.train_loss:.4f}  val {val}")
 
     try:
         report = run_bc(dataset, task, out, cfg, overwrite=overwrite, env_kwargs=env_kwargs, on_epoch=on_epoch)
@@ -182,8 +187,9 @@ def finetune(
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
     bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the BC term in PPO's loss (0: off). " + STABILISER_HELP),
     bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
-    bc_reg_loss: str | None = typer.Option(None, help="The BC term: mse (between the actor's and BC's outputs) | kl "
-                                           "(KL divergence from BC's action distribution). (default: mse)"),
+    bc_reg_loss: str | None = typer.Option(None, help="The BC term: mse (between the actor's and the target's outputs) | kl "
+                                           "(KL divergence from the target's action distribution). (default: mse)"),
+    bc_reg_target: str | None = typer.Option(None, help=BC_REG_TARGET_HELP + " (default: bc)"),
     actor_lr_scale: float | None = typer.Option(None, help="Scale the actor's updates by this, in (0, 1] (a lower "
                                                 "actor learning rate than the critic's). (default: 1)"),
     target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
@@ -215,7 +221,7 @@ def finetune(
     from bc2rl.rl.training import NO_WARM_START_PREP, STABILISER_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
-             "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "actor_lr_scale": actor_lr_scale}
+             "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target, "actor_lr_scale": actor_lr_scale}
     stabilisers = {**STABILISER_DEFAULTS, **{k: v for k, v in given.items() if v is not None}}
     spec = None
     if residual is None:

@@ -66,7 +66,7 @@ class CompareConfig:
     demos: int = 20
     demo_noise: float = 0.0  # the expert's probability of a random action
     demo_style: str = "precise"  # precise | human (bc2rl.envs.experts.HumanLikeOperator)
-    bc_epochs: int | None = None  # None: BC's default (up to 30, early stopping)
+    bc_epochs: int | None = None  # None: BC's default budget (bc2rl.bc.budget)
     preset: str = "default"
     eval_freq: int = 2_000
     eval_episodes: int = 50  # curve episodes per evaluation
@@ -156,8 +156,8 @@ def residual_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs: 
 
 
 def bc_run_config(seed: int, epochs: int | None = None):
-    """The BCConfig of an experiment's BC run: BC's defaults (``epochs`` None: up to 30, early
-    stopping), no evaluation of its own (the experiment evaluates)."""
+    """The BCConfig of an experiment's BC run: BC's defaults (``epochs`` None: BC's default budget,
+    :mod:`bc2rl.bc.budget`), no evaluation of its own (the experiment evaluates)."""
     from bc2rl.bc.trainer import BCConfig
 
     cfg = BCConfig(seed=seed, eval_episodes=0)
@@ -213,8 +213,8 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
             run = residual_run_config(cfg, method, seed, env_kwargs, folder.parent / "bc")
         else:
             init = None if method == "ppo" else str(folder.parent / "bc")
-            run = ppo_run_config(cfg, seed, env_kwargs, init,
-                                 STABILISED if method == "bc_ppo_stab" else {**NO_STABILISERS, **cfg.stabilisers})
+            stabilisers = {"ppo": NO_STABILISERS, "bc_ppo_stab": STABILISED}.get(method, {**NO_STABILISERS, **cfg.stabilisers})
+            run = ppo_run_config(cfg, seed, env_kwargs, init, stabilisers)  # the stabilisers are BC→PPO's
         summary = run_training(run, folder, overwrite=True, progress_bar=False)
         loaded = load_model(folder / "ppo.zip", cfg.task)
         curve, wall = summary["curve"], summary["wall_time"]
@@ -402,6 +402,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(WARM_SETTINGS)
         if not ran & set(RESIDUAL_METHODS):
             unused |= set(RESIDUAL_SETTINGS)
+        if any(out.glob("seed_*/bc/bc_meta.json")):
+            unused.add("bc_epochs")  # judged from the BC runs themselves (check_bc_runs)
         defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
         # the env options are compared as the runs got them, however they were asked for (variant and --env-kwargs)
         diff = sorted(k for k in mine if k not in unused and k not in ("env_kwargs", "env_options")
@@ -421,6 +423,37 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
     return mine
 
 
+def _bc_training(config: dict, episodes: int) -> tuple:
+    """What decides how a BC run of ``episodes`` demonstrations trained, from its recorded BCConfig
+    fields: the epoch budget, how many episodes it validated on, and the optimiser's settings. Runs
+    from before the default budget (bc2rl.bc.budget) recorded no ``min_val_episodes``: they allowed
+    a 1-episode split."""
+    from bc2rl.bc.budget import split_episodes
+
+    c = {"min_steps": None, "min_val_episodes": 1, **config}
+    val = int(split_episodes(np.arange(episodes), c["val_fraction"], 0, c["min_val_episodes"])[1].sum())
+    budget = f"at most {c['epochs']} epochs" if c["epochs"] is not None else f"BC's default budget ({c['min_steps']:,} steps)"
+    return budget, f"{val} validation episode{'' if val == 1 else 's'}", *(c.get(k) for k in ("patience", "batch_size", "learning_rate", "loss"))
+
+
+def check_bc_runs(cfg: CompareConfig, out: Path) -> None:
+    """Refuse to resume BC runs that trained otherwise than this compare's BC would (one line): a
+    resumed BC→PPO would start from them."""
+    metas = sorted(out.glob("seed_*/bc/bc_meta.json"))
+    if not metas or "bc" not in cfg.methods:
+        return
+    theirs = _bc_training(json.loads(metas[0].read_text())["config"], cfg.demos)
+    mine = _bc_training(asdict(bc_run_config(0, cfg.bc_epochs)), cfg.demos)
+    differ = "; ".join(f"{a}, not {b}" for a, b in zip(theirs, mine, strict=True) if a != b)
+    if not differ:
+        return
+    fix = "another --out, or resume it with the bc2rl version that trained them"
+    epochs = theirs[0].removeprefix("at most ").removesuffix(" epochs")
+    if epochs.isdigit() and _bc_training(asdict(bc_run_config(0, int(epochs))), cfg.demos) == theirs:
+        fix = f"--bc-epochs {epochs} to resume them, or another --out"
+    raise ValueError(f"{out} holds BC runs trained otherwise ({differ}; BC's defaults may have changed since): pass {fix}")
+
+
 def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     """Run (or resume) a comparison and write results.json, results.md and curves.png."""
     from bc2rl.envs import get_task
@@ -433,6 +466,7 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
         cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(env_kwargs)
     out.mkdir(parents=True, exist_ok=True)
     mine = check_resumable(cfg, out)
+    check_bc_runs(cfg, out)  # before compare.json is rewritten
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
     if cfg.uses_demos:
         record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)

@@ -72,6 +72,13 @@ def action_targets(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
     return dist.probs if isinstance(policy.action_space, spaces.Discrete) else dist.mean
 
 
+def demonstrated_targets(action_space: spaces.Space, actions: th.Tensor) -> th.Tensor:
+    """The demonstrated actions in :func:`action_targets`' terms: one-hot (Discrete) or as they are (Box)."""
+    if isinstance(action_space, spaces.Discrete):
+        return th.nn.functional.one_hot(th.as_tensor(actions).long(), int(action_space.n)).float()
+    return th.as_tensor(actions, dtype=th.float32)
+
+
 def deterministic_actions(policy: ActorCriticPolicy, obs: np.ndarray) -> np.ndarray:
     """The policy's deterministic actions for a batch of observations."""
     with th.no_grad():

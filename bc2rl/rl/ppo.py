@@ -8,12 +8,16 @@ actor, each driven by the env-step count:
   of the demonstrated behaviour before the actor moves;
 - **actor learning-rate ramp** (``actor_lr_ramp_steps``): after the warm-up the actor's update is
   scaled from 0 up to 1 linearly (for Adam, scaling the update is scaling the learning rate);
-- **BC regularisation** (``bc_reg_weight``, ``bc_reg_steps``): a term ``w(t) · D(actor, BC actor)``
+- **BC regularisation** (``bc_reg_weight``, ``bc_reg_steps``): a term ``w(t) · D(actor, target)``
   on demonstration states is added to PPO's loss (its gradient joins PPO's before the optimiser
-  step), with ``w`` decaying linearly to 0 over ``bc_reg_steps`` after the warm-up, in the spirit
-  of DAPG. ``D`` (``bc_reg_loss``) is the MSE between the two outputs (action probabilities or
-  Gaussian means), or the KL divergence from the BC policy's action distribution to the actor's
-  (discrete: from BC's probabilities; Box: between Gaussians of the actor's standard deviation);
+  step), with ``w`` decaying linearly to 0 over ``bc_reg_steps`` after the warm-up. The target
+  (``bc_reg_target``) is the frozen BC policy's output (``bc``: holds PPO near the cloned policy)
+  or the demonstrated actions themselves (``demos``: BC's own loss keeps training on the
+  demonstrations while PPO learns, DAPG's demo-augmented policy gradient). ``D``
+  (``bc_reg_loss``) is the MSE between outputs (action probabilities or Gaussian means), or the
+  KL divergence from the target distribution to the actor's (discrete: from the target's
+  probabilities, so on demonstrated actions the negative log-likelihood; Box: between Gaussians
+  of the actor's standard deviation);
 - **a lower actor learning rate** (``actor_lr_scale``): the actor's updates scaled by a constant
   in (0, 1] throughout (the critic's are not).
 
@@ -48,8 +52,10 @@ class StepDecay:
         return self.start + (self.end - self.start) * frac
 
 
-#: The divergences the BC term can measure (``Stabilisers.bc_reg_loss``).
+#: The divergences the BC term can measure (``Stabilisers.bc_reg_loss``) and what it measures them
+#: to (``Stabilisers.bc_reg_target``).
 BC_REG_LOSSES = ("mse", "kl")
+BC_REG_TARGETS = ("bc", "demos")
 
 
 @dataclass
@@ -59,11 +65,14 @@ class Stabilisers:
     bc_reg_weight: float = 0.0
     bc_reg_steps: int = 0
     bc_reg_loss: str = "mse"
+    bc_reg_target: str = "bc"
     actor_lr_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.bc_reg_loss not in BC_REG_LOSSES:
             raise ValueError(f"unknown BC term {self.bc_reg_loss!r}: choose {' or '.join(BC_REG_LOSSES)}")
+        if self.bc_reg_target not in BC_REG_TARGETS:
+            raise ValueError(f"unknown BC term target {self.bc_reg_target!r}: choose {' or '.join(BC_REG_TARGETS)}")
         if not 0.0 < self.actor_lr_scale <= 1.0:
             raise ValueError(f"the actor's learning-rate scale must be in (0, 1], not {self.actor_lr_scale}")
 
@@ -84,8 +93,8 @@ class Stabilisers:
 
 
 def bc_divergence(policy, obs: th.Tensor, targets: th.Tensor, loss: str = "mse") -> th.Tensor:
-    """The BC term on ``obs``: MSE between the actor's outputs and the BC ``targets`` (probabilities or
-    means, :func:`~bc2rl.policy.network.action_targets`), or KL(BC ‖ actor)."""
+    """The BC term on ``obs``: MSE between the actor's outputs and ``targets`` (probabilities or
+    means, :func:`~bc2rl.policy.network.action_targets`), or KL(target ‖ actor)."""
     if loss == "mse":
         return th.nn.functional.mse_loss(action_targets(policy, obs), targets)
     dist = policy.get_distribution(obs).distribution

@@ -220,10 +220,11 @@ def prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def warm_start_inputs(cfg: RunConfig):
-    """(BC policy, its meta, probe observations, BC targets on them, the demonstrations or None)
-    for ``cfg.init``."""
+    """(BC policy, its meta, probe observations, the BC term's targets on them, the demonstrations
+    or None) for ``cfg.init``: the targets are the BC policy's outputs, or with ``bc_reg_target``
+    ``demos`` the demonstrated actions."""
     from bc2rl.bc.trainer import BCError, load_bc, load_demonstrations
-    from bc2rl.policy.network import action_targets
+    from bc2rl.policy.network import action_targets, demonstrated_targets
 
     try:
         bc_policy, meta = load_bc(cfg.init)
@@ -244,8 +245,11 @@ def warm_start_inputs(cfg: RunConfig):
                            f"pass {' '.join(needs)}") from None
         rng = np.random.default_rng(cfg.seed)  # no dataset: probe with uniform observations
         obs = rng.uniform(-1, 1, size=(256, int(meta["observation_space"]["shape"][0]))).astype(np.float32)
-    with th.no_grad():
-        targets = action_targets(bc_policy, th.as_tensor(obs)).numpy()
+    if cfg.stabilisers.get("bc_reg_target", "bc") == "demos" and demos is not None:
+        targets = demonstrated_targets(bc_policy.action_space, demos.actions).numpy()
+    else:
+        with th.no_grad():
+            targets = action_targets(bc_policy, th.as_tensor(obs)).numpy()
     return bc_policy, meta, obs, targets, demos
 
 
