@@ -24,24 +24,31 @@ from report import REPO, add_backend_options, heldout_iqm, machine, run_compare,
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: Each preparation's compare options (flag → value) beyond the defaults of ``cli.py compare``.
+NO_TERM = {"bc_reg_weight": 0}
 SETTINGS: dict[str, dict] = {
-    "weights only": {"target_entropy": 0, "value_pretrain": 0},
-    "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0},
-    "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20},
-    "sharpened to 0.05 nats + critic pre-trained": {"target_entropy": 0.05, "value_pretrain": 20},
-    "tempered up to 1.2 nats + critic pre-trained": {"target_entropy": 1.2, "value_pretrain": 20},
+    "weights only": {"target_entropy": 0, "value_pretrain": 0, **NO_TERM},
+    "tempered to 0.5 nats": {"target_entropy": 0.5, "value_pretrain": 0, **NO_TERM},
+    "critic pre-trained (20 epochs)": {"target_entropy": 0, "value_pretrain": 20, **NO_TERM},
+    "sharpened to 0.05 nats + critic pre-trained": {"target_entropy": 0.05, "value_pretrain": 20, **NO_TERM},
+    "tempered up to 1.2 nats + critic pre-trained": {"target_entropy": 1.2, "value_pretrain": 20, **NO_TERM},
     "KL-to-BC term (weight 0.1) + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
-                                                        "bc_reg_weight": 0.1, "bc_reg_loss": "kl"},
+                                                        "bc_reg_weight": 0.1, "bc_reg_steps": 0, "bc_reg_loss": "kl",
+                                                        "bc_reg_target": "bc"},
     "actor learning rate × 0.3 + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
-                                                       "actor_lr_scale": 0.3},
+                                                       "actor_lr_scale": 0.3, **NO_TERM},
     "demo term, NLL (weight 0.1 → 0 over 20,000 steps) + critic pre-trained": {
         "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 0.1, "bc_reg_steps": 20_000,
         "bc_reg_loss": "kl", "bc_reg_target": "demos"},
     "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained": {
         "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000,
-        "bc_reg_target": "demos"},
+        "bc_reg_loss": "mse", "bc_reg_target": "demos"},
 }
-STARTS: dict[str, dict] = {"good BC (to early stopping)": {}, "poor BC (1 epoch)": {"bc_epochs": 1}}
+#: The setting ``finetune``, ``compare`` and ``pipeline`` use by default (WARM_START_DEFAULTS and
+#: STABILISER_DEFAULTS in bc2rl/rl/training.py).
+DEFAULT = "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained"
+#: The good start is capped at 30 epochs, BC's default budget when these runs were made (for 20
+#: demonstrations BC's default budget now measures the same: "BC's training budget").
+STARTS: dict[str, dict] = {"good BC (to early stopping)": {"bc_epochs": 30}, "poor BC (1 epoch)": {"bc_epochs": 1}}
 #: SB3's logged quantities (progress.csv columns) and how the table names them.
 DIAGNOSTICS = {"train/entropy_loss": "entropy", "train/approx_kl": "approx KL", "train/clip_fraction": "clip fraction",
                "train/explained_variance": "explained variance", "train/value_loss": "value loss"}
@@ -102,7 +109,7 @@ def main() -> None:
             diag[f"BC→PPO, {start}, {name}"] = [first_updates(folder / f"seed_{s}" / "bc_ppo") for s in range(args.seeds)]
             s90 = m["bc_ppo"]["steps_to_90"]
             s90_text = f"{s90['mean']:,.0f} ({s90['reached']}/{args.seeds})" if s90["reached"] else "not reached"
-            lines.append(f"| {start} | {name} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
+            lines.append(f"| {start} | {name}{' **(the default)**' if name == DEFAULT else ''} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
                          f"| {heldout_iqm(res, 'bc_ppo', h['mode'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
                          f"| {m['bc_ppo']['worst_drop_below_base']['max'] * 100:.0f} points "
                          f"| {s90_text} | {heldout_iqm(res, 'bc', 'stochastic')} | {heldout_iqm(res, 'bc_ppo', 'stochastic')} |")

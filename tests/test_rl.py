@@ -17,7 +17,7 @@ from bc2rl.bc.trainer import BCConfig, load_bc, load_demonstrations, run_bc
 from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate, outcomes
 from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, deterministic_actions
 from bc2rl.rl.ppo import Stabilisers
-from bc2rl.rl.training import NO_STABILISERS, RunConfig, RunError, build_model, resolve_ppo, run_training
+from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, RunError, build_model, resolve_ppo, run_training
 from bc2rl.rl.warmstart import (WarmStartError, check_compatible, discounted_returns, load_actor, mean_entropy,
                                 pretrain_value, temper_actor)
 
@@ -221,6 +221,10 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path):
         assert list((folder / "tensorboard").rglob("events.out.tfevents.*"))
         config = json.loads((folder / "config.json").read_text())
         assert config["ppo"]["n_steps"] == 128 and config["result"]["env_steps"] >= 512
+        # fine-tuning keeps training BC on the demonstrations by default; PPO from scratch has no BC term
+        assert config["stabilisers"] == (STABILISER_DEFAULTS if run == "ft" else NO_STABILISERS)
+        header = (folder / "progress.csv").read_text().splitlines()[0]
+        assert ("warmstart/bc_loss" in header) == (run == "ft")
     again = _cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
     assert again.returncode == 2 and "already exists" in again.stderr
 

@@ -80,6 +80,7 @@ PPO_OPTION_HELP = "(default: the preset's)"
 ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
                    "(the README lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+BC_TERM_HELP = "(default: bc2rl.rl.training.STABILISER_DEFAULTS, BC's loss on the demonstrations; docs/RESULTS.md says why)"
 BC_REG_TARGET_HELP = ("what the BC term pulls toward: bc (the frozen BC policy's outputs) | demos (the demonstrated "
                       "actions: BC keeps training on them while PPO learns, as in DAPG).")
 WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
                               TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
@@ -113,11 +113,14 @@ def compare(
                                                 "nats (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
                                               "returns (0: off). " + WARM_START_HELP),
-    bc_reg_weight: float = typer.Option(0.0, min=0.0, help="BC→PPO: initial weight of a BC term in PPO's loss (0: off)."),
-    bc_reg_steps: int = typer.Option(0, min=0, help="BC→PPO: env steps over which the BC term decays to 0 (0: constant)."),
-    bc_reg_loss: str = typer.Option("mse", help="BC→PPO: the BC term, mse | kl (KL divergence from the target's action distribution)."),
-    bc_reg_target: str = typer.Option("bc", help="BC→PPO: " + BC_REG_TARGET_HELP),
-    actor_lr_scale: float = typer.Option(1.0, help="BC→PPO: scale the actor's updates by this, in (0, 1]."),
+    bc_reg_weight: float | None = typer.Option(None, min=0.0, help="BC→PPO: initial weight of a BC term in PPO's loss "
+                                               "(0: off). " + BC_TERM_HELP),
+    bc_reg_steps: int | None = typer.Option(None, min=0, help="BC→PPO: env steps over which the BC term decays to 0 "
+                                            "(0: constant). " + BC_TERM_HELP),
+    bc_reg_loss: str | None = typer.Option(None, help="BC→PPO: the BC term, mse | kl (KL divergence from the target's "
+                                           "action distribution). " + BC_TERM_HELP),
+    bc_reg_target: str | None = typer.Option(None, help="BC→PPO: " + BC_REG_TARGET_HELP + " " + BC_TERM_HELP),
+    actor_lr_scale: float | None = typer.Option(None, help="BC→PPO: scale the actor's updates by this, in (0, 1] (default: 1)."),
     residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
     residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
     value_warmup: int = typer.Option(RESIDUAL_VALUE_WARMUP, min=0, help="Residual methods: env steps that train only the critic."),
@@ -137,12 +140,14 @@ def compare(
     from rich.progress import Progress
 
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
-    from bc2rl.rl.training import PRESETS
+    from bc2rl.rl.training import PRESETS, STABILISER_DEFAULTS
 
     check_task(task, variant)
     if preset not in PRESETS:
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     warm_start = warm_start_options(target_entropy, value_pretrain)
+    given = {"bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss,
+             "bc_reg_target": bc_reg_target, "actor_lr_scale": actor_lr_scale}
     check_style(demo_style, "--demo-style")
     try:
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant),
@@ -152,9 +157,7 @@ def compare(
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,
-                            stabilisers={"bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps,
-                                         "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target,
-                                         "actor_lr_scale": actor_lr_scale},
+                            stabilisers={**STABILISER_DEFAULTS, **{k: v for k, v in given.items() if v is not None}},
                             residual={"temperature": residual_temperature, "std": residual_std,
                                       "value_warmup": value_warmup},
                             lerobot={} if lerobot_steps is None else {p: {"steps": lerobot_steps} for p in ("diffusion", "act")},

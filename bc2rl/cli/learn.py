@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP,
                               UserError, VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
@@ -185,11 +185,11 @@ def finetune(
     critic_warmup: int | None = typer.Option(None, "--critic-warmup", "--value-warmup",
                                              help="Env steps with the actor frozen while the critic learns. " + STABILISER_HELP),
     actor_lr_ramp: int | None = typer.Option(None, help="Env steps over which the actor's learning rate ramps up after the warm-up. " + STABILISER_HELP),
-    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the BC term in PPO's loss (0: off). " + STABILISER_HELP),
-    bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + STABILISER_HELP),
+    bc_reg_weight: float | None = typer.Option(None, help="Initial weight of the BC term in PPO's loss (0: off). " + BC_TERM_HELP),
+    bc_reg_steps: int | None = typer.Option(None, help="Env steps over which the BC term decays to 0 (0: constant). " + BC_TERM_HELP),
     bc_reg_loss: str | None = typer.Option(None, help="The BC term: mse (between the actor's and the target's outputs) | kl "
                                            "(KL divergence from the target's action distribution). (default: mse)"),
-    bc_reg_target: str | None = typer.Option(None, help=BC_REG_TARGET_HELP + " (default: bc)"),
+    bc_reg_target: str | None = typer.Option(None, help=BC_REG_TARGET_HELP + " " + BC_TERM_HELP),
     actor_lr_scale: float | None = typer.Option(None, help="Scale the actor's updates by this, in (0, 1] (a lower "
                                                 "actor learning rate than the critic's). (default: 1)"),
     target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
@@ -218,11 +218,13 @@ def finetune(
 ) -> None:
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), or learn a
     residual correction to the expert or to a frozen BC policy (--residual)."""
-    from bc2rl.rl.training import NO_WARM_START_PREP, STABILISER_DEFAULTS
+    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, STABILISER_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
              "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target, "actor_lr_scale": actor_lr_scale}
-    stabilisers = {**STABILISER_DEFAULTS, **{k: v for k, v in given.items() if v is not None}}
+    # a residual run has no warm-started actor for the default BC term; given explicitly, it is refused
+    defaults = STABILISER_DEFAULTS if residual is None else NO_STABILISERS
+    stabilisers = {**defaults, **{k: v for k, v in given.items() if v is not None}}
     spec = None
     if residual is None:
         if init is None:

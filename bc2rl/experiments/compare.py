@@ -56,6 +56,12 @@ def _default_warm_start() -> dict:
     return dict(WARM_START_DEFAULTS)
 
 
+def _default_stabilisers() -> dict:
+    from bc2rl.rl.training import STABILISER_DEFAULTS
+
+    return dict(STABILISER_DEFAULTS)
+
+
 @dataclass
 class CompareConfig:
     task: str
@@ -74,7 +80,7 @@ class CompareConfig:
     heldout_episodes: int = 200  # final held-out episodes per run and mode
     methods: tuple[str, ...] = DEFAULT_METHODS
     warm_start: dict = field(default_factory=_default_warm_start)  # BC→PPO's preparations (rl.training)
-    stabilisers: dict = field(default_factory=dict)  # BC→PPO's stabilisers over none (bc2rl.rl.ppo.Stabilisers)
+    stabilisers: dict = field(default_factory=_default_stabilisers)  # BC→PPO's (bc2rl.rl.ppo.Stabilisers)
     residual: dict = field(default_factory=lambda: {"temperature": 1.0, "std": 0.1,
                                                     "value_warmup": RESIDUAL_VALUE_WARMUP})  # the residual methods'
     lerobot: dict = field(default_factory=dict)  # lerobot-train settings over bc2rl.lerobot_env.train.CPU_SETTINGS
@@ -101,10 +107,11 @@ class CompareConfig:
             Stabilisers(**self.stabilisers)
         except TypeError as e:
             raise ValueError(f"unknown stabiliser ({e})") from None
-        # only the stabilisers that differ from none are kept: compare.json records them, and a
-        # resume given a default explicitly is the same compare
+        # only the stabilisers that differ from none are kept (and no BC term's settings without the
+        # term): compare.json records them, and a resume given a default explicitly is the same compare
         unchanged = {f.name: f.default for f in fields(Stabilisers)}
-        self.stabilisers = {k: v for k, v in self.stabilisers.items() if v != unchanged[k]}
+        self.stabilisers = {k: v for k, v in self.stabilisers.items() if v != unchanged[k] and not (
+            k.startswith("bc_reg_") and not self.stabilisers.get("bc_reg_weight", 0))}
 
     def env_options(self) -> dict:
         """The env kwargs every run of this compare uses: the variant's, updated by ``env_kwargs``."""
@@ -404,12 +411,16 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(RESIDUAL_SETTINGS)
         if any(out.glob("seed_*/bc/bc_meta.json")):
             unused.add("bc_epochs")  # judged from the BC runs themselves (check_bc_runs)
-        defaults = _config_record(CompareConfig(task=cfg.task))  # a setting older compares did not record
+        # a setting older compares did not record: today's default, but for the stabilisers, which
+        # BC→PPO had none of before compare.json recorded them
+        defaults = {**_config_record(CompareConfig(task=cfg.task)), "stabilisers": {}}
         # the env options are compared as the runs got them, however they were asked for (variant and --env-kwargs)
         diff = sorted(k for k in mine if k not in unused and k not in ("env_kwargs", "env_options")
                       and theirs.get(k, defaults[k]) != mine[k])
         if diff:
-            raise ValueError(f"{out} holds a compare with other settings ({', '.join(diff)}): "
+            said = ", ".join(f"{k}: {theirs.get(k, defaults[k])} there, {mine[k]} asked" if isinstance(mine[k], dict)
+                             else k for k in diff)  # a dict's keys are its options: show them
+            raise ValueError(f"{out} holds a compare with other settings ({said}): "
                              f"pass the same settings to resume, or another --out")
         recorded = _recorded_env_options(theirs, out)
         now = mine["env_options"]

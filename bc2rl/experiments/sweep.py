@@ -110,11 +110,12 @@ def env_options(cfg: SweepConfig) -> dict:
 
 def run_config(cfg: SweepConfig, params: dict):
     """The RunConfig of a trial with these settings."""
-    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, RunConfig, resolve_ppo
+    from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, STABILISER_DEFAULTS, RunConfig, resolve_ppo
 
     ppo = resolve_ppo("default", {k: v for k, v in params.items() if k in SPACE})  # n_steps ≥ its batch of 128
     warm = {k: params.get(k, v) for k, v in NO_WARM_START_PREP.items()}
-    stabilisers = {**NO_STABILISERS, "critic_warmup_steps": int(params.get("critic_warmup_steps", 0))}
+    stabilisers = {**(STABILISER_DEFAULTS if cfg.init else NO_STABILISERS),  # a warm start's default BC term
+                   "critic_warmup_steps": int(params.get("critic_warmup_steps", 0))}
     return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_options(cfg), ppo=ppo,
                      stabilisers=stabilisers, warm_start=warm, init=cfg.init, n_envs=1, seed=cfg.seed,
                      eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes, checkpoint_freq=10**9)

@@ -49,11 +49,14 @@ PRESETS: dict[str, dict] = {
 #: steps, actor learning-rate ramp 4,000, BC term of weight 1.0 decaying to 0 over 20,000.
 STABILISED = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000}
 NO_STABILISERS = {k: 0 for k in STABILISED}
-#: ``finetune``'s and ``pipeline``'s defaults: the weights alone, every stabiliser off. In the
-#: five-seed compares (docs/RESULTS.md) the weights alone never fell more than 3 points below BC and
-#: the stabilised start once fell 37; the sweep (``benchmarks/stabiliser_sweep.py``) puts every other
-#: setting but the critic warm-up alone within a point of them, closer than its evaluations resolve.
-STABILISER_DEFAULTS = dict(NO_STABILISERS)
+#: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults for BC→PPO: BC's own loss on the
+#: demonstrated actions (MSE, weight 1.0 decaying to 0 over 20,000 env steps) added to PPO's, so
+#: BC keeps training while PPO learns (DAPG's demo term); nothing else. On reach random
+#: (benchmarks/warm_start.py, 5 seeds, 40,000 steps) it took the 1-epoch BC policy (14 %) to 90 %
+#: in 6,000–10,000 steps on every seed, where without it 1 seed of 5 got there; from a good BC
+#: policy it measured within the weights-and-critic start's interval. A term toward the frozen BC
+#: policy's outputs instead (the stabilised start's) once fell 37 points below BC.
+STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos"}
 
 #: Preparations of the loaded BC policy before PPO starts (bc2rl.rl.warmstart): the logits tempered
 #: to a mean entropy of ``target_entropy`` nats over the demonstration states (0: off), and the
