@@ -55,7 +55,7 @@ def main() -> None:
              f"BC from expert demonstrations on each task's random variant, {args.seeds} seeds per cell (the "
              f"demonstrations are the same, the weights, split and shuffling are seeded). Greedy held-out success on "
              f"{HELDOUT_EPISODES} episodes per seed, IQM over seeds with 95 % interval; gradient steps and epochs "
-             "are the mean over seeds of those BC ran (early stopping ends most runs before the budget).", ""]
+             "are the mean over seeds of those BC ran (with a validation split, early stopping ends most runs before the budget).", ""]
     for task in args.tasks:
         env_kwargs = get_task(task).env_kwargs("random")
         lines += [f"**{task}**", "", "| budget | " + " | ".join(f"{n} demonstrations" for n in DEMOS) + " |",

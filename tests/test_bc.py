@@ -63,7 +63,8 @@ def test_loss_decreases_and_same_seed_same_weights(expert_dataset):
 
 def test_the_default_budget_gives_few_demonstrations_enough_steps_and_no_one_episode_split(expert_dataset, tmp_path):
     """3 demonstrations: all three trained on (a 1-episode split would hold out a third), for as
-    many epochs as make MIN_STEPS gradient steps; an explicit --epochs is that many; 20 keep 2 to validate on."""
+    many epochs as make MIN_STEPS gradient steps, with no early stop on the training loss; an
+    explicit --epochs is that many; 20 keep 2 to validate on."""
     import math
 
     from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, split_episodes
@@ -73,7 +74,7 @@ def test_the_default_budget_gives_few_demonstrations_enough_steps_and_no_one_epi
     assert not split_episodes(episodes[:15], 0.1, 0)[1].any()  # 10 % of 3 would be 1 episode
     assert split_episodes(episodes[:15], 0.1, 0, min_val_episodes=1)[1].sum() == 5
     root = expert_dataset("reach-valve", 3)
-    run_bc(root, "reach-valve", tmp_path / "bc", BCConfig(eval_episodes=0, patience=10_000), tensorboard=False)
+    run_bc(root, "reach-valve", tmp_path / "bc", BCConfig(eval_episodes=0, patience=1), tensorboard=False)
     meta = json.loads((tmp_path / "bc" / "bc_meta.json").read_text())
     b = meta["budget"]
     assert b["val_episodes"] == 0 and b["train_episodes"] == 3 and b["train_frames"] == meta["dataset"]["frames"]

@@ -2,10 +2,11 @@
 most. Numpy only, so the command line can name the defaults without loading torch.
 
 By default BC trains for at most ``DEFAULT_EPOCHS`` epochs or ``MIN_STEPS`` gradient steps,
-whichever is more (early stopping may end it sooner), so a few demonstrations get as many updates
-as many do; and it makes no validation split of fewer than ``MIN_VAL_EPISODES`` episodes (an early
-stop on one episode's loss stops where one handle angle's loss turns, and costs a third of three
-demonstrations). docs/RESULTS.md ("BC's training budget", ``benchmarks/bc_budget.py``) measures both.
+whichever is more (early stopping on the validation loss may end it sooner), so a few
+demonstrations get as many updates as many do; and it makes no validation split of fewer than
+``MIN_VAL_EPISODES`` episodes (an early stop on one episode's loss stops where one handle angle's
+loss turns, and costs a third of three demonstrations). Without a split it trains the whole
+budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/RESULTS.md ("BC's training budget", ``benchmarks/bc_budget.py``) measures both.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ class BCConfig:
     seed: int = 0
     loss: str = "mse"
     val_fraction: float = 0.1
-    patience: int = 10  # epochs without a better validation loss before stopping
+    patience: int = 10  # epochs without a better validation loss before stopping (with a validation split)
     log_std: float | None = None  # Box actions: None = from the demonstrated actions' spread
     eval_episodes: int = HELDOUT_EPISODES  # on the held-out seeds
     arch: dict = field(default_factory=architecture)
@@ -199,7 +199,7 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
             best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
         else:
             stale += 1
-            if stale >= cfg.patience:
+            if stale >= cfg.patience and len(val_idx):  # without a split, the whole budget (the best training loss kept)
                 break
     policy.load_state_dict(best_state)
     policy.set_training_mode(False)

@@ -37,8 +37,9 @@ def bc(
     seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
     loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
     val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation "
-                                       f"(none when that is fewer than {MIN_VAL_EPISODES}: early stopping then watches the training loss)."),
-    patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss."),
+                                       f"(none when that is fewer than {MIN_VAL_EPISODES}: BC then trains its whole budget)."),
+    patience: int = typer.Option(10, min=1, help="Stop after this many epochs without a better validation loss "
+                                 "(without a validation split BC trains its whole budget)."),
     log_std: float | None = typer.Option(None, help="Box actions: log std of the policy (default: from the demonstrations' spread)."),
     eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=0, help="Held-out evaluation episodes after training (0: none)."),
     hidden: str = typer.Option("400,400", help="Hidden layer sizes of the actor and of the critic."),
