@@ -33,19 +33,20 @@ SETTINGS: dict[str, dict] = {
     "tempered up to 1.2 nats + critic pre-trained": {"target_entropy": 1.2, "value_pretrain": 20, **NO_TERM},
     "KL-to-BC term (weight 0.1) + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
                                                         "bc_reg_weight": 0.1, "bc_reg_steps": 0, "bc_reg_loss": "kl",
-                                                        "bc_reg_target": "bc"},
+                                                        "bc_reg_target": "bc", "bc_reg_when": "always"},
     "actor learning rate × 0.3 + critic pre-trained": {"target_entropy": 0, "value_pretrain": 20,
                                                        "actor_lr_scale": 0.3, **NO_TERM},
     "demo term, NLL (weight 0.1 → 0 over 20,000 steps) + critic pre-trained": {
         "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 0.1, "bc_reg_steps": 20_000,
-        "bc_reg_loss": "kl", "bc_reg_target": "demos"},
+        "bc_reg_loss": "kl", "bc_reg_target": "demos", "bc_reg_when": "always"},
     "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained": {
         "target_entropy": 0, "value_pretrain": 20, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000,
-        "bc_reg_loss": "mse", "bc_reg_target": "demos"},
+        "bc_reg_loss": "mse", "bc_reg_target": "demos", "bc_reg_when": "always"},
 }
-#: The setting ``finetune``, ``compare`` and ``pipeline`` use by default (WARM_START_DEFAULTS and
-#: STABILISER_DEFAULTS in bc2rl/rl/training.py).
-DEFAULT = "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained"
+#: What ``finetune``, ``compare`` and ``pipeline`` do by default from each start (WARM_START_DEFAULTS
+#: and STABILISER_DEFAULTS in bc2rl/rl/training.py): the demo term only over a BC run cut short.
+DEFAULT = {"good BC (to early stopping)": "critic pre-trained (20 epochs)",
+           "poor BC (1 epoch)": "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained"}
 #: The good start is capped at 30 epochs, BC's default budget when these runs were made (for 20
 #: demonstrations BC's default budget now measures the same: "BC's training budget").
 STARTS: dict[str, dict] = {"good BC (to early stopping)": {"bc_epochs": 30}, "poor BC (1 epoch)": {"bc_epochs": 1}}
@@ -109,7 +110,7 @@ def main() -> None:
             diag[f"BC→PPO, {start}, {name}"] = [first_updates(folder / f"seed_{s}" / "bc_ppo") for s in range(args.seeds)]
             s90 = m["bc_ppo"]["steps_to_90"]
             s90_text = f"{s90['mean']:,.0f} ({s90['reached']}/{args.seeds})" if s90["reached"] else "not reached"
-            lines.append(f"| {start} | {name}{' **(the default)**' if name == DEFAULT else ''} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
+            lines.append(f"| {start} | {name}{' **(the default)**' if name == DEFAULT[start] else ''} | {ent[0]:.2f} → {ent[1]:.2f} | {heldout_iqm(res, 'bc', h['mode'])} "
                          f"| {heldout_iqm(res, 'bc_ppo', h['mode'])} | {res['probability_of_improvement']['bc_ppo>bc']['probability']:.2f} "
                          f"| {m['bc_ppo']['worst_drop_below_base']['max'] * 100:.0f} points "
                          f"| {s90_text} | {heldout_iqm(res, 'bc', 'stochastic')} | {heldout_iqm(res, 'bc_ppo', 'stochastic')} |")

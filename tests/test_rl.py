@@ -137,7 +137,8 @@ def test_stabiliser_schedules():
     assert s.bc_weight(100) == 2.0 and s.bc_weight(200) == pytest.approx(1.0) and s.bc_weight(400) == 0.0
     scaled = Stabilisers(critic_warmup_steps=100, actor_lr_scale=0.25)
     assert scaled.actor_factor(50) == 0.0 and scaled.actor_factor(150) == 0.25
-    for bad in ({"bc_reg_loss": "l1"}, {"bc_reg_target": "expert"}, {"actor_lr_scale": 0.0}, {"actor_lr_scale": 1.5}):
+    for bad in ({"bc_reg_loss": "l1"}, {"bc_reg_target": "expert"}, {"bc_reg_when": "never"}, {"actor_lr_scale": 0.0},
+                {"actor_lr_scale": 1.5}):
         with pytest.raises(ValueError):
             Stabilisers(**bad)
 
@@ -194,6 +195,24 @@ def test_the_bc_term_targets_the_bc_policy_or_the_demonstrations(bc_run):
     assert not np.allclose(to_bc, to_demos)
 
 
+def test_the_default_bc_term_finishes_only_a_cut_short_bc_run(bc_run, expert_dataset, tmp_path):
+    """``bc_reg_when`` unfinished: over a 1-epoch BC run (its loss still falling) BC's loss on the
+    demonstrations joins PPO's; over a BC run that early stopping ended, it does not."""
+    from bc2rl.bc.trainer import finished_training
+
+    short = tmp_path / "bc1"
+    run_bc(expert_dataset("reach-valve", 20), "reach-valve", short, BCConfig(epochs=1, eval_episodes=0), tensorboard=False)
+    assert finished_training(json.loads((short / "bc_meta.json").read_text()))[0] is False
+    assert finished_training(load_bc(bc_run)[1])[0] is True
+    for init, on in ((short, True), (bc_run, False)):
+        out = tmp_path / f"ft_{on}"
+        run_training(_cfg(init=str(init), stabilisers=dict(STABILISER_DEFAULTS)), out, progress_bar=False)
+        config = json.loads((out / "config.json").read_text())
+        assert config["warm_start_report"]["bc_term"].startswith("on: the BC run was cut short" if on else "off:")
+        assert config["stabilisers"] == STABILISER_DEFAULTS  # as asked; the report says what ran
+        assert ("warmstart/bc_loss" in (out / "progress.csv").read_text().splitlines()[0]) == on
+
+
 def _cli(*args, **kw):
     return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, **kw)
 
@@ -221,10 +240,11 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path):
         assert list((folder / "tensorboard").rglob("events.out.tfevents.*"))
         config = json.loads((folder / "config.json").read_text())
         assert config["ppo"]["n_steps"] == 128 and config["result"]["env_steps"] >= 512
-        # fine-tuning keeps training BC on the demonstrations by default; PPO from scratch has no BC term
+        # fine-tuning's default BC term, off over this finished BC run; PPO from scratch has none
         assert config["stabilisers"] == (STABILISER_DEFAULTS if run == "ft" else NO_STABILISERS)
-        header = (folder / "progress.csv").read_text().splitlines()[0]
-        assert ("warmstart/bc_loss" in header) == (run == "ft")
+        assert "warmstart/bc_loss" not in (folder / "progress.csv").read_text().splitlines()[0]
+        if run == "ft":
+            assert config["warm_start_report"]["bc_term"].startswith("off: the BC run finished")
     again = _cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
     assert again.returncode == 2 and "already exists" in again.stderr
 

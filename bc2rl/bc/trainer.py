@@ -304,3 +304,17 @@ def load_bc(path: Path | str):
     policy = ActorCriticPolicy.load(str(path / POLICY_FILE), device="cpu")
     policy.set_training_mode(False)
     return policy, meta
+
+
+def finished_training(meta: dict) -> tuple[bool, str]:
+    """Whether a BC run (its bc_meta.json) trained to the end of its learning, with why in words:
+    not when an ``--epochs`` cap ended it while its loss still fell (best epoch = last = cap, e.g.
+    ``--epochs 1``); BC's default budget is sized to train to the end (bc2rl.bc.budget)."""
+    ran, best, cap = len(meta["epochs"]), int(meta["best_epoch"]), meta["config"].get("epochs")
+    if cap is None or "min_steps" not in meta["config"] and cap == 30:  # the default budget (before: 30 epochs)
+        return True, f"BC's default budget, best epoch {best} of {ran}"
+    if ran < cap:
+        return True, f"early stopping ended it at epoch {ran} of at most {cap}"
+    if best < ran:
+        return True, f"its best epoch ({best}) came before its last ({ran})"
+    return False, f"--epochs {cap} ended it while its loss still fell"

@@ -80,6 +80,8 @@ PPO_OPTION_HELP = "(default: the preset's)"
 ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
                    "(the README lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+BC_REG_WHEN_HELP = ("always | unfinished (only over a BC run cut short while its loss still fell, e.g. --epochs 1 "
+                    "of bc: the term then finishes its training on the demonstrations).")
 BC_TERM_HELP = "(default: bc2rl.rl.training.STABILISER_DEFAULTS, BC's loss on the demonstrations; docs/RESULTS.md says why)"
 BC_REG_TARGET_HELP = ("what the BC term pulls toward: bc (the frozen BC policy's outputs) | demos (the demonstrated "
                       "actions: BC keeps training on them while PPO learns, as in DAPG).")

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
                               TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
@@ -120,6 +120,7 @@ def compare(
     bc_reg_loss: str | None = typer.Option(None, help="BC→PPO: the BC term, mse | kl (KL divergence from the target's "
                                            "action distribution). " + BC_TERM_HELP),
     bc_reg_target: str | None = typer.Option(None, help="BC→PPO: " + BC_REG_TARGET_HELP + " " + BC_TERM_HELP),
+    bc_reg_when: str | None = typer.Option(None, help="BC→PPO: " + BC_REG_WHEN_HELP + " " + BC_TERM_HELP),
     actor_lr_scale: float | None = typer.Option(None, help="BC→PPO: scale the actor's updates by this, in (0, 1] (default: 1)."),
     residual_temperature: float = typer.Option(1.0, help="Residual methods, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
     residual_std: float = typer.Option(0.1, help="Residual methods, Box actions: " + RESIDUAL_STD_HELP),
@@ -147,7 +148,7 @@ def compare(
         raise UserError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     warm_start = warm_start_options(target_entropy, value_pretrain)
     given = {"bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss,
-             "bc_reg_target": bc_reg_target, "actor_lr_scale": actor_lr_scale}
+             "bc_reg_target": bc_reg_target, "bc_reg_when": bc_reg_when, "actor_lr_scale": actor_lr_scale}
     check_style(demo_style, "--demo-style")
     try:
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant),

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP,
                               UserError, VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task,
                               parse_env_kwargs, warm_start_options, app, console)
@@ -191,6 +191,7 @@ def finetune(
     bc_reg_loss: str | None = typer.Option(None, help="The BC term: mse (between the actor's and the target's outputs) | kl "
                                            "(KL divergence from the target's action distribution). (default: mse)"),
     bc_reg_target: str | None = typer.Option(None, help=BC_REG_TARGET_HELP + " " + BC_TERM_HELP),
+    bc_reg_when: str | None = typer.Option(None, help=BC_REG_WHEN_HELP + " " + BC_TERM_HELP),
     actor_lr_scale: float | None = typer.Option(None, help="Scale the actor's updates by this, in (0, 1] (a lower "
                                                 "actor learning rate than the critic's). (default: 1)"),
     target_entropy: float | None = typer.Option(None, help="Temper the loaded logits to this mean entropy (nats) over "
@@ -222,7 +223,8 @@ def finetune(
     from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, STABILISER_DEFAULTS
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
-             "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target, "actor_lr_scale": actor_lr_scale}
+             "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss, "bc_reg_target": bc_reg_target,
+             "bc_reg_when": bc_reg_when, "actor_lr_scale": actor_lr_scale}
     # a residual run has no warm-started actor for the default BC term; given explicitly, it is refused
     defaults = STABILISER_DEFAULTS if residual is None else NO_STABILISERS
     stabilisers = {**defaults, **{k: v for k, v in given.items() if v is not None}}

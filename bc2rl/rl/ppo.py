@@ -17,7 +17,8 @@ actor, each driven by the env-step count:
   (``bc_reg_loss``) is the MSE between outputs (action probabilities or Gaussian means), or the
   KL divergence from the target distribution to the actor's (discrete: from the target's
   probabilities, so on demonstrated actions the negative log-likelihood; Box: between Gaussians
-  of the actor's standard deviation);
+  of the actor's standard deviation). With ``bc_reg_when`` ``unfinished`` the term is on only
+  over a BC policy whose training was cut short while its loss still fell;
 - **a lower actor learning rate** (``actor_lr_scale``): the actor's updates scaled by a constant
   in (0, 1] throughout (the critic's are not).
 
@@ -56,6 +57,9 @@ class StepDecay:
 #: to (``Stabilisers.bc_reg_target``).
 BC_REG_LOSSES = ("mse", "kl")
 BC_REG_TARGETS = ("bc", "demos")
+#: When the BC term is on (``Stabilisers.bc_reg_when``): always, or only over a BC policy whose
+#: training was cut short (:func:`bc2rl.bc.trainer.finished_training`; decided at the warm start).
+BC_REG_WHENS = ("always", "unfinished")
 
 
 @dataclass
@@ -66,6 +70,7 @@ class Stabilisers:
     bc_reg_steps: int = 0
     bc_reg_loss: str = "mse"
     bc_reg_target: str = "bc"
+    bc_reg_when: str = "always"
     actor_lr_scale: float = 1.0
 
     def __post_init__(self) -> None:
@@ -73,6 +78,8 @@ class Stabilisers:
             raise ValueError(f"unknown BC term {self.bc_reg_loss!r}: choose {' or '.join(BC_REG_LOSSES)}")
         if self.bc_reg_target not in BC_REG_TARGETS:
             raise ValueError(f"unknown BC term target {self.bc_reg_target!r}: choose {' or '.join(BC_REG_TARGETS)}")
+        if self.bc_reg_when not in BC_REG_WHENS:
+            raise ValueError(f"unknown --bc-reg-when {self.bc_reg_when!r}: choose {' or '.join(BC_REG_WHENS)}")
         if not 0.0 < self.actor_lr_scale <= 1.0:
             raise ValueError(f"the actor's learning-rate scale must be in (0, 1], not {self.actor_lr_scale}")
 

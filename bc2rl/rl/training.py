@@ -16,7 +16,7 @@ import os
 import shutil
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,14 +49,17 @@ PRESETS: dict[str, dict] = {
 #: steps, actor learning-rate ramp 4,000, BC term of weight 1.0 decaying to 0 over 20,000.
 STABILISED = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000}
 NO_STABILISERS = {k: 0 for k in STABILISED}
-#: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults for BC→PPO: BC's own loss on the
-#: demonstrated actions (MSE, weight 1.0 decaying to 0 over 20,000 env steps) added to PPO's, so
-#: BC keeps training while PPO learns (DAPG's demo term); nothing else. On reach random
-#: (benchmarks/warm_start.py, 5 seeds, 40,000 steps) it took the 1-epoch BC policy (14 %) to 90 %
-#: in 6,000–10,000 steps on every seed, where without it 1 seed of 5 got there; from a good BC
-#: policy it measured within the weights-and-critic start's interval. A term toward the frozen BC
-#: policy's outputs instead (the stabilised start's) once fell 37 points below BC.
-STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos"}
+#: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults for BC→PPO: over a BC policy whose
+#: training was cut short while its loss still fell (e.g. ``--epochs 1``), BC's own loss on the
+#: demonstrated actions (MSE, weight 1.0 decaying to 0 over 20,000 env steps) joins PPO's, so BC
+#: keeps training while PPO learns (DAPG's demo term); over a finished BC policy, nothing. On reach
+#: random (5 seeds, docs/RESULTS.md) it took the 1-epoch policy (14 %) to 90 % in 6,000–10,000 steps
+#: on every seed, where without it 1 seed of 5 got there in 40,000; over finished BC policies it
+#: held PPO near BC for its 20,000 steps and ended lower (20 demonstrations, 80,000 steps: 93.8 %
+#: against 97.2 %), hence ``unfinished``. A term toward the frozen BC policy's outputs (the
+#: stabilised start's) once fell 37 points below BC.
+STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos",
+                       "bc_reg_when": "unfinished"}
 
 #: Preparations of the loaded BC policy before PPO starts (bc2rl.rl.warmstart): the logits tempered
 #: to a mean entropy of ``target_entropy`` nats over the demonstration states (0: off), and the
@@ -330,9 +333,17 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         raise RunError(f"batch size {cfg.ppo['batch_size']} exceeds a rollout of n_steps × n_envs = "
                        f"{cfg.ppo['n_steps'] * cfg.n_envs}: lower --batch-size or raise --n-steps")
     bc_policy = demo_obs = demo_targets = demos = None
+    stabilisers, bc_term = dict(cfg.stabilisers), None  # what the model runs: the BC term may be off
     if cfg.init is not None:
         bc_policy, meta, demo_obs, demo_targets, demos = warm_start_inputs(cfg)
         cfg.arch = meta["architecture"]
+        if stabilisers.get("bc_reg_weight", 0) > 0 and stabilisers.get("bc_reg_when") == "unfinished":
+            from bc2rl.bc.trainer import finished_training
+
+            finished, why = finished_training(meta)
+            bc_term = f"{'off' if finished else 'on'}: the BC run {'finished' if finished else 'was cut short'} ({why})"
+            if finished:
+                stabilisers["bc_reg_weight"] = 0.0
         if cfg.warm_start.get("target_entropy", 0.0):
             try:
                 check_target_entropy(cfg.warm_start["target_entropy"], meta["action_space"])
@@ -354,8 +365,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     env = _vec_env(cfg, cfg.n_envs, cfg.seed)
     eval_env = _eval_vec_env(cfg)
     try:
-        use_bc_reg = cfg.init is not None and cfg.stabilisers.get("bc_reg_weight", 0) > 0
-        model = build_model(cfg, env, demo_obs if use_bc_reg else None,
+        use_bc_reg = cfg.init is not None and stabilisers.get("bc_reg_weight", 0) > 0
+        model = build_model(replace(cfg, stabilisers=stabilisers), env, demo_obs if use_bc_reg else None,
                             demo_targets if use_bc_reg else None)
         prepared = {}
         if bc_policy is not None:
@@ -363,6 +374,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                 prepared = prepare_warm_start(model, cfg, bc_policy, demos, demo_obs)
             except WarmStartError as e:
                 raise RunError(str(e)) from None
+            if bc_term:
+                prepared["bc_term"] = bc_term
         model.set_logger(Logger(None, [make_output_format("csv", str(out)),
                                        make_output_format("tensorboard", str(out / "tensorboard"))]))
         config = {**asdict(cfg), "warm_start_report": prepared}
