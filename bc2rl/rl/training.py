@@ -54,10 +54,10 @@ NO_STABILISERS = {k: 0 for k in STABILISED}
 #: demonstrated actions (MSE, weight 1.0 decaying to 0 over 20,000 env steps) joins PPO's, so BC
 #: keeps training while PPO learns (DAPG's demo term); over a finished BC policy, nothing. On reach
 #: random (5 seeds, docs/RESULTS.md) it took the 1-epoch policy (14 %) to 90 % in 6,000–10,000 steps
-#: on every seed, where without it 1 seed of 5 got there in 40,000; over finished BC policies it
-#: held PPO near BC for its 20,000 steps and ended lower (20 demonstrations, 80,000 steps: 93.8 %
-#: against 97.2 %), hence ``unfinished``. A term toward the frozen BC policy's outputs (the
-#: stabilised start's) once fell 37 points below BC.
+#: on every seed, where without it 1 seed of 5 got there in 40,000; over a finished BC policy it
+#: holds PPO near BC while it lasts and measured no better than the critic alone, hence
+#: ``unfinished``. A term toward the frozen BC policy's outputs (the stabilised start's) once fell
+#: 37 points below BC.
 STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos",
                        "bc_reg_when": "unfinished"}
 
