@@ -6,7 +6,8 @@ whichever is more (early stopping on the validation loss may end it sooner), so 
 demonstrations get as many updates as many do; and it makes no validation split of fewer than
 ``MIN_VAL_EPISODES`` episodes (an early stop on one episode's loss stops where one handle angle's
 loss turns, and costs a third of three demonstrations). Without a split it trains the whole
-budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/RESULTS.md ("BC's training budget", ``benchmarks/bc_budget.py``) measures both.
+budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/RESULTS.md
+("BC's training budget", ``benchmarks/bc_budget.py``) measures both.
 """
 
 from __future__ import annotations

@@ -311,7 +311,7 @@ def finished_training(meta: dict) -> tuple[bool, str]:
     not when an ``--epochs`` cap ended it while its loss still fell (best epoch = last = cap, e.g.
     ``--epochs 1``); BC's default budget is sized to train to the end (bc2rl.bc.budget)."""
     ran, best, cap = len(meta["epochs"]), int(meta["best_epoch"]), meta["config"].get("epochs")
-    if cap is None or "min_steps" not in meta["config"] and cap == 30:  # the default budget (before: 30 epochs)
+    if cap is None or ("min_steps" not in meta["config"] and cap == 30):  # the default budget (before: 30 epochs)
         return True, f"BC's default budget, best epoch {best} of {ran}"
     if ran < cap:
         return True, f"early stopping ended it at epoch {ran} of at most {cap}"

@@ -7,10 +7,10 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
-                              TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
-                              parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
+from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP,
+                              RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP, TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
+                              parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS, RESIDUAL_VALUE_WARMUP
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
@@ -92,8 +92,8 @@ def map_cmd(
 
 DEMO_NOISE_HELP = "Probability that the expert takes a random action instead (an imperfect operator)."
 DEMO_STYLE_HELP = "precise (the expert itself) | human (the keyboard operator model: overshoot, slips, hesitations)."
-BC_EPOCHS_HELP = (f"BC epochs (default: BC's, at most {DEFAULT_EPOCHS} or {MIN_STEPS:,} gradient steps' worth, with early stopping; the "
-                  "thesis warm-started from 1 and 10).")
+BC_EPOCHS_HELP = (f"BC epochs (default: BC's, at most {DEFAULT_EPOCHS} or {MIN_STEPS:,} gradient steps' worth, "
+                  "with early stopping; the thesis warm-started from 1 and 10).")
 
 
 @app.command()
