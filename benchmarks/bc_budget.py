@@ -26,9 +26,9 @@ DEMOS = (3, 20, 100)
 #: Each budget's BCConfig fields over BC's defaults (bc2rl.bc.trainer).
 BUDGETS: dict[str, dict] = {
     "at most 30 epochs; a validation split of 1 episode allowed (BC's budget before)": {"epochs": 30, "min_val_episodes": 1},
-    "at most 30 epochs or 250 steps; no split of fewer than 2 episodes": {"min_steps": 250},
-    "at most 30 epochs or 1,000 steps; no split of fewer than 2 episodes (the default)": {},
-    "at most 30 epochs or 1,000 steps; no validation split": {"val_fraction": 0.0},
+    "at most 30 epochs or 200 steps; no split of fewer than 2 episodes (the default)": {},
+    "at most 30 epochs or 1,000 steps; no split of fewer than 2 episodes": {"min_steps": 1_000},
+    "at most 30 epochs or 1,000 steps; no validation split": {"min_steps": 1_000, "val_fraction": 0.0},
 }
 
 

@@ -3,7 +3,10 @@ most. Numpy only, so the command line can name the defaults without loading torc
 
 By default BC trains for at most ``DEFAULT_EPOCHS`` epochs or ``MIN_STEPS`` gradient steps,
 whichever is more (early stopping on the validation loss may end it sooner), so a few
-demonstrations get as many updates as many do; and it makes no validation split of fewer than
+demonstrations get enough updates to fit them. ``MIN_STEPS`` is below what 30 epochs of 20
+demonstrations make (about 240), so it changes nothing there: training those longer (1,000 steps)
+gave sharper policies (entropy 0.08–0.18 nats against 0.2–0.29) that PPO improved less. And it
+makes no validation split of fewer than
 ``MIN_VAL_EPISODES`` episodes (an early stop on one episode's loss stops where one handle angle's
 loss turns, and costs a third of three demonstrations). Without a split it trains the whole
 budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/RESULTS.md
@@ -21,7 +24,7 @@ if TYPE_CHECKING:
     from bc2rl.bc.trainer import BCConfig
 
 DEFAULT_EPOCHS = 30
-MIN_STEPS = 1_000
+MIN_STEPS = 200
 MIN_VAL_EPISODES = 2
 
 

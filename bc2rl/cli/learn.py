@@ -31,7 +31,7 @@ def bc(
     epochs: int | None = typer.Option(None, help=f"Epochs at most (default: {DEFAULT_EPOCHS}, or as many as make --min-steps "
                                       "gradient steps; early stopping may end sooner)."),
     min_steps: int = typer.Option(MIN_STEPS, min=0, help="Without --epochs: train for at least this many gradient "
-                                  "steps' worth of epochs (a few demonstrations get as many updates as many do)."),
+                                  "steps' worth of epochs (so a few demonstrations get enough updates to fit them)."),
     batch_size: int = typer.Option(32, help="Minibatch size."),
     lr: float = typer.Option(3e-3, help="Adam learning rate."),
     seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
