@@ -149,7 +149,7 @@ def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(tmp_path):
     stamp = (run / "done.json").stat().st_mtime_ns
     run_compare(CompareConfig(**cfg), out)  # resumed: nothing retrained
     assert (run / "done.json").stat().st_mtime_ns == stamp
-    with pytest.raises(ValueError, match=r"other settings \(lerobot\)"):
+    with pytest.raises(ValueError, match=r"other settings \(lerobot: .*'steps': 4.* there, .*'steps': 5.* asked\)"):
         run_compare(CompareConfig(**{**cfg, "lerobot": {"diffusion": {**TINY_DIFFUSION, "steps": 5}}}), out)
 
 
