@@ -125,6 +125,35 @@ def test_compare_resumes_without_rerunning_finished_runs(tmp_path, monkeypatch):
     assert calls == [] and json.loads((out / "compare.json").read_text())["bc_epochs"] == 7
 
 
+def test_a_bc_term_no_run_uses_does_not_block_resuming(tmp_path):
+    from bc2rl.experiments.compare import _config_record, check_resumable
+    from bc2rl.rl.training import STABILISER_DEFAULTS
+
+    old = CompareConfig(**{**TINY, "stabilisers": {**STABILISER_DEFAULTS, "bc_reg_weight": 1.0}})
+    new = CompareConfig(**TINY)  # today's default weight
+    assert old.stabilisers != new.stabilisers
+    (tmp_path / "compare.json").write_text(json.dumps(_config_record(old)))
+
+    def bc_run(seed, epochs, best, cap=None):
+        meta = {"config": {"epochs": cap, "min_steps": 200}, "epochs": [{}] * epochs, "best_epoch": best}
+        (tmp_path / f"seed_{seed}" / "bc").mkdir(parents=True, exist_ok=True)
+        (tmp_path / f"seed_{seed}" / "bc" / "bc_meta.json").write_text(json.dumps(meta))
+
+    for seed in range(new.seeds):
+        bc_run(seed, 30, 24)
+    check_resumable(new, tmp_path)  # every BC run finished: the term ran over none, its weight is moot
+    bc_run(0, 1, 1, cap=1)  # cut short by --epochs 1: the term ran there, so its weight counts
+    with pytest.raises(ValueError, match=r"other settings \(stabilisers: .*'bc_reg_weight': 1.0.* there"):
+        check_resumable(new, tmp_path)
+    bc_run(0, 30, 24)
+    (tmp_path / "seed_1" / "bc" / "bc_meta.json").unlink()  # a seed still to train could be cut short
+    with pytest.raises(ValueError, match="other settings"):
+        check_resumable(new, tmp_path)
+    bc_run(1, 30, 24)
+    with pytest.raises(ValueError, match="other settings"):  # a term over every BC run counts
+        check_resumable(CompareConfig(**{**TINY, "stabilisers": {**STABILISER_DEFAULTS, "bc_reg_when": "always"}}), tmp_path)
+
+
 def test_scratch_only_compare_records_no_demonstrations(tmp_path, monkeypatch):
     out = tmp_path / "scratch"
     results = run_compare(CompareConfig(**{**TINY, "seeds": 1, "methods": ("ppo",)}), out)

@@ -411,6 +411,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(RESIDUAL_SETTINGS)
         if any(out.glob("seed_*/bc/bc_meta.json")):
             unused.add("bc_epochs")  # judged from the BC runs themselves (check_bc_runs)
+        if _bc_term_unused(theirs.get("stabilisers", {}), mine["stabilisers"], out, cfg.seeds):
+            unused.add("stabilisers")
         # a setting older compares did not record: today's default, but for the stabilisers, which
         # BC→PPO had none of before compare.json recorded them
         defaults = {**_config_record(CompareConfig(task=cfg.task)), "stabilisers": {}}
@@ -432,6 +434,21 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
                              f"defaults may have changed since): pass --env-kwargs '{json.dumps(given)}' to resume "
                              "them, or another --out")
     return mine
+
+
+def _bc_term_unused(theirs: dict, mine: dict, out: Path, seeds: int) -> bool:
+    """Whether two stabiliser settings differ only in a BC term that no BC→PPO run of ``out`` runs:
+    both put it only over unfinished BC runs (``bc_reg_when`` unfinished) and every seed's BC run
+    finished (bc2rl.bc.trainer.finished_training), so its weight or schedule changes nothing."""
+    def rest(s: dict) -> dict:
+        return {k: v for k, v in s.items() if not k.startswith("bc_reg_")}
+
+    if rest(theirs) != rest(mine) or {theirs.get("bc_reg_when"), mine.get("bc_reg_when")} != {"unfinished"}:
+        return False
+    from bc2rl.bc.trainer import finished_training
+
+    metas = [out / f"seed_{s}" / "bc" / "bc_meta.json" for s in range(seeds)]
+    return all(m.exists() and finished_training(json.loads(m.read_text()))[0] for m in metas)
 
 
 def _bc_training(config: dict, episodes: int) -> tuple:
