@@ -44,9 +44,10 @@ SETTINGS: dict[str, dict] = {
         "bc_reg_loss": "mse", "bc_reg_target": "demos", "bc_reg_when": "always"},
 }
 #: What ``finetune``, ``compare`` and ``pipeline`` do by default from each start (WARM_START_DEFAULTS
-#: and STABILISER_DEFAULTS in bc2rl/rl/training.py): the demo term only over a BC run cut short.
-DEFAULT = {"good BC (to early stopping)": "critic pre-trained (20 epochs)",
-           "poor BC (1 epoch)": "demo term, MSE (weight 1.0 → 0 over 20,000 steps) + critic pre-trained"}
+#: and STABILISER_DEFAULTS in bc2rl/rl/training.py): the demo term only over a BC run cut short, at
+#: weight 5.0, which the demonstration matrix measures (benchmarks/demo_quality.py), so no cell here
+#: is the poor start's default.
+DEFAULT = {"good BC (to early stopping)": "critic pre-trained (20 epochs)", "poor BC (1 epoch)": None}
 #: The good start is capped at 30 epochs, BC's default budget when these runs were made (for 20
 #: demonstrations BC's default budget now measures the same: "BC's training budget").
 STARTS: dict[str, dict] = {"good BC (to early stopping)": {"bc_epochs": 30}, "poor BC (1 epoch)": {"bc_epochs": 1}}

@@ -51,14 +51,15 @@ STABILISED = {"critic_warmup_steps": 2_000, "actor_lr_ramp_steps": 4_000, "bc_re
 NO_STABILISERS = {k: 0 for k in STABILISED}
 #: ``finetune``'s, ``compare``'s and ``pipeline``'s defaults for BC→PPO: over a BC policy whose
 #: training was cut short while its loss still fell (e.g. ``--epochs 1``), BC's own loss on the
-#: demonstrated actions (MSE, weight 1.0 decaying to 0 over 20,000 env steps) joins PPO's, so BC
-#: keeps training while PPO learns (DAPG's demo term); over a finished BC policy, nothing. On reach
-#: random (5 seeds, docs/RESULTS.md) it took the 1-epoch policy (14 %) to 90 % in 6,000–10,000 steps
-#: on every seed, where without it 1 seed of 5 got there in 40,000; over a finished BC policy it
-#: holds PPO near BC while it lasts and measured no better than the critic alone, hence
-#: ``unfinished``. A term toward the frozen BC policy's outputs (the stabilised start's) once fell
-#: 37 points below BC.
-STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 1.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos",
+#: demonstrated actions (MSE, weight 5.0 decaying to 0 over 20,000 env steps) joins PPO's, so BC
+#: keeps training while PPO learns (DAPG's demo term); over a finished BC policy, nothing. In the
+#: demonstration matrix (5 seeds, docs/RESULTS.md) it took the 1-epoch policy to 90 % in 6,000
+#: steps on every seed on reach random, ending at 96.0 % (weight 1.0: 6,000–10,000 steps and 92.2 %),
+#: and in 3,600 on push random (weight 1.0: 4,800), where without it 1 seed of 5 got there in
+#: 40,000 on reach; over a finished BC policy it holds PPO near BC while it lasts and measured no
+#: better than the critic alone, hence ``unfinished``. A term toward the frozen BC policy's outputs
+#: (the stabilised start's) once fell 37 points below BC.
+STABILISER_DEFAULTS = {**NO_STABILISERS, "bc_reg_weight": 5.0, "bc_reg_steps": 20_000, "bc_reg_target": "demos",
                        "bc_reg_when": "unfinished"}
 
 #: Preparations of the loaded BC policy before PPO starts (bc2rl.rl.warmstart): the logits tempered
