@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -72,8 +71,7 @@ def main() -> None:
                     report = json.loads((folder / "bc_report.json").read_text())
                     meta = json.loads((folder / "bc_meta.json").read_text())
                     rates.append(report["deterministic"]["success_rate"])
-                    train_frames = meta["budget"]["train_frames"]
-                    steps.append(report["epochs_run"] * math.ceil(train_frames / meta["config"]["batch_size"]))
+                    steps.append(report["epochs_run"] * meta["budget"]["steps_per_epoch"])
                     epochs.append(report["epochs_run"])
                 i = iqm_interval(rates)
                 cells[name].append(f"{fmt_interval(i['iqm'], i['ci95'])} ({np.mean(steps):,.0f} steps, "

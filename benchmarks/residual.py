@@ -40,14 +40,15 @@ NOT_RESIDUAL = ("expert", "ppo", "bc", "bc_ppo")
 METHODS = ("expert", "ppo", "bc", "bc_ppo", "residual_expert", "residual_bc")
 
 
-def compare_args(name: str, args, methods: tuple[str, ...] = METHODS, residual: list[str] | None = None) -> list[str]:
+def compare_args(name: str, args, methods: tuple[str, ...] = METHODS, residual: list[str] | None = None,
+                 out: Path | None = None) -> list[str]:
     """The ``cli.py compare`` arguments of configuration ``name`` (its own residual options unless
-    ``residual`` gives others)."""
+    ``residual`` gives others; its folder under ``args.out`` unless ``out`` is given)."""
     task, options, _, own = CONFIGS[name]
     return ["compare", "--task", task, "--variant", "random", "--env-kwargs", json.dumps(options),
             "--seeds", str(args.seeds), "--timesteps", str(args.timesteps), "--methods", ",".join(methods),
             "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
-            *(own if residual is None else residual), "--out", str(args.out / name)]
+            *(own if residual is None else residual), "--out", str(out or args.out / name)]
 
 
 def reuse_runs(name: str, args) -> None:

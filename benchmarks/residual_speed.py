@@ -59,8 +59,7 @@ def main() -> None:
         for i, temp in enumerate(args.residual_temperatures):
             folder = first if i == 0 else args.out / f"{name}-t{temp:g}"
             cmd = compare_args(name, args, METHODS, ["--residual-temperature", f"{temp:g}",
-                                                     "--value-warmup", str(args.value_warmup)])
-            cmd[cmd.index("--out") + 1] = str(folder)
+                                                     "--value-warmup", str(args.value_warmup)], out=folder)
             if i:  # the expert and PPO from scratch (run with the first) do not depend on the residual's options
                 copy_finished_runs(first, folder, args.seeds, METHODS[:2])
             res = run_compare(cmd, args)
