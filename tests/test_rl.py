@@ -14,10 +14,12 @@ import torch as th
 from stable_baselines3 import PPO
 
 from bc2rl.bc.trainer import BCConfig, load_bc, load_demonstrations, run_bc
+from bc2rl.envs import get_task
 from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate, outcomes
 from bc2rl.policy.network import ACTOR_PREFIXES, CRITIC_PREFIXES, deterministic_actions
 from bc2rl.rl.ppo import Stabilisers
-from bc2rl.rl.training import NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, RunError, build_model, resolve_ppo, run_training
+from bc2rl.rl.training import (NO_STABILISERS, STABILISER_DEFAULTS, RunConfig, RunError, _eval_vec_env, build_model,
+                               resolve_ppo, run_training)
 from bc2rl.rl.warmstart import (WarmStartError, check_compatible, discounted_returns, load_actor, mean_entropy,
                                 pretrain_value, temper_actor)
 
@@ -58,6 +60,16 @@ def test_finetune_starts_at_the_bc_policy(bc_run, tmp_path):
     assert summary["curve"][0]["success_rate"] == bc_success["deterministic"]["success_rate"]
     report = json.loads((tmp_path / "ft" / "config.json").read_text())["warm_start_report"]
     assert report["probe_checked"] > 0 and "action_net.weight" in report["loaded"]
+
+
+def test_curve_evaluations_play_the_curve_episodes_from_the_first_one(make):
+    env_kwargs = get_task("reach-valve").env_kwargs("random")
+    venv = _eval_vec_env(_cfg(env_kwargs=env_kwargs, eval_episodes=2))
+    env = make("reach-valve", **env_kwargs)
+    for _ in range(2):  # each evaluation restarts the seed list
+        venv.env_method("restart")
+        np.testing.assert_array_equal(venv.reset()[0], env.reset(seed=CURVE_SEED_BASE)[0])
+    venv.close()
 
 
 def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):

@@ -25,6 +25,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger, make_output_format
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from bc2rl.envs import get_task, make_env
@@ -190,10 +191,12 @@ def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
 
 
 def _eval_vec_env(cfg: RunConfig):
-    """One env playing the curve's episodes (:func:`~bc2rl.policy.evaluation.curve_seeds`) in order."""
+    """One env playing the curve's episodes (:func:`~bc2rl.policy.evaluation.curve_seeds`) in order.
+
+    Built without ``make_vec_env``: that seeds the vec env (randomly when given no seed), and the
+    first reset would then play that seed instead of the curve's first episode."""
     seeds = curve_seeds(cfg.eval_episodes)
-    return make_vec_env(lambda: SeedCycle(make_run_env(cfg.task, cfg.env_kwargs, cfg.residual), seeds), n_envs=1,
-                        vec_env_cls=DummyVecEnv)
+    return DummyVecEnv([lambda: Monitor(SeedCycle(make_run_env(cfg.task, cfg.env_kwargs, cfg.residual), seeds))])
 
 
 def build_model(cfg: RunConfig, env, demo_obs=None, demo_targets=None) -> WarmStartPPO:
