@@ -40,13 +40,32 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path):
     assert config["ppo"]["n_steps"] == best["params"]["n_steps"] and config["ppo"]["n_epochs"] == best["params"]["n_epochs"]
 
 
+def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_them(tmp_path):
+    out = tmp_path / "sweep"
+    r = _cli("sweep", *TINY, "--residual", "expert", "--trials", "1", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    best = json.loads((out / "best.json").read_text())["best"]
+    assert {"residual_temperature", "critic_warmup_steps"} <= set(best["params"]) and "residual_std" not in best["params"]
+    assert "residual PPO over the expert" in (out / "trials.md").read_text()
+    cmd = shlex.split(best["command"])
+    assert cmd[:5] == ["python", "cli.py", "finetune", "--task", "reach-valve"] and cmd[5:7] == ["--residual", "expert"]
+    cmd[cmd.index("--out") + 1] = str(tmp_path / "best")
+    rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    config = json.loads((tmp_path / "best" / "config.json").read_text())
+    assert config["residual"]["temperature"] == best["params"]["residual_temperature"]
+    assert config["stabilisers"]["critic_warmup_steps"] == best["params"]["critic_warmup_steps"]
+
+
 def test_bad_sweeps_are_refused_in_one_line(tmp_path):
     out = tmp_path / "sweep"
     assert _cli("sweep", *TINY, "--trials", "1", "--out", str(out)).returncode == 0
     cases = [([*TINY[:-6], "--timesteps", "512", "--trials", "1", "--out", str(out)], "holds a sweep with other settings"),
              (["--task", "lift-valve", "--trials", "1", "--out", str(tmp_path / "x")], "unknown task 'lift-valve'"),
              ([*TINY, "--trials", "1", "--init", str(tmp_path), "--out", str(tmp_path / "y")], "is not a BC run"),
-             ([*TINY, "--trials", "1", "--backend", "spark", "--out", str(tmp_path / "z")], "unknown backend")]
+             ([*TINY, "--trials", "1", "--backend", "spark", "--out", str(tmp_path / "z")], "unknown backend"),
+             ([*TINY, "--trials", "1", "--residual", "teacher", "--out", str(tmp_path / "r")], "unknown residual base"),
+             ([*TINY, "--trials", "1", "--residual", "bc", "--out", str(tmp_path / "r")], "pass --init BC_RUN")]
     for args, message in cases:
         r = _cli("sweep", *args)
         assert r.returncode == 2 and message in r.stderr, r.stderr

@@ -177,8 +177,10 @@ def sweep(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Sweep folder (resumable: rerun with the same settings; --trials is the total)."),
     trials: int = typer.Option(20, min=1, help="Finished trials the study aims at."),
-    init: Path | None = typer.Option(None, help="BC run to fine-tune (sweeps the warm start's settings too); "
-                                     "without it, PPO from scratch."),
+    init: Path | None = typer.Option(None, help="BC run to fine-tune (sweeps the warm start's settings too), or "
+                                     "the base of --residual bc; without it, PPO from scratch."),
+    residual: str | None = typer.Option(None, help="Residual PPO over `expert` or `bc` (the --init BC policy): "
+                                        "sweeps the residual's settings too."),
     variant: str = typer.Option("random", help=VARIANT_HELP + " (PPO from scratch; a BC run keeps its own)"),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     timesteps: int = typer.Option(30_000, min=1, help="Env steps per trial."),
@@ -193,7 +195,7 @@ def sweep(
     backend: str = typer.Option("local", help=BACKEND_HELP),
     ray_address: str | None = typer.Option(None, help=RAY_ADDRESS_HELP),
 ) -> None:
-    """Search PPO's (and the warm start's) settings with Optuna; prints the best as a command line."""
+    """Search PPO's (and the warm start's or the residual's) settings with Optuna; prints the best as a command line."""
     from rich.progress import Progress
 
     from bc2rl.experiments.backends import BackendError, check_backend
@@ -202,8 +204,8 @@ def sweep(
     check_task(task, variant)
     try:
         check_backend(backend, ray_address)
-        cfg = SweepConfig(task=task, trials=trials, init=None if init is None else str(init), variant=variant,
-                          env_kwargs=parse_env_kwargs(env_kwargs, task, variant), timesteps=timesteps,
+        cfg = SweepConfig(task=task, trials=trials, init=None if init is None else str(init), residual=residual,
+                          variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant), timesteps=timesteps,
                           eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                           seed=seed, storage=storage, study_name=study_name)
         with Progress(console=console) as progress:

@@ -1,8 +1,9 @@
-"""Hyper-parameter sweeps with Optuna: PPO's and the warm start's settings for one task.
+"""Hyper-parameter sweeps with Optuna: PPO's and the warm start's (or the residual's) settings for one task.
 
-Each trial is one run (``finetune`` from the BC run ``init``, or ``train`` from scratch without
-it) on the sweep's budget, its settings drawn by Optuna's TPE sampler from :data:`SPACE` (and
-:data:`WARM_SPACE` for warm starts). A trial's score is its learning curve's area: the mean
+Each trial is one run (``finetune`` from the BC run ``init``, ``finetune --residual`` over the
+expert or over the BC run ``init``, or ``train`` from scratch) on the sweep's budget, its settings
+drawn by Optuna's TPE sampler from :data:`SPACE` (and :data:`WARM_SPACE` for warm starts,
+:data:`RESIDUAL_SPACE` for residual runs). A trial's score is its learning curve's area: the mean
 success over every curve evaluation (the curve episodes, disjoint from the held-out ones), so
 the search rewards learning fast and staying up; each trial's final policy is also measured on
 held-out episodes, which choose nothing and report how the chosen settings generalise.
@@ -37,10 +38,20 @@ WARM_SPACE: dict[str, tuple[str, object]] = {
     "value_pretrain_epochs": ("choice", (0, 20)),
     "critic_warmup_steps": ("choice", (0, 2_000, 5_000)),
 }
+#: The residual's settings (residual sweeps only): the base's temperature (discrete actions) or the
+#: residual's initial standard deviation (Box actions), and the critic-only steps.
+RESIDUAL_SPACE: dict[str, tuple[str, object]] = {
+    "residual_temperature": ("choice", (1.0, 2.0, 3.0, 4.0, 6.0)),
+    "residual_std": ("choice", (0.05, 0.1, 0.2, 0.4)),
+    "critic_warmup_steps": ("choice", (0, 1_000, 2_000, 5_000)),
+}
 #: The command-line option of each setting in ``finetune``/``train``.
 OPTIONS = {"learning_rate": "--learning-rate", "ent_coef": "--ent-coef", "clip_range": "--clip-range",
            "n_steps": "--n-steps", "n_epochs": "--n-epochs", "target_entropy": "--target-entropy",
-           "value_pretrain_epochs": "--value-pretrain", "critic_warmup_steps": "--critic-warmup"}
+           "value_pretrain_epochs": "--value-pretrain", "critic_warmup_steps": "--critic-warmup",
+           "residual_temperature": "--residual-temperature", "residual_std": "--residual-std"}
+#: The bases a residual sweep learns a correction to (``finetune --residual``).
+RESIDUAL_BASES = ("expert", "bc")
 JOURNAL = "optuna.journal"
 
 
@@ -52,7 +63,8 @@ class SweepError(Exception):
 class SweepConfig:
     task: str
     trials: int
-    init: str | None = None  # BC run to fine-tune; None: PPO from scratch
+    init: str | None = None  # BC run to fine-tune (the base with residual="bc"); None: PPO from scratch
+    residual: str | None = None  # residual PPO over "expert" or "bc" (the BC run init); None: no residual
     variant: str = "random"
     env_kwargs: dict = field(default_factory=dict)  # on top of the variant's (a BC run's own when init is given)
     timesteps: int = 30_000
@@ -64,7 +76,16 @@ class SweepConfig:
     study_name: str = "bc2rl"
 
     def space(self) -> dict[str, tuple[str, object]]:
+        if self.residual:
+            unused = "residual_temperature" if env_options(self).get("continuous") else "residual_std"
+            return {**SPACE, **{k: v for k, v in RESIDUAL_SPACE.items() if k != unused}}
         return {**SPACE, **(WARM_SPACE if self.init else {})}
+
+    def what(self) -> str:
+        """What each trial trains, for the table's title."""
+        if self.residual:
+            return "residual PPO over " + ("the expert" if self.residual == "expert" else f"BC from {self.init}")
+        return f"BC→PPO from {self.init}" if self.init else "PPO from scratch"
 
 
 def storage_for(cfg: SweepConfig, out: Path):
@@ -114,11 +135,17 @@ def run_config(cfg: SweepConfig, params: dict):
 
     ppo = resolve_ppo("default", {k: v for k, v in params.items() if k in SPACE})  # n_steps ≥ its batch of 128
     warm = {k: params.get(k, v) for k, v in NO_WARM_START_PREP.items()}
-    stabilisers = {**(STABILISER_DEFAULTS if cfg.init else NO_STABILISERS),  # a warm start's default BC term
+    warm_started = cfg.init is not None and cfg.residual is None
+    stabilisers = {**(STABILISER_DEFAULTS if warm_started else NO_STABILISERS),  # a warm start's default BC term
                    "critic_warmup_steps": int(params.get("critic_warmup_steps", 0))}
+    residual = None
+    if cfg.residual:
+        residual = {"base": cfg.residual, "init": cfg.init, "temperature": params.get("residual_temperature", 1.0),
+                    "std": params.get("residual_std", 0.1)}
     return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_options(cfg), ppo=ppo,
-                     stabilisers=stabilisers, warm_start=warm, init=cfg.init, n_envs=1, seed=cfg.seed,
-                     eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes, checkpoint_freq=10**9)
+                     stabilisers=stabilisers, warm_start=warm, init=cfg.init if warm_started else None,
+                     residual=residual, n_envs=1, seed=cfg.seed, eval_freq=cfg.eval_freq,
+                     eval_episodes=cfg.eval_episodes, checkpoint_freq=10**9)
 
 
 def _objective(cfg: SweepConfig, out: Path):
@@ -161,6 +188,12 @@ def _check(cfg: SweepConfig) -> None:
 
     if cfg.trials < 1 or cfg.timesteps < 1:
         raise SweepError("--trials and --timesteps must be positive")
+    if cfg.residual is not None and cfg.residual not in RESIDUAL_BASES:
+        raise SweepError(f"unknown residual base {cfg.residual!r}: pass --residual expert or --residual bc")
+    if cfg.residual == "bc" and not cfg.init:
+        raise SweepError("--residual bc learns a correction to a BC policy: pass --init BC_RUN")
+    if cfg.residual == "expert" and cfg.init:
+        raise SweepError("--residual expert needs no BC run: drop --init (or pass --residual bc to correct it)")
     try:
         get_task(cfg.task)
     except ValueError as e:
@@ -189,7 +222,10 @@ def run_sweep(cfg: SweepConfig, out: Path | str, backend: str = "local", workers
     out.mkdir(parents=True, exist_ok=True)
     record = out / "sweep.json"
     mine = asdict(cfg) | {"trials": None}  # the target count may grow on a rerun
-    if record.exists() and json.loads(record.read_text()) != mine:
+    # a sweep recorded before a setting existed ran with its default
+    recorded = {**asdict(SweepConfig(task=cfg.task, trials=cfg.trials)), **json.loads(record.read_text())} \
+        if record.exists() else None
+    if recorded is not None and recorded | {"trials": None} != mine:
         raise SweepError(f"{out} holds a sweep with other settings: pass the same settings to resume, or another --out")
     record.write_text(json.dumps(mine, indent=1))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -204,7 +240,9 @@ def run_sweep(cfg: SweepConfig, out: Path | str, backend: str = "local", workers
 
 def best_command(cfg: SweepConfig, params: dict) -> str:
     """The ``finetune`` (or ``train``) command line that reruns a trial's settings."""
-    cmd = ["python", "cli.py", "finetune" if cfg.init else "train", "--task", cfg.task]
+    cmd = ["python", "cli.py", "finetune" if cfg.init or cfg.residual else "train", "--task", cfg.task]
+    if cfg.residual:
+        cmd += ["--residual", cfg.residual]
     if cfg.init:
         cmd += ["--init", cfg.init]
     else:
@@ -238,7 +276,7 @@ def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
     def fmt(v) -> str:
         return "–" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
 
-    lines = [f"Sweep of {cfg.task} ({'BC→PPO from ' + cfg.init if cfg.init else 'PPO from scratch'}): "
+    lines = [f"Sweep of {cfg.task} ({cfg.what()}): "
              f"{len(complete)} finished trials of {cfg.timesteps:,} env steps; score: the curve's mean success "
              f"({cfg.eval_episodes} curve episodes every {cfg.eval_freq:,} steps); held out: {cfg.heldout_episodes} "
              "episodes from seed 1,000,000.", "",
