@@ -38,6 +38,7 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
     assert config["ppo"]["n_steps"] == best["params"]["n_steps"] and config["ppo"]["n_epochs"] == best["params"]["n_epochs"]
+    assert (config["eval_freq"], config["eval_episodes"]) == (128, 3)  # the curve the trial was scored on
 
 
 def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_them(tmp_path):
@@ -53,6 +54,8 @@ def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_the
     rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
+    curve = [row["mean_return"] for row in csv.DictReader((tmp_path / "best" / "curve.csv").open())]
+    assert curve == [row["mean_return"] for row in csv.DictReader((out / "trials" / "trial_0" / "curve.csv").open())]
     assert config["residual"]["temperature"] == best["params"]["residual_temperature"]
     assert config["stabilisers"]["critic_warmup_steps"] == best["params"]["critic_warmup_steps"]
 

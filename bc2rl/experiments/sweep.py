@@ -249,7 +249,8 @@ def best_command(cfg: SweepConfig, params: dict) -> str:
         cmd += ["--variant", cfg.variant]
     if cfg.env_kwargs:
         cmd += ["--env-kwargs", json.dumps(cfg.env_kwargs)]
-    cmd += ["--timesteps", str(cfg.timesteps), "--n-envs", "1", "--seed", str(cfg.seed)]
+    cmd += ["--timesteps", str(cfg.timesteps), "--n-envs", "1", "--seed", str(cfg.seed), "--eval-freq", str(cfg.eval_freq),
+            "--eval-episodes", str(cfg.eval_episodes)]  # the curve the trial was scored on
     for name, value in params.items():
         cmd += [OPTIONS[name], f"{value:.3g}" if isinstance(value, float) else str(value)]
     return shlex.join(cmd + ["--out", "runs/best"])
