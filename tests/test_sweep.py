@@ -38,7 +38,7 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
     assert config["ppo"]["n_steps"] == best["params"]["n_steps"] and config["ppo"]["n_epochs"] == best["params"]["n_epochs"]
-    assert (config["eval_freq"], config["eval_episodes"]) == (128, 3)  # the curve the trial was scored on
+    assert (config["eval_freq"], config["eval_episodes"], config["torch_threads"]) == (128, 3, 1)  # the trial's curve
 
 
 def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_them(tmp_path):

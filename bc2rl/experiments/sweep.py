@@ -144,7 +144,7 @@ def run_config(cfg: SweepConfig, params: dict):
                     "std": params.get("residual_std", 0.1)}
     return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_options(cfg), ppo=ppo,
                      stabilisers=stabilisers, warm_start=warm, init=cfg.init if warm_started else None,
-                     residual=residual, n_envs=1, seed=cfg.seed, eval_freq=cfg.eval_freq,
+                     residual=residual, n_envs=1, torch_threads=1, seed=cfg.seed, eval_freq=cfg.eval_freq,
                      eval_episodes=cfg.eval_episodes, checkpoint_freq=10**9)
 
 
@@ -249,8 +249,10 @@ def best_command(cfg: SweepConfig, params: dict) -> str:
         cmd += ["--variant", cfg.variant]
     if cfg.env_kwargs:
         cmd += ["--env-kwargs", json.dumps(cfg.env_kwargs)]
+    # the curve the trial was scored on, with its one torch thread (other thread counts sum in another
+    # order, and PPO's updates amplify the difference)
     cmd += ["--timesteps", str(cfg.timesteps), "--n-envs", "1", "--seed", str(cfg.seed), "--eval-freq", str(cfg.eval_freq),
-            "--eval-episodes", str(cfg.eval_episodes)]  # the curve the trial was scored on
+            "--eval-episodes", str(cfg.eval_episodes), "--torch-threads", "1"]
     for name, value in params.items():
         cmd += [OPTIONS[name], f"{value:.3g}" if isinstance(value, float) else str(value)]
     return shlex.join(cmd + ["--out", "runs/best"])
