@@ -48,6 +48,8 @@ def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_the
     best = json.loads((out / "best.json").read_text())["best"]
     assert {"residual_temperature", "critic_warmup_steps"} <= set(best["params"]) and "residual_std" not in best["params"]
     assert "residual PPO over the expert" in (out / "trials.md").read_text()
+    row = next(csv.DictReader((out / "trials.csv").open()))
+    assert float(row["steps_to_90"]) == 0  # the expert's 100 % from the start
     cmd = shlex.split(best["command"])
     assert cmd[:5] == ["python", "cli.py", "finetune", "--task", "reach-valve"] and cmd[5:7] == ["--residual", "expert"]
     cmd[cmd.index("--out") + 1] = str(tmp_path / "best")

@@ -150,6 +150,7 @@ def run_config(cfg: SweepConfig, params: dict):
 
 def _objective(cfg: SweepConfig, out: Path):
     def objective(trial) -> float:
+        from bc2rl.experiments.compare import steps_to
         from bc2rl.policy.evaluation import evaluate
         from bc2rl.rl.models import load_model
         from bc2rl.rl.training import run_training
@@ -165,6 +166,7 @@ def _objective(cfg: SweepConfig, out: Path):
         trial.set_user_attr("heldout_success", final["success_rate"])
         trial.set_user_attr("heldout_ci95", list(final["success_ci95"]))
         trial.set_user_attr("final_curve_success", curve[-1])
+        trial.set_user_attr("steps_to_90", steps_to(summary["curve"], 0.9))
         trial.set_user_attr("wall_time", summary["wall_time"])
         return float(sum(curve) / len(curve))
 
@@ -258,6 +260,20 @@ def best_command(cfg: SweepConfig, params: dict) -> str:
     return shlex.join(cmd + ["--out", "runs/best"])
 
 
+def _steps_to_90(trial, out: Path) -> float | None:
+    """The first curve step at 90 % of a trial (recorded by the trial; for trials of studies older than
+    that record, read from the trial's curve.csv when it is in ``out``)."""
+    if "steps_to_90" in trial.user_attrs:
+        return trial.user_attrs["steps_to_90"]
+    from bc2rl.experiments.compare import steps_to
+
+    path = out / "trials" / f"trial_{trial.number}" / "curve.csv"
+    if trial.state.name != "COMPLETE" or not path.exists():
+        return None
+    with path.open() as f:
+        return steps_to([{k: float(row[k]) for k in ("env_steps", "success_rate")} for row in csv.DictReader(f)], 0.9)
+
+
 def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
     """trials.csv, trials.md and best.json from the study; returns best.json's content."""
     import optuna
@@ -266,6 +282,7 @@ def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
     rows = []
     for t in sorted(study.trials, key=lambda t: t.number):
         rows.append({"trial": t.number, "state": t.state.name, "curve_auc": t.value,
+                     "steps_to_90": _steps_to_90(t, out),
                      "heldout_success": t.user_attrs.get("heldout_success"),
                      "final_curve_success": t.user_attrs.get("final_curve_success"),
                      "wall_time": t.user_attrs.get("wall_time"), **{n: t.params.get(n) for n in names}})
@@ -283,12 +300,14 @@ def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
              f"{len(complete)} finished trials of {cfg.timesteps:,} env steps; score: the curve's mean success "
              f"({cfg.eval_episodes} curve episodes every {cfg.eval_freq:,} steps); held out: {cfg.heldout_episodes} "
              "episodes from seed 1,000,000.", "",
-             "| trial | state | curve AUC | held-out success | " + " | ".join(names) + " |",
-             "|---:|---|---:|---:|" + "---:|" * len(names)]
+             "| trial | state | curve AUC | curve at 90 %, env steps | held-out success | " + " | ".join(names) + " |",
+             "|---:|---|---:|---:|---:|" + "---:|" * len(names)]
     for r in rows:
         mark = " (best)" if best is not None and r["trial"] == best.number else ""
-        lines.append(f"| {r['trial']}{mark} | {r['state']} | {fmt(r['curve_auc'])} | {fmt(r['heldout_success'])} | "
-                     + " | ".join(fmt(r[n]) for n in names) + " |")
+        at_90 = f"{r['steps_to_90']:,.0f}" if r["steps_to_90"] is not None else \
+            "not reached" if r["state"] == "COMPLETE" else "–"
+        lines.append(f"| {r['trial']}{mark} | {r['state']} | {fmt(r['curve_auc'])} | {at_90} | "
+                     f"{fmt(r['heldout_success'])} | " + " | ".join(fmt(r[n]) for n in names) + " |")
     result = {"best": None}
     if best is not None:
         result = {"best": {"trial": best.number, "curve_auc": best.value, "params": best.params,
