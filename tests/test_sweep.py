@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shlex
 import subprocess
 import sys
@@ -47,7 +48,8 @@ def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_the
     assert r.returncode == 0, r.stderr[-2000:]
     best = json.loads((out / "best.json").read_text())["best"]
     assert {"residual_temperature", "critic_warmup_steps"} <= set(best["params"]) and "residual_std" not in best["params"]
-    assert "residual PPO over the expert" in (out / "trials.md").read_text()
+    md = (out / "trials.md").read_text()
+    assert "residual PPO over the expert" in md and re.search(r"\| \d+\.\d% \[\d+\.\d%, \d+\.\d%\] \|", md)
     row = next(csv.DictReader((out / "trials.csv").open()))
     assert float(row["steps_to_90"]) == 0  # the expert's 100 % from the start
     cmd = shlex.split(best["command"])

@@ -284,6 +284,7 @@ def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
         rows.append({"trial": t.number, "state": t.state.name, "curve_auc": t.value,
                      "steps_to_90": _steps_to_90(t, out),
                      "heldout_success": t.user_attrs.get("heldout_success"),
+                     "heldout_ci95": t.user_attrs.get("heldout_ci95"),
                      "final_curve_success": t.user_attrs.get("final_curve_success"),
                      "wall_time": t.user_attrs.get("wall_time"), **{n: t.params.get(n) for n in names}})
     with (out / "trials.csv").open("w", newline="") as f:
@@ -296,18 +297,25 @@ def write_tables(cfg: SweepConfig, out: Path, study) -> dict:
     def fmt(v) -> str:
         return "–" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
 
+    def heldout(r: dict) -> str:
+        if r["heldout_success"] is None:
+            return "–"
+        low, high = r["heldout_ci95"] or (None, None)
+        return f"{r['heldout_success']:.1%}" + (f" [{low:.1%}, {high:.1%}]" if low is not None else "")
+
     lines = [f"Sweep of {cfg.task} ({cfg.what()}): "
              f"{len(complete)} finished trials of {cfg.timesteps:,} env steps; score: the curve's mean success "
              f"({cfg.eval_episodes} curve episodes every {cfg.eval_freq:,} steps); held out: {cfg.heldout_episodes} "
              "episodes from seed 1,000,000.", "",
-             "| trial | state | curve AUC | curve at 90 %, env steps | held-out success | " + " | ".join(names) + " |",
+             "| trial | state | curve AUC | curve at 90 %, env steps | held-out success [95 % interval] | "
+             + " | ".join(names) + " |",
              "|---:|---|---:|---:|---:|" + "---:|" * len(names)]
     for r in rows:
         mark = " (best)" if best is not None and r["trial"] == best.number else ""
         at_90 = f"{r['steps_to_90']:,.0f}" if r["steps_to_90"] is not None else \
             "not reached" if r["state"] == "COMPLETE" else "–"
         lines.append(f"| {r['trial']}{mark} | {r['state']} | {fmt(r['curve_auc'])} | {at_90} | "
-                     f"{fmt(r['heldout_success'])} | " + " | ".join(fmt(r[n]) for n in names) + " |")
+                     f"{heldout(r)} | " + " | ".join(fmt(r[n]) for n in names) + " |")
     result = {"best": None}
     if best is not None:
         result = {"best": {"trial": best.number, "curve_auc": best.value, "params": best.params,
