@@ -44,3 +44,8 @@ def test_experts_command_drives_imperfect_operators():
     assert ok.returncode == 0 and "Expert, human, noise 0.1" in ok.stdout, ok.stderr
     bad = run("--style", "sloppy")
     assert bad.returncode == 2 and "unknown --style 'sloppy'" in bad.stderr and bad.stderr.strip().count("\n") == 0
+    unreachable = run("--env-kwargs", '{"goal_tolerance": 1e-9}')  # the env options apply: no goal is ever close enough
+    assert unreachable.returncode == 0 and "│ reach-valve │    0.0% │" in unreachable.stdout, unreachable.stdout
+    assert "│ reach-valve │  100.0% │" in run().stdout
+    bad = run("--env-kwargs", '{"valve_colour": "red"}')
+    assert bad.returncode == 2 and "valve_colour" in bad.stderr and bad.stderr.strip().count("\n") == 0

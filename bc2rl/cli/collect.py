@@ -7,7 +7,8 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from bc2rl.cli.common import (TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console)
+from bc2rl.cli.common import (ENV_KWARGS_HELP, TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console,
+                              parse_env_kwargs)
 from bc2rl.envs import TASKS
 
 
@@ -16,6 +17,7 @@ def experts(
     episodes: int = typer.Option(200, help="Seeded episodes per task."),
     task: list[str] = typer.Option(list(TASKS), help=TASK_HELP),
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
+    env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     seed: int = typer.Option(0, help="First episode seed."),
     noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Probability of a random action instead of the expert's."),
     style: str = typer.Option("precise", help="precise (the expert itself) | human (the keyboard operator model)."),
@@ -28,13 +30,15 @@ def experts(
     from bc2rl.envs.rollout import run_episode, summarise
 
     check_style(style, "--style")
+    options = {name: {**check_task(name, variant), **parse_env_kwargs(env_kwargs, name, variant)} for name in task}
     who = "Scripted experts" if style == "precise" and not noise else f"Expert, {style}, noise {noise:g}"
-    table = Table(title=f"{who} ({variant} variant, {episodes} seeded episodes each)")
+    table = Table(title=f"{who} ({variant} variant{', ' + env_kwargs if env_kwargs else ''}, {episodes} seeded "
+                        "episodes each)")
     for col in ("task", "success", "95 % CI", "mean return", "mean length"):
         table.add_column(col, justify="left" if col == "task" else "right")
     with Progress(console=console, transient=True) as progress:
         for name in task:
-            env = make_env(name, **check_task(name, variant))
+            env = make_env(name, **options[name])
             expert = make_expert(env, epsilon=noise, seed=seed, style=style)
             bar = progress.add_task(name, total=episodes)
             results = []
