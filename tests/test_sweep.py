@@ -33,12 +33,13 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path):
     assert best["curve_auc"] == max(float(row["curve_auc"]) for row in rows)
     assert f"| {best['trial']} (best) |" in (out / "trials.md").read_text()
     cmd = shlex.split(best["command"])
-    assert cmd[:3] == ["python", "cli.py", "train"] and f"{best['params']['learning_rate']:.3g}" in cmd
+    assert cmd[:3] == ["python", "cli.py", "train"] and repr(best["params"]["learning_rate"]) in cmd
     cmd[cmd.index("--out") + 1] = str(tmp_path / "best")
     rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
-    assert config["ppo"]["n_steps"] == best["params"]["n_steps"] and config["ppo"]["n_epochs"] == best["params"]["n_epochs"]
+    assert all(config["ppo"][k] == best["params"][k] for k in ("learning_rate", "ent_coef", "clip_range", "n_steps",
+                                                                "n_epochs"))  # exactly the trial's
     assert (config["eval_freq"], config["eval_episodes"], config["torch_threads"]) == (128, 3, 1)  # the trial's curve
 
 

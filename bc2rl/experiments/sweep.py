@@ -251,12 +251,11 @@ def best_command(cfg: SweepConfig, params: dict) -> str:
         cmd += ["--variant", cfg.variant]
     if cfg.env_kwargs:
         cmd += ["--env-kwargs", json.dumps(cfg.env_kwargs)]
-    # the curve the trial was scored on, with its one torch thread (other thread counts sum in another
-    # order, and PPO's updates amplify the difference)
+    # the curve the trial was scored on, and the trial's one torch thread
     cmd += ["--timesteps", str(cfg.timesteps), "--n-envs", "1", "--seed", str(cfg.seed), "--eval-freq", str(cfg.eval_freq),
             "--eval-episodes", str(cfg.eval_episodes), "--torch-threads", "1"]
-    for name, value in params.items():
-        cmd += [OPTIONS[name], f"{value:.3g}" if isinstance(value, float) else str(value)]
+    for name, value in params.items():  # exact values: PPO's updates turn a rounded one into another run
+        cmd += [OPTIONS[name], repr(value) if isinstance(value, float) else str(value)]
     return shlex.join(cmd + ["--out", "runs/best"])
 
 
