@@ -72,6 +72,22 @@ def test_curve_evaluations_play_the_curve_episodes_from_the_first_one(make):
     venv.close()
 
 
+def test_a_run_builds_its_networks_on_its_own_torch_threads(tmp_path, monkeypatch):
+    import bc2rl.rl.training as training
+
+    seen = []
+    build = training.build_model
+    monkeypatch.setattr(training, "build_model", lambda *a, **k: (seen.append(th.get_num_threads()), build(*a, **k))[1])
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        run_training(_cfg(timesteps=128, torch_threads=1), tmp_path / "run", progress_bar=False)
+        assert seen == [1]  # the initialisation's sums, like the updates', run on the run's threads
+        assert th.get_num_threads() == 2  # and the caller's come back
+    finally:
+        th.set_num_threads(before)
+
+
 def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):
     bc_policy, meta = load_bc(bc_run)
     env = make("reach-valve")

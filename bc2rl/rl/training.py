@@ -368,6 +368,11 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     prepare_out(out, overwrite)
     env = _vec_env(cfg, cfg.n_envs, cfg.seed)
     eval_env = _eval_vec_env(cfg)
+    # the run's torch threads from the network's initialisation on: its orthogonal init sums in a
+    # thread-dependent order, and PPO's updates turn that into another run
+    threads = th.get_num_threads()
+    if cfg.torch_threads or uses_subprocesses(cfg.vec_env, cfg.n_envs):  # the env workers need the cores
+        th.set_num_threads(cfg.torch_threads or 1)
     try:
         use_bc_reg = cfg.init is not None and stabilisers.get("bc_reg_weight", 0) > 0
         model = build_model(replace(cfg, stabilisers=stabilisers), env, demo_obs if use_bc_reg else None,
@@ -394,16 +399,13 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                                          name_prefix="ppo")
         t0 = time.perf_counter()
         interrupted = False
-        threads, validate = th.get_num_threads(), th.distributions.Distribution._validate_args
-        if cfg.torch_threads or uses_subprocesses(cfg.vec_env, cfg.n_envs):  # the env workers need the cores
-            th.set_num_threads(cfg.torch_threads or 1)
+        validate = th.distributions.Distribution._validate_args
         th.distributions.Distribution.set_default_validate_args(False)  # SB3 builds valid ones: 19 % of a forward pass
         try:
             model.learn(cfg.timesteps, callback=CallbackList([curve, checkpoints]), progress_bar=progress_bar)
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            th.set_num_threads(threads)
             th.distributions.Distribution.set_default_validate_args(validate)
         model.save(str(out / "ppo.zip"))
         model.logger.close()
@@ -415,6 +417,7 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
             raise KeyboardInterrupt
         return summary
     finally:
+        th.set_num_threads(threads)
         for vec in (env, eval_env):
             try:
                 vec.close()
