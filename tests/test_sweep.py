@@ -73,7 +73,7 @@ def test_bad_sweeps_are_refused_in_one_line(tmp_path):
              ([*TINY, "--trials", "1", "--init", str(tmp_path), "--out", str(tmp_path / "y")], "is not a BC run"),
              ([*TINY, "--trials", "1", "--backend", "spark", "--out", str(tmp_path / "z")], "unknown backend"),
              ([*TINY, "--trials", "1", "--residual", "teacher", "--out", str(tmp_path / "r")], "unknown residual base"),
-             ([*TINY, "--trials", "1", "--residual", "bc", "--out", str(tmp_path / "r")], "pass --init BC_RUN")]
+             ([*TINY, "--trials", "1", "--residual", "bc", "--out", str(tmp_path / "r")], "--residual bc needs --init")]
     for args, message in cases:
         r = _cli("sweep", *args)
         assert r.returncode == 2 and message in r.stderr, r.stderr

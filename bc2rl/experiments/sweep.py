@@ -50,8 +50,6 @@ OPTIONS = {"learning_rate": "--learning-rate", "ent_coef": "--ent-coef", "clip_r
            "n_steps": "--n-steps", "n_epochs": "--n-epochs", "target_entropy": "--target-entropy",
            "value_pretrain_epochs": "--value-pretrain", "critic_warmup_steps": "--critic-warmup",
            "residual_temperature": "--residual-temperature", "residual_std": "--residual-std"}
-#: The bases a residual sweep learns a correction to (``finetune --residual``).
-RESIDUAL_BASES = ("expert", "bc")
 JOURNAL = "optuna.journal"
 
 
@@ -190,12 +188,13 @@ def _check(cfg: SweepConfig) -> None:
 
     if cfg.trials < 1 or cfg.timesteps < 1:
         raise SweepError("--trials and --timesteps must be positive")
-    if cfg.residual is not None and cfg.residual not in RESIDUAL_BASES:
-        raise SweepError(f"unknown residual base {cfg.residual!r}: pass --residual expert or --residual bc")
-    if cfg.residual == "bc" and not cfg.init:
-        raise SweepError("--residual bc learns a correction to a BC policy: pass --init BC_RUN")
-    if cfg.residual == "expert" and cfg.init:
-        raise SweepError("--residual expert needs no BC run: drop --init (or pass --residual bc to correct it)")
+    if cfg.residual is not None:  # the base and its BC run, checked as finetune --residual checks them
+        from bc2rl.rl.residual import ResidualError, ResidualSpec
+
+        try:
+            ResidualSpec(base=cfg.residual, init=cfg.init)
+        except ResidualError as e:
+            raise SweepError(str(e)) from None
     try:
         get_task(cfg.task)
     except ValueError as e:
