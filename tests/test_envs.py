@@ -133,7 +133,7 @@ def test_leaving_work_area_terminates_with_penalty(task, action, make):
     assert r == env.unwrapped.task.out_of_area_penalty
     tool = info["tool_position"]
     inside = all(lo <= v <= hi for v, (lo, hi) in zip(tool, WORK_AREA.values()))
-    assert (not inside) or env.unwrapped._forbidden_contact()
+    assert (not inside) or env.unwrapped.world.forbidden_contact()
 
 
 def test_joint_limits_hold(make):

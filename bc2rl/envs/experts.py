@@ -80,7 +80,7 @@ class ScriptedExpert:
         gripper = self.gripper()
         if gripper:
             return self._gripper_action(gripper)
-        current = env.robot.targets
+        current = env.world.targets
         plan = self.plan()
         if plan is None:  # unreachable target: move the joint that most reduces the tool's error
             plan = current.copy()
@@ -125,7 +125,7 @@ class ScriptedExpert:
         return best[1], best[2]
 
     def _ik_plan(self, target_xz: np.ndarray) -> np.ndarray | None:
-        current = self.env.robot.targets
+        current = self.env.world.targets
         sol = planar_ik(target_xz, current[3], (current[1], current[2]), hand=self.hand)
         if sol is None:
             return None
@@ -147,7 +147,7 @@ class ReachExpert(ScriptedExpert):
         """Points along the handle's axis and the axle centre, with the clearance each needs (m)."""
         env = self.env
         shape = env.valve_shape
-        a = env.valve.angle()
+        a = env.world.valve_angle()
         along = np.linspace(0.0, shape.stem_length, 9)[:, None] * np.array([math.sin(a), math.cos(a)])
         points = np.vstack([env.valve_centre + along, env.valve_centre])
         radii = np.r_[np.full(len(along), shape.stem_radius), shape.axle_radius]
@@ -173,7 +173,7 @@ class ReachExpert(ScriptedExpert):
 
     def target_xz(self) -> np.ndarray:
         goal = self.env.task.goal[[0, 2]]
-        tool = self.env.robot.tool_position()[[0, 2]]
+        tool = self.env.world.tool_position()[[0, 2]]
         if self._lined_up_in is not self.env.configuration:
             approach_x = self._approach_x(goal)
             past = tool[0] >= approach_x + 0.5 * REACH_STANDOFF and self._clear_path(tool, goal)
@@ -181,7 +181,7 @@ class ReachExpert(ScriptedExpert):
                 return np.array([approach_x, goal[1]])
             self._lined_up_in = self.env.configuration  # once lined up, stay on the approach
         env = self.env
-        lag = np.abs(env.robot.targets - env.robot.joint_positions())[env.active_idx]
+        lag = np.abs(env.world.targets - env.world.joint_positions())[env.active_idx]
         if self._blocked_in is env.configuration or np.max(lag) > 1.5 * env.delta:
             # The grip point lies on the handle's axis, inside it. Fingers stopped on the handle's
             # side aim at the surface point level with it instead, which they can reach, rather than
@@ -212,7 +212,7 @@ class PushExpert(ScriptedExpert):
 
     def target_xz(self) -> np.ndarray:
         env = self.env
-        theta = env.valve.angle() + PUSH_LEAD
+        theta = env.world.valve_angle() + PUSH_LEAD
         normal = np.array([-math.cos(theta), math.sin(theta)])  # from the handle toward the robot side
         radius = PUSH_RADIUS * env.valve_shape.stem_length / valve_shape().stem_length  # as far along a resized handle
         return grip_point(env.valve_centre, theta, radius) - PUSH_DEPTH * normal
@@ -233,7 +233,7 @@ class TurnExpert(ScriptedExpert):
         radius, loses more grips: the single-joint steps slide the stem between the pads, and
         chasing that slip makes the fingertips catch on the axle.)"""
         env = self.env
-        v = env.robot.pinch_position()[[0, 2]] - env.valve_centre
+        v = env.world.pinch_position()[[0, 2]] - env.valve_centre
         phi = math.atan2(v[0], v[1]) + env.turn_task.direction * TURN_LEAD  # handle-angle convention: 0 up, + away
         return grip_point(env.valve_centre, phi, float(np.hypot(*v)))
 
@@ -248,15 +248,15 @@ class ReachTurnExpert(TurnExpert):
 
     def _grip_xz(self) -> np.ndarray:
         env = self.env
-        return grip_point(env.valve_centre, env.valve.angle(), env.grip_radius)
+        return grip_point(env.valve_centre, env.world.valve_angle(), env.grip_radius)
 
     def _between_pads(self) -> bool:
         """Whether the handle's grip point lies between the finger pads near the pinch point: within
         ``GRASP_ALONG`` of it along the hand, ``GRASP_MARGIN`` inside the pads' edges across it."""
         env = self.env
-        q = env.robot.joint_positions()
+        q = env.world.joint_positions()
         pitch = float(q[1] + q[2] + q[3])
-        v = self._grip_xz() - env.robot.pinch_position()[[0, 2]]
+        v = self._grip_xz() - env.world.pinch_position()[[0, 2]]
         along = v[0] * math.cos(pitch) - v[1] * math.sin(pitch)  # along the hand (link5's x)
         across = v[0] * math.sin(pitch) + v[1] * math.cos(pitch)
         return GRASP_ALONG[0] <= along <= GRASP_ALONG[1] and abs(across) <= finger_half_height() - GRASP_MARGIN
@@ -264,16 +264,16 @@ class ReachTurnExpert(TurnExpert):
     def _on_handle(self) -> bool:
         """Whether the closed fingers press on the handle (the grip the env then confirms as held)."""
         env = self.env
-        return (env.robot.gripper_target == GRIPPER_CLOSED
-                and env.grip.in_contact(env.robot.finger_forces(env.valve.body, env.valve.joint)))
+        return (env.world.gripper_target == GRIPPER_CLOSED
+                and env.grip.in_contact(env.world.finger_forces()))
 
     def gripper(self) -> float:
         env = self.env
         if self._on_handle():
             return 0.0  # turn at once: a policy sees no difference between a grip forming and one held
         at_grip = self._between_pads()
-        if env.robot.gripper_target == GRIPPER_CLOSED:
-            missed = env.robot.gripper_opening() < GRIPPER_CLOSED + MISSED_GRASP  # closed on nothing
+        if env.world.gripper_target == GRIPPER_CLOSED:
+            missed = env.world.gripper_opening() < GRIPPER_CLOSED + MISSED_GRASP  # closed on nothing
             return GRIPPER_OPEN_COMMAND if missed or not at_grip else GRIPPER_CLOSE_COMMAND  # still closing
         return GRIPPER_CLOSE_COMMAND if at_grip else 0.0
 
@@ -282,7 +282,7 @@ class ReachTurnExpert(TurnExpert):
         if self._on_handle():
             return super().target_xz()
         goal = self._grip_xz()
-        pinch = env.robot.pinch_position()[[0, 2]]
+        pinch = env.world.pinch_position()[[0, 2]]
         if self._lined_up_in is not env.configuration:
             if abs(pinch[1] - goal[1]) > GRASP_ALIGN_TOLERANCE or pinch[0] > goal[0]:
                 return np.array([goal[0] - GRASP_STANDOFF, goal[1]])

@@ -106,10 +106,11 @@ def planar_points(q234: np.ndarray, geometry: ArmGeometry | None = None, hand: n
     return np.stack([p2, p3, p4, tool])
 
 
-def tool_position(q: np.ndarray, geometry: ArmGeometry | None = None) -> np.ndarray:
-    """World (x, y, z) of the tool point for the four arm joint angles (q1..q4)."""
+def tool_position(q: np.ndarray, geometry: ArmGeometry | None = None, hand: np.ndarray | None = None) -> np.ndarray:
+    """World (x, y, z) of the tool point (or link5's point ``hand``, as in :func:`planar_points`)
+    for the four arm joint angles (q1..q4)."""
     g = geometry or arm_geometry()
-    radial, z = planar_points(np.asarray(q)[1:4], g)[-1]
+    radial, z = planar_points(np.asarray(q)[1:4], g, hand)[-1]
     o1 = g.origins["joint1"]
     r = radial - o1[0]  # distance from the joint1 axis
     return np.array([o1[0] + r * math.cos(q[0]), r * math.sin(q[0]), z])

@@ -18,15 +18,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from bc2rl.envs.bullet import connect, p, pybullet_data
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
-from bc2rl.envs.robot import (GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, OpenManipulatorX, Valve, sized_valve,
-                              valve_shape)
+from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, sized_valve, valve_shape
 from bc2rl.envs.tasks import (GRIP_RADIUS, GRIP_STEPS, HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT,
                               REWARD_MODES, VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
                               grip_point, in_work_area)
+from bc2rl.envs.world import PyBulletWorld, World
 
 #: Physics time step (s) and substeps per env step: the control rate is 1 / (TIME_STEP * SUBSTEPS).
 TIME_STEP = 1.0 / 240.0
@@ -58,9 +57,11 @@ def _uniform(rng: np.random.Generator, rng_range: Range, default: float) -> floa
 
 
 class ValveEnv(gym.Env):
-    """OpenManipulator-X and the T valve in PyBullet, with a reach, push, turn or reach-turn task.
+    """OpenManipulator-X and the T valve, with a reach, push, turn or reach-turn task.
 
-    All options default to the thesis's setting; see the README for what each one does.
+    All options default to the thesis's setting; see the README for what each one does. ``world``
+    is where the arm and the valve are: by default a :class:`~bc2rl.envs.world.PyBulletWorld` the
+    env builds; :func:`bc2rl.hardware.make_real_env` passes the real arm's.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(round(1 / (TIME_STEP * SUBSTEPS)))}
@@ -100,6 +101,7 @@ class ValveEnv(gym.Env):
         render_mode: str | None = None,
         render_width: int = 320,
         render_height: int = 240,
+        world: World | None = None,
     ) -> None:
         active_joints = tuple(int(j) for j in active_joints)
         if active_joints not in ACTIVE_JOINT_SETS:
@@ -155,21 +157,12 @@ class ValveEnv(gym.Env):
         self.action_space = action_space(n, continuous, self.gripper_actions)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.obs_layout.dim,), dtype=np.float32)
 
-        self.client = connect(gui=render_mode == "human")
-        if render_mode == "human":
-            self.client.configureDebugVisualizer(p.COV_ENABLE_GUI, 0)
-            self.client.resetDebugVisualizerCamera(0.55, 0.0, -15.0, [0.16, 0.0, 0.16])
-        self.client.setTimeStep(TIME_STEP)
-        self.client.setGravity(0, 0, -9.81)
-        self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
-        self.plane = self.client.loadURDF("plane.urdf", useFixedBase=True)
-        self.robot = OpenManipulatorX(self.client, pinch=self.grasps)
-        self.valve = Valve(self.client, tuple(VALVE_CENTRE), self.valve_shape)
-        if self.grasps:
-            self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)
-            self.robot.use_grasp_physics(GRASP_PHYSICS)
-            self.valve.use_grasp_physics(GRASP_PHYSICS)
-        self._initial_state = self.client.saveState()
+        if world is None:
+            world = PyBulletWorld(self.valve_shape, self.grasps, self.valve_locked, TIME_STEP, self.substeps,
+                                  gui=render_mode == "human")
+        elif render_mode == "human":
+            raise ValueError(f"render_mode 'human' opens the PyBullet window, which the {world.name} world has not")
+        self.world = world
         self.valve_centre = VALVE_CENTRE.copy()
         self.handle_angle = 0.0
         self._last_info: dict[str, Any] = {}
@@ -201,27 +194,21 @@ class ValveEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode. ``options={"configuration": {...}}`` replays a recorded start exactly."""
         super().reset(seed=seed)
-        config = dict((options or {}).get("configuration") or self._sample_configuration())
+        config = dict((options or {}).get("configuration") or self.world.configuration(self._sample_configuration()))
         self.configuration = config
-        self.client.restoreState(self._initial_state)
-        if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
-            self.client.performCollisionDetection()
         self.valve_centre = np.array([config["valve_x"], config["valve_z"]])
         self.handle_angle = float(config["handle_angle"])
         self.grip_radius = self.grip_radius_nominal + float(config.get("grip_offset", 0.0))
-        self.valve.reset(tuple(self.valve_centre), self.handle_angle, config["valve_friction"],
-                         config["valve_damping"], self.valve_locked)
         q0 = self.initial_joints.copy()
         q0[self.active_idx] += np.asarray(config["joint_noise"], dtype=float)
         if self.kind == "turn":
-            self.robot.reset(self._turn_start(q0), GRIPPER_CLOSED, finger_start=GRIPPER_CLOSED + self.valve_shape.stem_radius)
-            for _ in range(GRIP_SETTLE_STEPS * self.substeps):
-                self.client.stepSimulation()
+            self.world.reset(config, self._turn_start(q0), GRIPPER_CLOSED,
+                             finger_start=GRIPPER_CLOSED + self.valve_shape.stem_radius, settle_steps=GRIP_SETTLE_STEPS)
         else:
-            self.robot.reset(q0, GRIPPER_OPEN if self.kind == "reach-turn" else GRIPPER_CLOSED)
+            self.world.reset(config, q0, GRIPPER_OPEN if self.kind == "reach-turn" else GRIPPER_CLOSED)
         self.grip.reset(held=self.kind == "turn")
-        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint)) if self.grasps else {}
-        angle = self.valve.angle()
+        grip = self.grip.update(self.world.finger_forces()) if self.grasps else {}
+        angle = self.world.valve_angle()
         tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
         if self.kind == "reach":
             self.task.reset(grip_point(self.valve_centre, self.handle_angle, self.grip_radius), tool)
@@ -230,7 +217,7 @@ class ValveEnv(gym.Env):
         else:
             self.task.reset(angle)
         obs, info = self._observe(tool, angle, pinch_to_grip)
-        info.update(**grip, is_success=False, configuration=config)
+        info.update(**grip, is_success=False, configuration=config, world=self.world.name)
         self._last_info = info
         if self.render_mode == "human":
             self.render()
@@ -261,8 +248,8 @@ class ValveEnv(gym.Env):
     def _tool_and_pinch_to_grip(self, angle: float) -> tuple[np.ndarray, np.ndarray | None]:
         """The tool point, and on reach-turn-valve the pinch point's vector to the grip point."""
         if self.kind != "reach-turn":
-            return self.robot.tool_position(), None
-        tool, pinch = self.robot.tool_and_pinch_positions()
+            return self.world.tool_position(), None
+        tool, pinch = self.world.tool_and_pinch_positions()
         return tool, self._pinch_to_grip(angle, pinch)
 
     def command_of(self, action) -> np.ndarray:
@@ -276,18 +263,16 @@ class ValveEnv(gym.Env):
     def step(self, action):
         n = len(self.active_idx)
         cmd = self.command_of(action)
-        targets = self.robot.targets.copy()
+        targets = self.world.targets.copy()
         targets[self.active_idx] += cmd[:n]
-        self.robot.command(targets)
+        self.world.command(targets)
         if self.gripper_actions and gripper_command(float(cmd[n])):
-            self.robot.set_gripper(GRIPPER_OPEN if cmd[n] > 0 else GRIPPER_CLOSED)
-        for _ in range(self.substeps):
-            self.client.stepSimulation()
-        angle = self.valve.angle()
+            self.world.set_gripper(GRIPPER_OPEN if cmd[n] > 0 else GRIPPER_CLOSED)
+        settled = self.world.settle()
+        angle = self.world.valve_angle()
         tool, pinch_to_grip = self._tool_and_pinch_to_grip(angle)
-        contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
-        out = not in_work_area(tool) or self._forbidden_contact(contacts)
-        grip = self.grip.update(self.robot.finger_forces(self.valve.body, self.valve.joint, contacts)) if self.grasps else {}
+        out = bool(settled.get("refused")) or not in_work_area(tool) or self.world.forbidden_contact()
+        grip = self.grip.update(self.world.finger_forces()) if self.grasps else {}
         failed = out
         if self.kind == "reach":
             reward, success, extra = self.task.step(tool, out)
@@ -300,16 +285,28 @@ class ValveEnv(gym.Env):
         if self.reward_mode == "sparse":
             reward = 1.0 if success else 0.0
         obs, info = self._observe(tool, angle, pinch_to_grip)
-        info.update(**grip, **extra, is_success=success, out_of_work_area=out)
+        info.update(**grip, **extra, **settled, is_success=success, out_of_work_area=out, world=self.world.name)
         self._last_info = info
         return obs, float(reward), bool(success or failed), False, info
 
-    def _forbidden_contact(self, contacts: tuple | None = None) -> bool:
-        """Whether a link other than the gripper touches the valve (in ``contacts``, the arm's
-        contact points with the valve, or in the current ones)."""
-        if contacts is None:
-            contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
-        return any(c[3] not in self.robot.tool_link_ids for c in contacts)
+    # The simulated world's parts, for code that works on PyBullet itself (tests, benchmarks).
+    @property
+    def client(self):
+        return self._sim("client")
+
+    @property
+    def robot(self):
+        return self._sim("robot")
+
+    @property
+    def valve(self):
+        return self._sim("valve")
+
+    def _sim(self, part: str):
+        try:
+            return getattr(self.world, part)
+        except AttributeError:
+            raise AttributeError(f"the {self.world.name} world has no PyBullet {part}") from None
 
     def _task_state(self, tool: np.ndarray, angle: float, pinch_to_grip: np.ndarray | None) -> np.ndarray:
         if self.kind == "reach":
@@ -321,13 +318,13 @@ class ValveEnv(gym.Env):
     def _observe(self, tool: np.ndarray, angle: float,
                  pinch_to_grip: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         if self.gripper_actions:
-            joints, opening = self.robot.joint_and_gripper_positions()
+            joints, opening = self.world.joint_and_gripper_positions()
             q = joints[self.active_idx]
             state = np.r_[q, opening]
         else:
-            q = state = self.robot.joint_positions()[self.active_idx]
+            q = state = self.world.joint_positions()[self.active_idx]
         env_state = self.obs_layout.env_state(self._task_state(tool, angle, pinch_to_grip), angle, self.valve_centre - VALVE_CENTRE,
-                                              self.robot.targets[self.active_idx] - q)
+                                              self.world.targets[self.active_idx] - q)
         obs = self.obs_layout.scale(state, env_state)
         if self.obs_noise:
             obs = np.clip(obs + self.np_random.normal(0.0, self.obs_noise, obs.shape), -1, 1).astype(np.float32)
@@ -351,22 +348,11 @@ class ValveEnv(gym.Env):
 
     def camera_image(self, width: int, height: int) -> np.ndarray:
         """An RGB image (height, width, 3) of the arm's plane from the side (TinyRenderer)."""
-        view = self.client.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=[0.16, 0.0, 0.15], distance=0.55, yaw=0.0, pitch=-15.0, roll=0.0, upAxisIndex=2
-        )
-        proj = self.client.computeProjectionMatrixFOV(fov=50.0, aspect=width / height, nearVal=0.05, farVal=3.0)
-        _, _, rgba, _, _ = self.client.getCameraImage(
-            width, height, view, proj, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK
-        )
-        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+        return self.world.camera_image(width, height)
 
     def close(self) -> None:
-        if getattr(self, "client", None) is not None:
-            try:
-                self.client.disconnect()
-            except p.error:  # already disconnected
-                pass
-            self.client = None
+        if getattr(self, "world", None) is not None:
+            self.world.close()
 
 
 class ReachValveEnv(ValveEnv):

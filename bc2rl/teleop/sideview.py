@@ -82,11 +82,11 @@ class SideView:
         u = env.unwrapped
         self._clear()
         self.line((self.x0, 0.0), (self.x0 + 2 * self.width * self.scale, 0.0), "plate")
-        shape, angle = u.valve_shape, u.valve.angle()
+        shape, angle = u.valve_shape, u.world.valve_angle()
         self.circle(u.valve_centre, shape.axle_radius, "valve")
         tip = grip_point(u.valve_centre, angle, shape.stem_length)
         self.line(u.valve_centre, tip, "valve")
-        q = u.robot.joint_positions()
+        q = u.world.joint_positions()
         points = planar_points(q[1:4])
         base = np.array([arm_geometry().origins["joint1"][0], 0.0])
         for a, b in zip([base, *points[:-1]], points):
@@ -97,7 +97,7 @@ class SideView:
             self.mark(u.task.goal[[0, 2]], "x", "goal")
         elif u.grasps:
             self.mark(grip_point(u.valve_centre, angle, u.grip_radius), "x", "goal")
-        tool = u.robot.pinch_position() if u.grasps else u.robot.tool_position()
+        tool = u.world.pinch_position() if u.grasps else u.world.tool_position()
         self.mark(tool[[0, 2]], "o", "tool")
         return self
 

@@ -1,0 +1,247 @@
+"""The seam below :class:`~bc2rl.envs.valve_env.ValveEnv`: where the arm's and the valve's state
+come from, and where commands go.
+
+A :class:`World` is the arm and the valve, simulated or real. The env and its task compute
+observations, rewards, success and terminations from what a world measures, with the same code
+for both; only a world knows how joints are read and moved. :class:`PyBulletWorld` is the
+simulated one (this module is the only one here that steps PyBullet); the real OpenManipulator-X
+is :class:`bc2rl.hardware.world.RealWorld`, which knows Dynamixel and nothing of PyBullet (as in
+panda-gym, where the sim, the robot and the task are kept apart).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from bc2rl.envs.bullet import connect, p, pybullet_data
+from bc2rl.envs.robot import GRASP_PHYSICS, OpenManipulatorX, Valve, ValveShape
+from bc2rl.envs.tasks import VALVE_CENTRE
+
+#: The world names that ``info["world"]`` and the datasets record.
+WORLDS: tuple[str, ...] = ("sim", "real")
+
+
+class World(ABC):
+    """The arm (four joints and the gripper) and the valve, as the env sees them.
+
+    Joint angles are radians in the URDF's convention (0 at the middle tick, positive tips the arm
+    forward and down), positions are metres in the robot base's frame, the valve angle is radians
+    about +y (0 upright, + away from the robot).
+    """
+
+    #: "sim" or "real": ``info["world"]``, and what a dataset records beside its robot type.
+    name: str = "sim"
+
+    @property
+    @abstractmethod
+    def targets(self) -> np.ndarray:
+        """The four arm joints' commanded positions, rad."""
+
+    @property
+    @abstractmethod
+    def gripper_target(self) -> float | None:
+        """The gripper's commanded finger position (GRIPPER_CLOSED .. GRIPPER_OPEN, m), None before any."""
+
+    def configuration(self, config: dict) -> dict:
+        """The episode's start as this world can have it: the simulated world takes the sampled one;
+        the real one replaces what a setup file fixes (the valve's place) and what it cannot set."""
+        return config
+
+    @abstractmethod
+    def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
+              settle_steps: int = 0) -> None:
+        """Put the valve as ``config`` says and the arm at ``q0`` (at rest), the gripper commanded to
+        ``gripper`` (its fingers starting at ``finger_start``), then let it settle ``settle_steps`` steps."""
+
+    @abstractmethod
+    def command(self, targets: np.ndarray) -> np.ndarray:
+        """Command the four arm joints to ``targets`` (clamped to the joint limits); returns them."""
+
+    @abstractmethod
+    def set_gripper(self, target: float) -> None:
+        """Command the gripper's fingers to ``target`` (GRIPPER_CLOSED .. GRIPPER_OPEN)."""
+
+    @abstractmethod
+    def settle(self) -> dict[str, Any]:
+        """Let the arm carry out the last commands before the next observation; returns what the
+        world reports of it for ``info`` (the real world: the settle time)."""
+
+    @abstractmethod
+    def joint_and_gripper_positions(self) -> tuple[np.ndarray, float]:
+        """Measured joint1..joint4 (rad) and the gripper's opening (m)."""
+
+    def joint_positions(self) -> np.ndarray:
+        """Measured joint1..joint4, rad."""
+        return self.joint_and_gripper_positions()[0]
+
+    def gripper_opening(self) -> float:
+        """The fingers' position, m (GRIPPER_CLOSED: closed on nothing; GRIPPER_OPEN: open)."""
+        return self.joint_and_gripper_positions()[1]
+
+    @abstractmethod
+    def tool_and_pinch_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (x, y, z, m) of the tool point and of the pinch point between the finger pads."""
+
+    def tool_position(self) -> np.ndarray:
+        return self.tool_and_pinch_positions()[0]
+
+    def pinch_position(self) -> np.ndarray:
+        return self.tool_and_pinch_positions()[1]
+
+    @abstractmethod
+    def valve_angle(self) -> float:
+        """The handle's angle, rad."""
+
+    @abstractmethod
+    def finger_forces(self) -> tuple[float, float]:
+        """Each finger's normal force on the handle (N), as the task's grip monitor reads it."""
+
+    @abstractmethod
+    def forbidden_contact(self) -> bool:
+        """Whether a link other than the gripper touches the valve."""
+
+    def camera_image(self, width: int, height: int) -> np.ndarray:
+        """An RGB image (height, width, 3) of the arm's plane from the side."""
+        raise NotImplementedError(f"the {self.name} world has no camera")
+
+    def close(self) -> None:
+        """Release the world (a physics server, a bus)."""
+
+
+#: The side view both the GUI window and camera images take: the arm's plane, the arm and the valve framed.
+CAMERA_TARGET, CAMERA_DISTANCE, CAMERA_YAW, CAMERA_PITCH = (0.16, 0.0, 0.15), 0.55, 0.0, -15.0
+
+
+class PyBulletWorld(World):
+    """The simulated arm and valve: one PyBullet client, stepped in simulated time.
+
+    ``substeps`` physics steps of ``time_step`` make one env step; ``grasps`` gives the fingers
+    and the handle the grasp tasks' contact model and loads the arm with its pinch frame.
+    """
+
+    name = "sim"
+
+    def __init__(self, valve_shape: ValveShape, grasps: bool, locked: bool, time_step: float, substeps: int,
+                 gui: bool = False) -> None:
+        self.grasps, self.locked, self.substeps = grasps, locked, int(substeps)
+        self.client = connect(gui=gui)
+        if gui:
+            self.client.configureDebugVisualizer(p.COV_ENABLE_GUI, 0)
+            self.client.resetDebugVisualizerCamera(CAMERA_DISTANCE, CAMERA_YAW, CAMERA_PITCH, list(CAMERA_TARGET))
+        self.client.setTimeStep(time_step)
+        self.client.setGravity(0, 0, -9.81)
+        self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        self.plane = self.client.loadURDF("plane.urdf", useFixedBase=True)
+        self.robot = OpenManipulatorX(self.client, pinch=grasps)
+        self.valve = Valve(self.client, tuple(VALVE_CENTRE), valve_shape)
+        if grasps:
+            self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)
+            self.robot.use_grasp_physics(GRASP_PHYSICS)
+            self.valve.use_grasp_physics(GRASP_PHYSICS)
+        self._initial_state = self.client.saveState()
+        self._contacts: tuple | None = None  # the arm's contacts with the valve since the last step
+
+    @property
+    def targets(self) -> np.ndarray:
+        return self.robot.targets
+
+    @property
+    def gripper_target(self) -> float | None:
+        return self.robot.gripper_target
+
+    def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
+              settle_steps: int = 0) -> None:
+        self.client.restoreState(self._initial_state)
+        if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
+            self.client.performCollisionDetection()
+        self.valve.reset((config["valve_x"], config["valve_z"]), float(config["handle_angle"]),
+                         config["valve_friction"], config["valve_damping"], self.locked)
+        self.robot.reset(q0, gripper, finger_start=finger_start)
+        for _ in range(settle_steps * self.substeps):
+            self.client.stepSimulation()
+        self._contacts = None
+
+    def command(self, targets: np.ndarray) -> np.ndarray:
+        return self.robot.command(targets)
+
+    def set_gripper(self, target: float) -> None:
+        self.robot.set_gripper(target)
+
+    def settle(self) -> dict[str, Any]:
+        for _ in range(self.substeps):
+            self.client.stepSimulation()
+        self._contacts = None
+        return {}
+
+    def step_physics(self, steps: int = 1) -> None:
+        """Advance the physics ``steps`` time steps (the emulated servo bus runs it in real time)."""
+        for _ in range(steps):
+            self.client.stepSimulation()
+        self._contacts = None
+
+    def joint_and_gripper_positions(self) -> tuple[np.ndarray, float]:
+        return self.robot.joint_and_gripper_positions()
+
+    def joint_positions(self) -> np.ndarray:
+        return self.robot.joint_positions()
+
+    def gripper_opening(self) -> float:
+        return self.robot.gripper_opening()
+
+    def tool_and_pinch_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.robot.tool_and_pinch_positions()
+
+    def tool_position(self) -> np.ndarray:
+        return self.robot.tool_position()
+
+    def pinch_position(self) -> np.ndarray:
+        return self.robot.pinch_position()
+
+    def valve_angle(self) -> float:
+        return self.valve.angle()
+
+    def set_valve_angle(self, angle: float) -> None:
+        """Turn the handle to ``angle`` at rest (what an operator does by hand before an episode)."""
+        self.client.resetJointState(self.valve.body, self.valve.joint, float(angle), 0.0)
+        self._contacts = None
+
+    def contacts(self) -> tuple:
+        """The arm's contact points with the valve (computed once per physics step)."""
+        if self._contacts is None:
+            self._contacts = self.client.getContactPoints(bodyA=self.robot.body, bodyB=self.valve.body)
+        return self._contacts
+
+    def finger_forces(self) -> tuple[float, float]:
+        return self.robot.finger_forces(self.valve.body, self.valve.joint, self.contacts())
+
+    def finger_motor_forces(self) -> tuple[float, float]:
+        """The force (N) each finger's motor applies now (what a current-based gripper's current reads)."""
+        return tuple(float(s[3]) for s in self.client.getJointStates(self.robot.body, self.robot.finger_ids))  # type: ignore[return-value]
+
+    def joint_velocities(self) -> np.ndarray:
+        """Measured velocities of joint1..joint4, rad/s."""
+        return np.array([s[1] for s in self.client.getJointStates(self.robot.body, self.robot.arm_ids)])
+
+    def forbidden_contact(self) -> bool:
+        return any(c[3] not in self.robot.tool_link_ids for c in self.contacts())
+
+    def camera_image(self, width: int, height: int) -> np.ndarray:
+        view = self.client.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(CAMERA_TARGET), distance=CAMERA_DISTANCE, yaw=CAMERA_YAW, pitch=CAMERA_PITCH,
+            roll=0.0, upAxisIndex=2)
+        proj = self.client.computeProjectionMatrixFOV(fov=50.0, aspect=width / height, nearVal=0.05, farVal=3.0)
+        _, _, rgba, _, _ = self.client.getCameraImage(
+            width, height, view, proj, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    def close(self) -> None:
+        if getattr(self, "client", None) is not None:
+            try:
+                self.client.disconnect()
+            except p.error:  # already disconnected
+                pass
+            self.client = None
