@@ -182,6 +182,25 @@ class PyBulletWorld(World):
             self.client.stepSimulation()
         self._contacts = None
 
+    def command_joint(self, index: int, target: float) -> None:
+        """Command one arm joint (0..3) to ``target``, re-applying its motor even at the same target
+        (a servo whose torque comes back on)."""
+        targets = self.robot.targets.copy()
+        targets[index] = target
+        self.robot._commanded = False
+        self.robot.command(targets)
+
+    def command_gripper(self, target: float, force: float) -> None:
+        """Command the fingers to ``target`` with ``force`` (N), re-applying the motors."""
+        self.robot.gripper_force, self.robot.gripper_target = float(force), None
+        self.robot.set_gripper(target)
+
+    def release(self, index: int | None) -> None:
+        """Switch arm joint ``index``'s motor off (None: the fingers'): gravity and contacts move it."""
+        joints = self.robot.finger_ids if index is None else [self.robot.arm_ids[index]]
+        for j in joints:
+            self.client.setJointMotorControl2(self.robot.body, j, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0)
+
     def joint_and_gripper_positions(self) -> tuple[np.ndarray, float]:
         return self.robot.joint_and_gripper_positions()
 

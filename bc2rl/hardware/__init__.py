@@ -1,0 +1,52 @@
+"""The real OpenManipulator-X and its valve: LeRobot devices on LeRobot's Dynamixel bus, the
+valve's sensors, the setup file, the real world below the env, and an emulated servo bus.
+
+Importing this package imports nothing heavy; :func:`make_real_env` builds the env on a real arm.
+"""
+
+from __future__ import annotations
+
+from bc2rl.hardware.setup import Setup, SetupError, load_setup
+
+
+def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", env_kwargs: dict | None = None,
+                  calibration_dir=None, calibrate: bool = False):
+    """The task's env on the real arm of ``setup`` (connected, configured, holding its pose).
+
+    The valve's place and size come from the setup instead of being sampled; the rest of the
+    variant's options (the handle's start angle, the start pose's noise) are kept: the operator is
+    asked to set the handle before each episode. ``operator``: a :class:`bc2rl.hardware.world.Operator`.
+    """
+    from bc2rl.envs import get_task, make_env
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
+    from bc2rl.hardware.valve_sensor import open_sensor
+    from bc2rl.hardware.world import RealWorld
+
+    spec = get_task(task)
+    sensor_setup = setup.valve.sensor
+    if spec.kind != "reach" and sensor_setup.type == "none":
+        raise SetupError(f"{task} observes the valve's angle, and setup {setup.path or setup.arm.port} has no valve "
+                         "sensor: set valve.sensor (dynamixel or serial) in the setup file")
+    kwargs = {**spec.env_kwargs(variant), **(env_kwargs or {}), **setup.env_kwargs()}
+    for fixed in ("valve_x_range", "valve_z_range", "valve_friction_range", "valve_damping_range"):
+        kwargs.pop(fixed, None)  # the setup fixes the valve; friction is the real valve's own
+    on_bus = sensor_setup.type == "dynamixel" and sensor_setup.port in (None, setup.arm.port)
+    extra = ({"valve_id": sensor_setup.id, "valve_zero_ticks": sensor_setup.zero_ticks,
+              "valve_direction": sensor_setup.direction} if on_bus else {})
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm, calibration_dir, **extra))
+    robot.connect(calibrate=calibrate)
+    sensor = None
+    try:
+        sensor = open_sensor(setup, robot)
+        world = RealWorld(robot, setup, sensor, operator, valve_locked=spec.kind == "reach",
+                          needs_valve=spec.kind != "reach")
+        return make_env(task, world=world, **kwargs)
+    except BaseException:
+        if sensor is not None:
+            sensor.close()
+        robot.disconnect()
+        raise
+
+
+__all__ = ["Setup", "SetupError", "load_setup", "make_real_env"]

@@ -1,0 +1,198 @@
+"""The emulated OpenManipulator-X: the servo bus emulator (:mod:`bc2rl.hardware.emulator`) backed
+by the simulated arm and valve, running in real time.
+
+Goal Position and Torque Enable reach the simulated joints; Present Position, Velocity, Current
+and Moving are read back from the physics; a valve encoder (setup sensor ``dynamixel``) reads the
+simulated valve. What it models and does not is in docs/REAL.md ("The emulator"). This module
+knows the Dynamixel registers and the simulated world's interface, never PyBullet itself.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from bc2rl.envs import get_task
+from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, PUSH_GRIPPER_FORCE, sized_valve
+from bc2rl.envs.valve_env import INITIAL_JOINTS, SUBSTEPS, TIME_STEP
+from bc2rl.envs.world import PyBulletWorld
+from bc2rl.hardware.emulator import EmulatedServo, ServoBusEmulator
+from bc2rl.hardware.openmanipulator_x import ARM, TICKS_PER_TURN, from_ticks, to_ticks
+from bc2rl.hardware.setup import Setup
+
+#: Present_Velocity's unit (0.229 rpm) in rad/s.
+VELOCITY_UNIT = 0.229 * 2 * math.pi / 60
+#: Goal_Current's unit is 2.69 mA; ROBOTIS's gripper setting (200) gives the simulated fingers their force.
+GRIPPER_CURRENT_REF = 200
+
+
+class SimulatedArm:
+    """The plant behind the emulated servos: one :class:`PyBulletWorld` stepped in real time
+    (``speed`` times faster where asked) by a thread, under the bus's lock."""
+
+    def __init__(self, setup: Setup, task: str = "reach-valve", speed: float = 1.0) -> None:
+        spec = get_task(task)
+        self.setup, self.kind, self.speed = setup, spec.kind, float(speed)
+        v = setup.valve
+        shape = sized_valve(v.handle_length, v.handle_radius, v.axle_radius)
+        self.grasps = spec.kind in ("turn", "reach-turn")
+        self.world = PyBulletWorld(shape, self.grasps, locked=spec.kind == "reach", time_step=TIME_STEP,
+                                   substeps=SUBSTEPS)
+        x, z = v.axle
+        q0 = np.array(INITIAL_JOINTS["reach"])
+        self.world.reset({"valve_x": x, "valve_z": z, "handle_angle": 0.0, "valve_friction": 0.002,
+                          "valve_damping": 0.001}, q0, GRIPPER_CLOSED)
+        self.ids = dict(setup.arm.ids)
+        self.names = {i: name for name, i in self.ids.items()}
+        self.valve_id = v.sensor.id if v.sensor.type == "dynamixel" else None
+        self.lock = threading.RLock()
+        self._torque = {name: True for name in self.ids}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.steps = 0
+
+    # ------------------------------------------------------------------ the bus
+    def servos(self) -> list[EmulatedServo]:
+        """The servos on the arm's bus: the five of the arm, and the valve's encoder where it shares the bus."""
+        out = []
+        for name, i in self.ids.items():
+            s = EmulatedServo(i)
+            s.set("Torque_Enable", 0)
+            out.append(s)
+        s = self.setup.valve.sensor
+        if self.valve_id is not None and s.port in (None, self.setup.arm.port):
+            out.append(EmulatedServo(self.valve_id))
+        with self.lock:
+            self.before_read(out)
+            for servo in out:
+                servo.set("Goal_Position", servo.get("Present_Position"))
+        return out
+
+    def on_write(self, servo: EmulatedServo, address: int, data: bytes) -> None:
+        name = self.names.get(servo.id)
+        if name is None:
+            return
+        touched = lambda reg: address <= EmulatedServo.locate(reg)[0] < address + len(data)  # noqa: E731
+        with self.lock:
+            if touched("Torque_Enable"):
+                self._torque[name] = bool(servo.get("Torque_Enable"))
+                if not self._torque[name]:
+                    self.world.release(None if name == "gripper" else ARM.index(name))
+            if self._torque[name] and (touched("Torque_Enable") or touched("Goal_Position") or touched("Goal_Current")):
+                goal = servo.get("Goal_Position") - servo.get("Homing_Offset")
+                if name == "gripper":
+                    self.world.command_gripper(float(np.clip(from_ticks(name, goal), GRIPPER_CLOSED, GRIPPER_OPEN)),
+                                               self._gripper_force(servo))
+                else:
+                    self.world.command_joint(ARM.index(name), from_ticks(name, goal))
+
+    def _gripper_force(self, servo: EmulatedServo) -> float:
+        full = GRASP_PHYSICS.gripper_force if self.grasps else PUSH_GRIPPER_FORCE
+        return full * min(servo.get("Goal_Current"), 1193) / GRIPPER_CURRENT_REF
+
+    def before_read(self, servos: list[EmulatedServo]) -> None:
+        with self.lock:
+            q, opening = self.world.joint_and_gripper_positions()
+            vel = self.world.joint_velocities()
+            torques = self.world.finger_motor_forces()
+            for servo in servos:
+                if servo.id == self.valve_id:
+                    s = self.setup.valve.sensor
+                    ticks = s.zero_ticks + s.direction * self.world.valve_angle() * TICKS_PER_TURN / (2 * math.pi)
+                    servo.set("Present_Position", int(round(ticks)))
+                    continue
+                name = self.names.get(servo.id)
+                if name is None:
+                    continue
+                homing = servo.get("Homing_Offset")
+                if name == "gripper":
+                    pos, v = opening, 0.0
+                    full = self._gripper_force(servo) or 1.0
+                    current = -abs(float(np.mean(torques))) / full * servo.get("Goal_Current")
+                else:
+                    i = ARM.index(name)
+                    pos, v = q[i], vel[i]
+                    current = 0.0
+                servo.set("Present_Position", to_ticks(name, pos) + homing)
+                servo.set("Present_Velocity", int(round(v / VELOCITY_UNIT)))
+                servo.set("Present_Current", int(round(current)))
+                servo.set("Moving", int(abs(v / VELOCITY_UNIT) > servo.get("Moving_Threshold")))
+
+    # ------------------------------------------------------------------ the operator's hands
+    def set_valve_angle(self, angle: float) -> None:
+        """Turn the simulated handle to ``angle`` (rad), as the operator sets the real one by hand."""
+        with self.lock:
+            self.world.set_valve_angle(angle)
+
+    # ------------------------------------------------------------------ real time
+    def _run(self) -> None:
+        dt = TIME_STEP / self.speed
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += dt
+            with self.lock:
+                self.world.step_physics()
+                self.steps += 1
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:  # fell behind (a busy machine): drop the backlog rather than race
+                next_t = time.monotonic()
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, daemon=True, name="emulated-arm-physics")
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self.world.close()
+
+
+class EmulatedSetup:
+    """The emulator of a whole setup: the arm's bus on a pty (``port``), and a valve encoder on a bus
+    of its own where the setup puts it there; ``with EmulatedSetup(setup) as emu:`` runs it."""
+
+    def __init__(self, setup: Setup, task: str = "reach-valve", link: str | None = None, speed: float = 1.0,
+                 response_delay: float = 0.0, valve_link: str | None = None) -> None:
+        self.arm = SimulatedArm(setup, task, speed)
+        self.bus = ServoBusEmulator(self.arm.servos(), link=link, baudrate=setup.arm.baudrate,
+                                    response_delay=response_delay)
+        self.bus.plant = self.arm
+        self.valve_bus = None
+        s = setup.valve.sensor
+        if s.type == "dynamixel" and s.port not in (None, setup.arm.port):
+            valve = EmulatedServo(s.id)
+            self.valve_bus = ServoBusEmulator([valve], link=valve_link, baudrate=s.baudrate)
+            self.valve_bus.plant = self.arm
+
+    @property
+    def port(self) -> str:
+        return self.bus.port
+
+    def servo(self, name_or_id: str | int) -> EmulatedServo:
+        i = self.arm.ids[name_or_id] if isinstance(name_or_id, str) else name_or_id
+        return self.bus.servos[i]
+
+    def __enter__(self) -> "EmulatedSetup":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> None:
+        self.arm.start()
+        self.bus.start()
+        if self.valve_bus is not None:
+            self.valve_bus.start()
+
+    def close(self) -> None:
+        for bus in (self.bus, self.valve_bus):
+            if bus is not None:
+                bus.close()
+        self.arm.close()

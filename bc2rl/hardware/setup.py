@@ -1,0 +1,256 @@
+"""The real setup in one file: the arm's port and servos, the valve's place and size, its sensor.
+
+A setup file is YAML or JSON (``cli.py robot init SETUP`` writes a commented one). The real env
+reads the valve's geometry from it instead of sampling it; every value is checked on load, and a
+bad one is refused in one line that names the key and the fix (:class:`SetupError`).
+
+Geometry is in the robot base's frame, metres, in the arm's plane (X forward, Z up), as the
+simulated tasks use it; angles are degrees in the file (0 = handle upright, + away from the arm).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from bc2rl.envs.tasks import VALVE_CENTRE
+
+#: The OpenManipulator-X's servo IDs as ROBOTIS ships the arm: joint1..joint4 then the gripper.
+DEFAULT_IDS: dict[str, int] = {"joint1": 11, "joint2": 12, "joint3": 13, "joint4": 14, "gripper": 15}
+#: Baud rates an X-series servo can run at (its Baud_Rate register's values).
+BAUD_RATES: tuple[int, ...] = (9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
+SENSORS: tuple[str, ...] = ("none", "dynamixel", "serial")
+
+
+class SetupError(ValueError):
+    """A setup file that cannot be used; the message names the key and the fix."""
+
+
+@dataclass(frozen=True)
+class ArmSetup:
+    """The arm: where its bus is and how it is driven."""
+
+    port: str = "/dev/ttyUSB0"  # U2D2: /dev/ttyUSB0; OpenCR: /dev/ttyACM0
+    id: str = "omx"  # the calibration file's name (LeRobot's robot id)
+    baudrate: int = 1_000_000
+    ids: dict[str, int] = field(default_factory=lambda: dict(DEFAULT_IDS))
+    max_step: float = 0.1  # rad: the largest move one command may ask of a joint
+    settle_timeout: float = 2.0  # s: a step waits this long at most for every joint to stop
+    gripper_current: int = 200  # Goal_Current of the gripper (ROBOTIS's; about 0.54 A)
+    grip_current: int = 120  # |Present_Current| above which a stalled close counts as holding
+    release_on_disconnect: bool = False  # torque off on disconnect, only where the arm rests (docs/REAL.md)
+
+
+@dataclass(frozen=True)
+class SensorSetup:
+    """The valve's angle sensor: none (the pose is measured by hand), a Dynamixel with torque off
+    on the axle, or a serial line sensor (a microcontroller printing one reading per line)."""
+
+    type: str = "none"
+    id: int = 21  # dynamixel: its ID
+    port: str | None = None  # dynamixel: None = on the arm's bus; serial: the sensor's port
+    baudrate: int = 1_000_000  # dynamixel on its own bus, or the serial line's
+    zero_ticks: int = 2048  # dynamixel: the reading with the handle upright
+    direction: int = 1  # dynamixel: +1 if its angle grows as the handle turns away from the arm
+    #: serial: two reference points [raw reading, handle angle in degrees] for a linear calibration.
+    calibration: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (1.0, 1.0))
+    timeout: float = 0.5  # s: no reading for this long is a fault
+
+
+@dataclass(frozen=True)
+class ValveSetup:
+    """The valve as it stands on the desk."""
+
+    axle: tuple[float, float] = (float(VALVE_CENTRE[0]), float(VALVE_CENTRE[1]))  # (X, Z) m from the base
+    handle_length: float = 0.04  # from the axle's centre line to the handle's tip, m
+    handle_radius: float = 0.007
+    axle_radius: float = 0.012
+    angle_tolerance_deg: float = 5.0  # reset: the reading must be this close to the start asked for
+    sensor: SensorSetup = field(default_factory=SensorSetup)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """A whole real setup (see the module's docstring); ``path`` is the file it came from."""
+
+    arm: ArmSetup = field(default_factory=ArmSetup)
+    valve: ValveSetup = field(default_factory=ValveSetup)
+    path: str | None = None
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The env options this setup fixes: the valve's size and the grip point's place on it."""
+        return {"handle_length": self.valve.handle_length, "handle_radius": self.valve.handle_radius,
+                "axle_radius": self.valve.axle_radius}
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out.pop("path")
+        return out
+
+
+def _fail(key: str, problem: str, fix: str) -> SetupError:
+    return SetupError(f"setup {key}: {problem}: {fix}")
+
+
+def _number(key: str, value: Any, lo: float | None = None, hi: float | None = None, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and int(value) != value):
+        raise _fail(key, f"{value!r} is not {'an integer' if integer else 'a number'}", "write a number")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise _fail(key, f"{value} is out of range", f"give a value in [{lo}, {hi}]")
+    return int(value) if integer else float(value)
+
+
+def _section(key: str, data: Any, cls) -> dict:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise _fail(key, f"is a {type(data).__name__}", "write a mapping of keys to values")
+    known = {f.name for f in fields(cls)} - {"path"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise _fail(f"{key}.{unknown[0]}", "is not a setup key", f"use one of {', '.join(sorted(known))}")
+    return dict(data)
+
+
+def _arm(data: Any) -> ArmSetup:
+    d = _section("arm", data, ArmSetup)
+    arm = ArmSetup(**{k: v for k, v in d.items() if k != "ids"})
+    if not isinstance(arm.port, str) or not arm.port:
+        raise _fail("arm.port", f"{arm.port!r} is not a port", "give the bus's device, e.g. /dev/ttyUSB0")
+    if not isinstance(arm.id, str) or not arm.id or "/" in arm.id:
+        raise _fail("arm.id", f"{arm.id!r} is not a name", "give a plain name such as omx")
+    if arm.baudrate not in BAUD_RATES:
+        raise _fail("arm.baudrate", f"{arm.baudrate!r} is not an X-series baud rate", f"use one of {BAUD_RATES}")
+    ids = d.get("ids", DEFAULT_IDS)
+    if not isinstance(ids, dict) or set(ids) != set(DEFAULT_IDS):
+        raise _fail("arm.ids", f"{ids!r} does not name every servo", f"map each of {', '.join(DEFAULT_IDS)} to an ID")
+    ids = {name: int(_number(f"arm.ids.{name}", ids[name], 0, 252, integer=True)) for name in DEFAULT_IDS}
+    if len(set(ids.values())) < len(ids):
+        raise _fail("arm.ids", f"{ids} gives two servos one ID", "give each servo its own ID")
+    _number("arm.max_step", arm.max_step, 0.001, 0.5)
+    _number("arm.settle_timeout", arm.settle_timeout, 0.05, 30)
+    _number("arm.gripper_current", arm.gripper_current, 1, 1193, integer=True)
+    _number("arm.grip_current", arm.grip_current, 1, 1193, integer=True)
+    if not isinstance(arm.release_on_disconnect, bool):
+        raise _fail("arm.release_on_disconnect", f"{arm.release_on_disconnect!r} is not true/false", "write true or false")
+    return ArmSetup(**{**asdict(arm), "ids": ids, "max_step": float(arm.max_step),
+                       "settle_timeout": float(arm.settle_timeout)})
+
+
+def _sensor(data: Any, arm: ArmSetup) -> SensorSetup:
+    d = _section("valve.sensor", data, SensorSetup)
+    kind = d.get("type", "none")
+    if kind not in SENSORS:
+        raise _fail("valve.sensor.type", f"{kind!r} is not a sensor", f"choose {', '.join(SENSORS)}")
+    cal = d.get("calibration", SensorSetup.calibration)
+    if kind == "serial":
+        if "calibration" not in d:
+            raise _fail("valve.sensor.calibration", "is missing", "give two points [[raw, degrees], [raw, degrees]]")
+        if not d.get("port"):
+            raise _fail("valve.sensor.port", "is missing", "give the serial sensor's port, e.g. /dev/ttyACM0")
+    try:
+        (r0, a0), (r1, a1) = cal
+        cal = ((_number("valve.sensor.calibration", r0), _number("valve.sensor.calibration", a0)),
+               (_number("valve.sensor.calibration", r1), _number("valve.sensor.calibration", a1)))
+    except (TypeError, ValueError) as e:
+        if isinstance(e, SetupError):
+            raise
+        raise _fail("valve.sensor.calibration", f"{cal!r} is not two points", "write [[raw, degrees], [raw, degrees]]") from None
+    if cal[0][0] == cal[1][0]:
+        raise _fail("valve.sensor.calibration", "both points have the same raw reading",
+                    "measure the readings at two different handle angles")
+    sensor = SensorSetup(**{**d, "calibration": cal})
+    if kind == "dynamixel":
+        _number("valve.sensor.id", sensor.id, 0, 252, integer=True)
+        if sensor.port in (None, arm.port) and sensor.id in arm.ids.values():
+            raise _fail("valve.sensor.id", f"{sensor.id} is an arm servo's ID", "give the valve's servo its own ID")
+        _number("valve.sensor.zero_ticks", sensor.zero_ticks, 0, 4095, integer=True)
+        if sensor.direction not in (1, -1):
+            raise _fail("valve.sensor.direction", f"{sensor.direction!r} is not +1 or -1", "write 1 or -1")
+    if sensor.port is not None and (not isinstance(sensor.port, str) or not sensor.port):
+        raise _fail("valve.sensor.port", f"{sensor.port!r} is not a port", "give a device path or leave it out")
+    _number("valve.sensor.timeout", sensor.timeout, 0.01, 10)
+    return sensor
+
+
+def _valve(data: Any, arm: ArmSetup) -> ValveSetup:
+    d = _section("valve", data, ValveSetup)
+    axle = d.get("axle", ValveSetup.axle)
+    if not isinstance(axle, (list, tuple)) or len(axle) != 2:
+        raise _fail("valve.axle", f"{axle!r} is not a point", "write [X, Z] in metres from the robot base")
+    x, z = (_number("valve.axle", v) for v in axle)
+    if math.hypot(x, z - 0.077) > 0.38 or z <= 0 or x <= 0:
+        raise _fail("valve.axle", f"[{x}, {z}] is out of the arm's reach", "measure the axle from the base again (m)")
+    for key, lo, hi in (("handle_length", 0.01, 0.2), ("handle_radius", 0.001, 0.05), ("axle_radius", 0.001, 0.1),
+                        ("angle_tolerance_deg", 0.5, 45)):
+        if key in d:
+            d[key] = _number(f"valve.{key}", d[key], lo, hi)
+    valve = ValveSetup(**{**d, "axle": (x, z), "sensor": _sensor(d.get("sensor"), arm)})
+    if valve.handle_length <= valve.axle_radius:
+        raise _fail("valve.handle_length", f"{valve.handle_length} m ends inside the axle",
+                    f"give a length above axle_radius ({valve.axle_radius} m)")
+    return valve
+
+
+def parse_setup(data: Any, path: str | None = None) -> Setup:
+    """A :class:`Setup` from a mapping (a loaded file), checked."""
+    d = _section("file", data, Setup)
+    arm = _arm(d.get("arm"))
+    return Setup(arm=arm, valve=_valve(d.get("valve"), arm), path=path)
+
+
+def load_setup(spec: str | Path) -> Setup:
+    """The setup in file ``spec`` (YAML or JSON), or, for a device path such as /dev/ttyUSB0 or a
+    port that is not a file of settings, the defaults on that port."""
+    path = Path(spec)
+    if path.suffix.lower() not in (".yaml", ".yml", ".json"):
+        if path.is_dir():
+            raise SetupError(f"--robot {spec}: is a folder: give a setup file (.yaml or .json) or a port")
+        return parse_setup({"arm": {"port": str(spec)}})
+    if not path.is_file():
+        raise SetupError(f"--robot {spec}: no such setup file: write one with `python cli.py robot init {spec}`")
+    text = path.read_text()
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as e:  # yaml's and json's errors both say where
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise SetupError(f"setup file {spec} does not parse ({first}): fix its syntax") from None
+    return parse_setup(data or {}, str(path))
+
+
+SETUP_TEMPLATE = """\
+# bc2rl: the real OpenManipulator-X and its valve (docs/REAL.md explains every key).
+arm:
+  port: {port}          # U2D2: /dev/ttyUSB0 (set its latency timer to 1 ms); OpenCR: /dev/ttyACM0
+  id: omx                     # the calibration's name: ~/.cache/huggingface/lerobot/calibration/robots/openmanipulator_x/omx.json
+  baudrate: 1000000
+  ids: {{joint1: 11, joint2: 12, joint3: 13, joint4: 14, gripper: 15}}
+  max_step: 0.1               # rad: the largest move one command may ask of a joint
+  settle_timeout: 2.0         # s: a step waits this long at most for the joints to stop
+  gripper_current: 200        # the gripper's Goal_Current (ROBOTIS's setting, about 0.54 A)
+  grip_current: 120           # a stalled close above this |current| holds the handle
+  release_on_disconnect: false  # true: torque off on disconnect, but only in the rest pose
+valve:
+  axle: [{x:.3f}, {z:.3f}]         # X, Z of the axle's centre from the robot base, m (measure it)
+  handle_length: 0.04         # axle centre line to the handle's tip, m
+  handle_radius: 0.007
+  axle_radius: 0.012
+  angle_tolerance_deg: 5.0    # reset checks the sensor reads the start angle within this
+  sensor:
+    type: none                # none | dynamixel | serial
+    # dynamixel: id: 21, port: (leave out: on the arm's bus), zero_ticks: 2048, direction: 1
+    # serial:    port: /dev/ttyACM0, baudrate: 115200, calibration: [[512, 0.0], [853, 60.0]]
+"""
+
+
+def setup_template(port: str = "/dev/ttyUSB0") -> str:
+    """A commented setup file with the defaults (``cli.py robot init``)."""
+    return SETUP_TEMPLATE.format(port=port, x=VALVE_CENTRE[0], z=VALVE_CENTRE[1])

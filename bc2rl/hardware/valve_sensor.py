@@ -1,0 +1,171 @@
+"""The valve's angle on the real setup: a Dynamixel encoder, a serial line sensor, or none.
+
+Every sensor returns the handle's angle in radians, 0 upright and positive away from the arm (the
+simulated valve's convention).
+
+The serial line sensor is a microcontroller reading a potentiometer on the axle (the thesis's
+valve, read through an ADC at 100 Hz) that prints one reading per line, as ASCII, at any rate:
+
+    512\\n          a raw reading (ADC counts, or anything linear in the angle)
+    A 512\\n        the same with a leading tag (any one word before the number is ignored)
+
+Two reference points in the setup file, ``calibration: [[raw_a, deg_a], [raw_b, deg_b]]``, map
+raw readings to degrees linearly: set the handle upright, note the reading, turn it to a second
+known angle (60° with a protractor), note that one.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+from bc2rl.hardware.setup import SensorSetup, Setup
+
+
+class SensorFault(RuntimeError):
+    """The valve sensor stopped answering or sends what cannot be read; one line."""
+
+
+class ValveSensor:
+    """Interface: ``angle()`` in radians, or None where the setup has no sensor."""
+
+    kind = "none"
+
+    def angle(self) -> float | None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+class RobotBusEncoder(ValveSensor):
+    """A Dynamixel on the axle, torque off, on the arm's own bus: the arm reads it with its joints."""
+
+    kind = "dynamixel"
+
+    def __init__(self, robot) -> None:
+        self.robot = robot
+
+    def angle(self) -> float | None:
+        return self.robot.present_positions()["valve"]
+
+
+class DynamixelEncoder(ValveSensor):
+    """A Dynamixel on the axle, torque off, on a bus of its own (through dynamixel-sdk)."""
+
+    kind = "dynamixel"
+
+    def __init__(self, sensor: SensorSetup) -> None:
+        import dynamixel_sdk as dxl
+
+        from lerobot.motors.dynamixel.tables import X_SERIES_CONTROL_TABLE
+
+        self.setup, self._dxl = sensor, dxl
+        self.port = dxl.PortHandler(sensor.port)
+        self.packets = dxl.PacketHandler(2.0)
+        self._address = X_SERIES_CONTROL_TABLE["Present_Position"][0]
+        torque = X_SERIES_CONTROL_TABLE["Torque_Enable"][0]
+        self.port.baudrate = sensor.baudrate
+        if not self.port.openPort():
+            raise SensorFault(f"cannot open the valve encoder's port {sensor.port}: check the port")
+        model, comm, _ = self.packets.ping(self.port, sensor.id)
+        if comm != dxl.COMM_SUCCESS:
+            self.port.closePort()
+            raise SensorFault(f"the valve encoder (ID {sensor.id}) does not answer on {sensor.port} at "
+                              f"{sensor.baudrate} baud: check its ID, baud rate and power")
+        self.packets.write1ByteTxRx(self.port, sensor.id, torque, 0)  # an encoder, never a motor
+
+    def angle(self) -> float | None:
+        value, comm, error = self.packets.read4ByteTxRx(self.port, self.setup.id, self._address)
+        if comm != self._dxl.COMM_SUCCESS:
+            raise SensorFault(f"the valve encoder (ID {self.setup.id}) stopped answering on {self.setup.port}")
+        if value >= 2**31:  # Present_Position is signed
+            value -= 2**32
+        return self.setup.direction * (value - self.setup.zero_ticks) * 2 * math.pi / 4096
+
+    def close(self) -> None:
+        self.port.closePort()
+
+
+def parse_line(line: str) -> float | None:
+    """The number on one line of the serial sensor (None for a line without one)."""
+    parts = line.strip().split()
+    if not parts:
+        return None
+    try:
+        return float(parts[-1])
+    except ValueError:
+        return None
+
+
+class SerialLineSensor(ValveSensor):
+    """A microcontroller printing readings line by line (see the module's docstring); a thread keeps
+    the latest, and a reading older than the setup's ``timeout`` is a fault."""
+
+    kind = "serial"
+
+    def __init__(self, sensor: SensorSetup) -> None:
+        import serial
+
+        (r0, a0), (r1, a1) = sensor.calibration
+        self.scale = (a1 - a0) / (r1 - r0)
+        self.offset = a0 - self.scale * r0
+        self.setup = sensor
+        try:
+            self.serial = serial.Serial(sensor.port, sensor.baudrate, timeout=0.05)
+        except (serial.SerialException, OSError) as e:
+            raise SensorFault(f"cannot open the valve sensor's port {sensor.port} ({e.strerror or e}): check the port") from None
+        self._latest: tuple[float, float] | None = None  # (raw, monotonic time)
+        self._bad = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True, name="valve-sensor")
+        self._thread.start()
+
+    def _read(self) -> None:
+        buf = b""
+        while not self._stop.is_set():
+            try:
+                chunk = self.serial.read(256)
+            except Exception:  # the port went away: readings stop, and angle() reports it
+                return
+            buf += chunk
+            *lines, buf = buf.split(b"\n")
+            for line in lines:
+                raw = parse_line(line.decode(errors="replace"))
+                if raw is None:
+                    self._bad += 1
+                else:
+                    self._latest = (raw, time.monotonic())
+
+    def degrees(self, raw: float) -> float:
+        return self.scale * raw + self.offset
+
+    def angle(self) -> float | None:
+        deadline = time.monotonic() + self.setup.timeout
+        while self._latest is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if self._latest is None or time.monotonic() - self._latest[1] > self.setup.timeout:
+            raise SensorFault(f"the valve sensor on {self.setup.port} sent no reading for {self.setup.timeout:g} s"
+                              + (f" ({self._bad} unreadable lines)" if self._bad else "")
+                              + ": check it prints one number per line (docs/REAL.md)")
+        return math.radians(self.degrees(self._latest[0]))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1)
+        self.serial.close()
+
+
+def open_sensor(setup: Setup, robot=None) -> ValveSensor:
+    """The valve sensor the setup selects (``robot``: the connected arm, for an encoder on its bus)."""
+    s = setup.valve.sensor
+    if s.type == "none":
+        return ValveSensor()
+    if s.type == "serial":
+        return SerialLineSensor(s)
+    if s.port in (None, setup.arm.port):
+        if robot is None or robot.config.valve_id is None:
+            raise SensorFault("the valve encoder on the arm's bus needs the arm's robot (valve_id) to read it")
+        return RobotBusEncoder(robot)
+    return DynamixelEncoder(s)
