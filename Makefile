@@ -13,8 +13,8 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 
-$(STAMP): pyproject.toml | $(PY)
-	$(PY) -m pip install -e ".[dev]"
+$(STAMP): pyproject.toml plugins/lerobot_robot_openmanipulator_x/pyproject.toml | $(PY)
+	$(PY) -m pip install -e ".[dev]" -e plugins/lerobot_robot_openmanipulator_x
 	touch $(STAMP)
 
 install: $(STAMP)

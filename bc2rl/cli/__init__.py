@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import sys
 
-from bc2rl.cli import collect, learn, experiments, data  # noqa: F401, I001  (register the commands, in --help's order)
+from rich.markup import escape
+
+from bc2rl.cli import collect, learn, experiments, data, robot  # noqa: F401, I001  (register the commands, in --help's order)
 from bc2rl.cli.common import UserError, app, err_console
 
 __all__ = ["app", "main"]
@@ -19,6 +21,7 @@ def main() -> None:
     try:
         app()
     except UserError as e:
-        err_console.print(f"[bold red]error:[/] {e}", soft_wrap=True, highlight=False)
+        # escaped: rich would drop a "[lo, hi]" in a message as an unknown markup tag
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True, highlight=False)
         sys.exit(2)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import typer
@@ -9,6 +10,7 @@ from rich.table import Table
 
 from bc2rl.cli.common import (ENV_KWARGS_HELP, TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console,
                               parse_env_kwargs)
+from bc2rl.cli.robot import ROBOT_HELP, load, panel_operator, robot_faults
 from bc2rl.envs import TASKS
 
 
@@ -73,10 +75,13 @@ def record(
     seed: int = typer.Option(0, help="Episode k of the dataset starts from seed + k."),
     resume: bool = typer.Option(False, help="Append to an existing dataset (same task and features)."),
     overwrite: bool = typer.Option(False, help="Replace an existing dataset."),
+    robot: str | None = typer.Option(None, help=ROBOT_HELP),
 ) -> None:
-    """Record demonstrations (keyboard, scripted keys or the scripted expert) into a LeRobot dataset."""
+    """Record demonstrations (keyboard, scripted keys or the scripted expert) into a LeRobot dataset, in
+    simulation or on the real arm (--robot)."""
     from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter
     from bc2rl.envs import make_env
+    from bc2rl.hardware import make_real_env
     from bc2rl.teleop.display import OperatorDisplay
     from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
     from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, RecordingStats, expert_source
@@ -89,12 +94,26 @@ def record(
         raise UserError("--keys-file goes with --source keys")
     if expert_style != "precise" and source != "expert":
         raise UserError("--expert-style goes with --source expert")
-    show_gui = has_display() if gui is None else gui
+    show_gui = (has_display() and robot is None) if gui is None else gui
     if show_gui and not has_display():
         raise UserError("--gui needs a display (none found): drop --gui")
-    env = make_env(task, **env_kwargs)
-    cam = (camera_size, camera_size) if camera else None
+    if robot is not None and (show_gui or camera):
+        raise UserError("--robot records the real arm: drop --gui and --camera (no camera is set up)")
+    setup = load(robot) if robot is not None else None
     keys = None
+    if setup is not None:  # the keys are the operator's on the real arm from the first reset on
+        try:
+            keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard)
+        except KeySourceError as e:
+            raise UserError(str(e)) from None
+        operator, keys = panel_operator(keys)
+        with robot_faults():
+            env = make_real_env(task, setup, operator, variant)
+        env_kwargs = dict(env.unwrapped.spec.kwargs) if env.unwrapped.spec else env_kwargs
+        env_kwargs = {k: v for k, v in env_kwargs.items() if k != "world"}
+    else:
+        env = make_env(task, **env_kwargs)
+    cam = (camera_size, camera_size) if camera else None
     try:
         try:
             who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
@@ -108,7 +127,8 @@ def record(
             if source == "expert":
                 commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)
             else:
-                keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
+                if keys is None:
+                    keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
                 commands = KeyboardCommands(keys, keymap_obj, env.unwrapped.delta)
         except (DatasetError, KeySourceError, ValueError) as e:
             raise UserError(str(e)) from None
@@ -116,11 +136,11 @@ def record(
                                 console, env=env) if display else None
         stats = RecordingStats()
         try:
-            if panel:
-                with panel:
-                    record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel, stats=stats)
-            else:
-                record_loop(env, commands, writer, episodes, seed=seed, camera=cam, stats=stats)
+            with robot_faults(), (panel or contextlib.nullcontext()):
+                record_loop(env, commands, writer, episodes, seed=seed, camera=cam, display=panel, stats=stats)
+        except typer.Exit:
+            _session_summary(stats, writer.num_episodes, dataset)
+            raise
         except KeyboardInterrupt:
             console.print("[yellow]interrupted:[/] the current episode was discarded")
             _session_summary(stats, writer.num_episodes, dataset)

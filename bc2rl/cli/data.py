@@ -64,8 +64,11 @@ def datasets_replay(
     gui: bool = typer.Option(False, help="Show the replay in the PyBullet GUI, at the recorded rate."),
     video: Path | None = typer.Option(None, help="Write the replay to this .mp4 file."),
     overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
+    robot: str | None = typer.Option(None, help="Re-execute it on the real arm: a setup file or a port (docs/REAL.md)."),
+    keys_file: Path | None = typer.Option(None, help="--robot: the operator's keys from a file (else the keyboard)."),
 ) -> None:
-    """Re-execute an episode's actions from its recorded initial state and check it matches."""
+    """Re-execute an episode's actions from its recorded initial state and check it matches (in simulation, or
+    on the real arm with --robot: the errors then measure the gap between the worlds)."""
     from bc2rl.datasets.lerobot_io import DatasetError
     from bc2rl.datasets.replay import REPLAY_TOLERANCE, replay_episode
     from bc2rl.teleop.keys import has_display
@@ -74,8 +77,18 @@ def datasets_replay(
         raise UserError("--gui and --video are exclusive: the GUI renders no frames to record")
     if gui and not has_display():
         raise UserError("--gui needs a display (none found): use --video replay.mp4 instead")
+    make = None
+    if robot is not None:
+        from bc2rl.cli.robot import load, real_env_factory
+
+        if gui or video is not None:
+            raise UserError("--robot replays on the real arm: drop --gui and --video")
+        make = real_env_factory(load(robot), keys_file)
+    from bc2rl.cli.robot import robot_faults
+
     try:
-        result = replay_episode(dataset, episode, gui=gui, video=video, overwrite=overwrite)
+        with robot_faults():
+            result = replay_episode(dataset, episode, gui=gui, video=video, overwrite=overwrite, make=make)
     except (DatasetError, FileExistsError, ValueError) as e:
         raise UserError(str(e)) from None
     table = Table(title=f"replay of episode {episode} of {dataset}", show_header=False)

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, MIN_VAL_EPISODES
+from bc2rl.cli.robot import load, real_env_factory, robot_faults
 from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, ENV_KWARGS_HELP, EVAL_MODE_HELP,
                               PPO_OPTION_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP,
                               TORCH_THREADS_HELP, UserError, VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task,
@@ -294,9 +295,12 @@ def eval_cmd(
     overwrite: bool = typer.Option(False, help="Replace an existing --video file."),
     seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed (default: the first held-out seed, "
                              "disjoint from demonstrations, curves and expert development)."),
+    robot: str | None = typer.Option(None, help="Deploy on the real arm (a setup file or a port; docs/REAL.md): "
+                                     "the first mode only, the operator setting the valve before each episode."),
+    keys_file: Path | None = typer.Option(None, help="--robot: the operator's keys from a file (else the keyboard)."),
 ) -> None:
     """Success rate (95 % CI), mean return and length, deterministic and stochastic (a LeRobot
-    policy: the one way it acts, its select_action)."""
+    policy: the one way it acts, its select_action); on the real arm with --robot."""
     from bc2rl.envs import make_env
     from bc2rl.envs.video import FrameRecorder, VideoWriter
     from bc2rl.policy.evaluation import ModelError, check_spaces, evaluate
@@ -315,24 +319,32 @@ def eval_cmd(
         if variant:
             env_kwargs = {**env_kwargs, **check_task(run_task, variant)}
         render_mode = "human" if gui else ("rgb_array" if video else None)
-        env = loaded.wrap(make_env(run_task, render_mode=render_mode, **env_kwargs))
+        if robot is not None:
+            if gui or video is not None:
+                raise UserError("--robot deploys on the real arm: drop --gui and --video")
+            with robot_faults():
+                env = loaded.wrap(real_env_factory(load(robot), keys_file)(run_task, env_kwargs))
+        else:
+            env = loaded.wrap(make_env(run_task, render_mode=render_mode, **env_kwargs))
         writer = VideoWriter(video, fps=env.metadata["render_fps"], overwrite=overwrite) if video else None
         check_spaces(policy, env)
     except (ModelError, FileExistsError, ValueError) as e:
         raise UserError(str(e)) from None
     try:
-        modes = loaded.modes[:1] if gui else loaded.modes
+        modes = loaded.modes[:1] if gui or robot is not None else loaded.modes
         metrics = {}
         for mode in modes:
             wrapped = FrameRecorder(env, writer) if writer and mode == modes[0] else env
-            metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped, seed=seed))
+            with robot_faults():
+                metrics.update(evaluate(policy, run_task, env_kwargs, episodes, modes=(mode,), env=wrapped, seed=seed))
         if writer:
             writer.close()
     finally:
         if writer:
             writer.abort()
         env.close()
-    _print_eval(f"{kind.upper()} {model} on {run_task}", metrics)
+    where = f" on the real arm ({robot})" if robot is not None else ""
+    _print_eval(f"{kind.upper()} {model} on {run_task}{where}", metrics)
     if video:
         console.print(f"video: {video}")
 

@@ -44,6 +44,9 @@ EPISODE_LOG = Path("meta") / "bc2rl_episodes.jsonl"
 SIDECAR_FORMAT = 2
 _ENTRY_KEYS = ("episode_index", "seed", "configuration")
 ROBOT_TYPE = "openmanipulator_x"
+#: LeRobot's ``robot_type`` of a dataset by the world it was recorded in (the sidecar's ``world``
+#: says it too; datasets from before it are simulated), so that sim and real data never mix silently.
+ROBOT_TYPES = {"sim": "openmanipulator_x_sim", "real": ROBOT_TYPE}
 
 
 class DatasetError(Exception):
@@ -365,6 +368,8 @@ class DatasetWriter:
         self.features = dataset_features(env, camera)
         self.camera = camera
         self.env_kwargs = _jsonable(dict(env_kwargs))
+        self.world = getattr(env.unwrapped, "world", None)
+        self.world = "sim" if self.world is None else self.world.name
         self._ds = None
         self._work = _beside(self.root, "recording")  # where LeRobot writes
         self._published: dict[str, tuple[int, int, int]] = {}  # work-copy files as last published
@@ -384,7 +389,8 @@ class DatasetWriter:
                 self.sidecar = self._check_resumable()
             else:
                 self.sidecar = {"format": SIDECAR_FORMAT, "task": self.spec.name, "env_kwargs": self.env_kwargs,
-                                "fps": self.fps, "features": _comparable_features(self.features), "episodes": []}
+                                "fps": self.fps, "features": _comparable_features(self.features), "episodes": [],
+                                "world": self.world, "robot_type": ROBOT_TYPES[self.world]}
                 if source is not None:  # who drove the first session (keys, or the expert and its settings)
                     self.sidecar["source"] = _jsonable(dict(source))
         except BaseException:
@@ -414,6 +420,9 @@ class DatasetWriter:
         if sidecar is None:
             raise DatasetError(f"{self.root} was not recorded by bc2rl (no {SIDECAR}): cannot resume it")
         differences = []
+        if sidecar.get("world", "sim") != self.world:
+            differences.append(f"it was recorded on the {sidecar.get('world', 'sim')} arm and this session runs on the "
+                               f"{self.world} one (record into another folder)")
         if sidecar["task"] != self.spec.name:
             differences.append(f"task {sidecar['task']} vs {self.spec.name}")
         if sidecar["env_kwargs"] != self.env_kwargs:
@@ -444,7 +453,7 @@ class DatasetWriter:
                 self._ds = open_dataset(self._work, repo_id=repo_id_for(self.root))
             else:
                 self._ds = _lerobot().create(repo_id_for(self.root), fps=self.fps, features=self.features,
-                                             root=self._work, robot_type=ROBOT_TYPE, use_videos=self.camera is not None)
+                                             root=self._work, robot_type=ROBOT_TYPES[self.world], use_videos=self.camera is not None)
         return self._ds
 
     def prepare(self) -> None:

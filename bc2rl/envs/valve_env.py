@@ -194,7 +194,7 @@ class ValveEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode. ``options={"configuration": {...}}`` replays a recorded start exactly."""
         super().reset(seed=seed)
-        config = dict((options or {}).get("configuration") or self.world.configuration(self._sample_configuration()))
+        config = self.world.configuration(dict((options or {}).get("configuration") or self._sample_configuration()))
         self.configuration = config
         self.valve_centre = np.array([config["valve_x"], config["valve_z"]])
         self.handle_angle = float(config["handle_angle"])

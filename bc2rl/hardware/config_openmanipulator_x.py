@@ -35,6 +35,7 @@ class OpenManipulatorXConfig(RobotConfig):
     @classmethod
     def from_setup(cls, arm: ArmSetup, calibration_dir=None, **overrides) -> "OpenManipulatorXConfig":
         """The config a setup file's ``arm`` section gives."""
+        calibration_dir = calibration_dir or arm.calibration_dir
         return cls(id=arm.id, calibration_dir=None if calibration_dir is None else Path(calibration_dir), port=arm.port, baudrate=arm.baudrate,
                    ids=dict(arm.ids), max_relative_target=arm.max_step, gripper_current=arm.gripper_current,
                    release_on_disconnect=arm.release_on_disconnect, **overrides)

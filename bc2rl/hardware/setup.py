@@ -42,6 +42,7 @@ class ArmSetup:
     gripper_current: int = 200  # Goal_Current of the gripper (ROBOTIS's; about 0.54 A)
     grip_current: int = 120  # |Present_Current| above which a stalled close counts as holding
     release_on_disconnect: bool = False  # torque off on disconnect, only where the arm rests (docs/REAL.md)
+    calibration_dir: str | None = None  # where the calibration is kept (None: LeRobot's own folder)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,8 @@ def _arm(data: Any) -> ArmSetup:
     _number("arm.settle_timeout", arm.settle_timeout, 0.05, 30)
     _number("arm.gripper_current", arm.gripper_current, 1, 1193, integer=True)
     _number("arm.grip_current", arm.grip_current, 1, 1193, integer=True)
+    if arm.calibration_dir is not None and (not isinstance(arm.calibration_dir, str) or not arm.calibration_dir):
+        raise _fail("arm.calibration_dir", f"{arm.calibration_dir!r} is not a folder", "give a path or leave it out")
     if not isinstance(arm.release_on_disconnect, bool):
         raise _fail("arm.release_on_disconnect", f"{arm.release_on_disconnect!r} is not true/false", "write true or false")
     return ArmSetup(**{**asdict(arm), "ids": ids, "max_step": float(arm.max_step),

@@ -20,7 +20,10 @@ DEFAULT_JOINT_KEYS: dict[int, tuple[str, str]] = {1: ("y", "h"), 2: ("u", "j"), 
 #: ROBOTIS's gripper keys (open, close), for tasks that drive the gripper.
 DEFAULT_GRIPPER_KEYS: tuple[str, str] = ("g", "f")
 #: Episode controls, as in lerobot-record (with letter aliases for terminals without arrows).
-CONTROL_KEYS: dict[str, str] = {"right": "end", "n": "end", "left": "rerecord", "r": "rerecord", "esc": "stop", "q": "stop"}
+CONTROL_KEYS: dict[str, str] = {"right": "end", "n": "end", "left": "rerecord", "r": "rerecord", "esc": "stop", "q": "stop",
+                                "space": "estop"}
+#: The emergency stop (the real arm holds where it is and the session ends) and the operator's confirmation.
+ESTOP_KEY, CONFIRM_KEYS = "space", ("enter", "c")
 
 
 class KeySourceError(Exception):
@@ -73,7 +76,7 @@ class KeyMap:
         moves = "  ".join(f"joint{j} {self.joint_keys[j][0]}/{self.joint_keys[j][1]}" for j in self.active_joints)
         if self.gripper:
             moves += f"  gripper open {self.gripper_keys[0]} / close {self.gripper_keys[1]}"
-        return f"{moves}   → or n: save episode   ← or r: re-record   Esc or q: save and stop"
+        return f"{moves}   → or n: save episode   ← or r: re-record   Esc or q: save and stop   space: emergency stop"
 
 
 class KeySource:
@@ -151,6 +154,8 @@ class TerminalKeySource(KeySource):
         ch = self._getch()
         if ch == "\x03":
             raise KeyboardInterrupt
+        if ch in (" ", "\n", "\r"):
+            return "space" if ch == " " else "enter"
         if ch != "\x1b":
             return ch.lower() if ch.strip() else None
         # an arrow is ESC [ C (or ESC O C); ESC followed by anything else, or by nothing, is Escape
@@ -186,7 +191,7 @@ class PynputKeySource(KeySource):
     def on_press(self, key) -> None:
         """pynput's press handler: queue the key's normalised name."""
         if isinstance(key, self._keyboard.Key):
-            if key.name in ("right", "left", "esc", "up", "down"):
+            if key.name in ("right", "left", "esc", "up", "down", "space", "enter"):
                 self._queue.put(key.name)
         elif getattr(key, "char", None):
             self._queue.put(key.char.lower())
@@ -220,7 +225,7 @@ class GuiKeySource(KeySource):
             raise KeySourceError("--keyboard gui needs the PyBullet window: add --gui (and a display)")
         self.client, self._p = env.unwrapped.client, p
         self._names = {p.B3G_RIGHT_ARROW: "right", p.B3G_LEFT_ARROW: "left", p.B3G_UP_ARROW: "up",
-                       p.B3G_DOWN_ARROW: "down", 27: "esc"}
+                       p.B3G_DOWN_ARROW: "down", 27: "esc", 32: "space", 13: "enter", p.B3G_RETURN: "enter"}
         self._pending: list[str] = []
         self._down: set[int] = set()  # keys whose press was seen and whose release was not
 

@@ -2,7 +2,7 @@
 
 A command is a joint-increment vector (rad, one per active joint), or an episode control:
 ``end`` (save the episode), ``rerecord`` (discard it and start it again), ``stop`` (save what is
-done and stop). Keyboard, scripted keys and the scripted expert all go through this same loop.
+done and stop), ``estop`` (discard it, hold the arm and stop at once). Keyboard, scripted keys and the scripted expert all go through this same loop.
 """
 
 from __future__ import annotations
@@ -112,6 +112,8 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                 if cmd is None:
                     continue
                 if isinstance(cmd, str):
+                    if cmd == "estop":  # the episode is discarded; the real arm holds where it is
+                        _emergency_stop(env)
                     if cmd == "rerecord":
                         writer.discard_episode()
                         stats.discarded += 1
@@ -143,3 +145,13 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
     finally:
         writer.close()
     return stats
+
+
+def _emergency_stop(env) -> None:
+    """Stop the session at once: the real arm holds its pose; the current episode is discarded."""
+    from bc2rl.hardware.world import EmergencyStop
+
+    world = env.unwrapped.world
+    if world.name == "real":
+        world.robot.hold()
+    raise EmergencyStop("emergency stop: the arm holds where it is; the current episode was discarded")

@@ -1,0 +1,201 @@
+"""``robot``: the real arm's setup file, its check, calibration, release, and the emulated bus."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from bc2rl.cli.common import UserError, app, console, err_console
+
+robot_app = typer.Typer(help="The real OpenManipulator-X: setup file, check, calibrate, release, emulate.",
+                        no_args_is_help=True)
+app.add_typer(robot_app, name="robot")
+
+ROBOT_HELP = ("Run on the real arm: a setup file (`robot init` writes one) or a port with the defaults "
+              "(docs/REAL.md).")
+
+
+def load(spec: str):
+    """The setup ``spec`` names, or a one-line UserError."""
+    from bc2rl.hardware.setup import SetupError, load_setup
+
+    try:
+        return load_setup(spec)
+    except SetupError as e:
+        raise UserError(str(e)) from None
+
+
+@contextlib.contextmanager
+def robot_faults():
+    """Faults of the arm, its sensor or the operator's stop: one line and exit code 1 (data kept)."""
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+    from bc2rl.hardware.setup import SetupError
+    from bc2rl.hardware.valve_sensor import SensorFault
+    from bc2rl.hardware.world import EmergencyStop
+
+    try:
+        yield
+    except SetupError as e:
+        raise UserError(str(e)) from None
+    except (RobotFault, SensorFault, EmergencyStop) as e:
+        err_console.print(f"[bold red]stopped:[/] {e}", soft_wrap=True, highlight=False)
+        raise typer.Exit(1) from None
+
+
+def panel_operator(keys):
+    """The operator for a real-arm session, reading ``keys`` (wrapped so the emergency stop is always seen)."""
+    from bc2rl.teleop.operator import PanelOperator, WatchedKeys
+
+    watched = keys if isinstance(keys, WatchedKeys) else WatchedKeys(keys)
+    return PanelOperator(watched, err_console), watched
+
+
+def operator_keys(keys_file: Path | None, keyboard: str = "auto"):
+    """The operator and the watched key source of a real-arm session (``keys_file``: scripted keys)."""
+    from bc2rl.teleop.keys import FileKeySource, KeySourceError, open_key_source
+
+    try:
+        keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard)
+    except KeySourceError as e:
+        raise UserError(str(e)) from None
+    return panel_operator(keys)
+
+
+def real_env_factory(setup, keys_file: Path | None = None):
+    """``make(task, env_kwargs)`` building the task's env on the real arm of ``setup``."""
+    from bc2rl.hardware import make_real_env
+
+    def make(task: str, env_kwargs: dict):
+        operator, _ = operator_keys(keys_file)
+        return make_real_env(task, setup, operator, env_kwargs=env_kwargs)
+
+    return make
+
+
+@robot_app.command("init")
+def init(setup: Path = typer.Argument(..., help="Setup file to write (.yaml)."),
+         port: str = typer.Option("/dev/ttyUSB0", help="The arm's port.")) -> None:
+    """Write a commented setup file with the defaults, to measure and edit."""
+    from bc2rl.hardware.setup import setup_template
+
+    if setup.exists():
+        raise UserError(f"{setup} already exists: edit it, or give another name")
+    if setup.suffix.lower() not in (".yaml", ".yml"):
+        raise UserError(f"{setup}: name the file .yaml")
+    setup.write_text(setup_template(port))
+    console.print(f"wrote {setup}: measure the valve's axle from the robot base and edit it, then "
+                  f"`python cli.py robot check {setup}`")
+
+
+@robot_app.command("check")
+def check(setup: str = typer.Argument(..., help="Setup file, or a port.")) -> None:
+    """Ping every servo; model, firmware, voltage, temperature, mode, limits in one table; exit 1 on anything wrong."""
+    from bc2rl.hardware.check import COLUMNS, check_setup, format_row
+
+    s = load(setup)
+    report = check_setup(s)
+    if report.rows:
+        table = Table(title=f"servos on {s.arm.port} at {s.arm.baudrate} baud")
+        for col in COLUMNS:
+            table.add_column(col, justify="left" if col == "servo" else "right")
+        for row in report.rows:
+            table.add_row(*format_row(row))
+        console.print(table)
+    for note in report.notes:
+        console.print(f"note: {note}", highlight=False)
+    if not report.ok:
+        for problem in report.problems:
+            err_console.print(f"[bold red]problem:[/] {problem}", soft_wrap=True, highlight=False)
+        raise typer.Exit(1)
+    console.print("[green]every servo answers and reads as expected[/]")
+
+
+def _robot(s, calibration_dir: Path | None = None):
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
+
+    return OpenManipulatorX(OpenManipulatorXConfig.from_setup(s.arm, calibration_dir))
+
+
+@robot_app.command("calibrate")
+def calibrate(setup: str = typer.Argument(..., help="Setup file, or a port."),
+              calibration_dir: Path | None = typer.Option(None, help="Where to keep it (default: LeRobot's)."),
+              ) -> None:
+    """Check the arm's zero with the operator, write the URDF's limits to the servos, save the calibration."""
+    s = load(setup)
+    robot = _robot(s, calibration_dir)
+    with robot_faults():
+        robot.bus.port_handler.baudrate = s.arm.baudrate
+        try:
+            robot.bus.connect()
+        except (ConnectionError, RuntimeError) as e:
+            from bc2rl.hardware.openmanipulator_x import RobotFault, _first_problem
+
+            raise RobotFault(_first_problem(str(e), s.arm.port)) from None
+        try:
+            robot.calibrate()
+        finally:
+            robot.bus.port_handler.closePort()
+
+
+@robot_app.command("release")
+def release(setup: str = typer.Argument(..., help="Setup file, or a port."),
+            yes: bool = typer.Option(False, "--yes", help="Do not ask (the arm is supported or rests).")) -> None:
+    """Torque off on every servo: support the arm first, it falls under gravity."""
+    s = load(setup)
+    if not yes and input("Torque off: joint2 and joint3 fall. Is the arm supported or resting? [y/N] ").strip().lower() != "y":
+        raise UserError("not released: support the arm, then run again (or pass --yes)")
+    import dynamixel_sdk as dxl
+
+    from lerobot.motors.dynamixel.tables import X_SERIES_CONTROL_TABLE
+
+    port, packets = dxl.PortHandler(s.arm.port), dxl.PacketHandler(2.0)
+    port.baudrate = s.arm.baudrate
+    if not port.openPort():
+        raise UserError(f"cannot open {s.arm.port}: check the port")
+    try:
+        failed = [i for i in s.arm.ids.values()
+                  if packets.write1ByteTxRx(port, i, X_SERIES_CONTROL_TABLE["Torque_Enable"][0], 0)[0] != dxl.COMM_SUCCESS]
+    finally:
+        port.closePort()
+    if failed:
+        raise UserError(f"servo IDs {failed} did not answer: their torque may still be on")
+    console.print("torque off on every servo")
+
+
+@robot_app.command("emulate")
+def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default: the defaults)."),
+            link: str = typer.Option("/tmp/omx", help="The emulated port: a symlink to its pseudo-terminal."),
+            task: str = typer.Option("reach-valve", help="The task whose physics the simulated arm runs."),
+            valve_link: str | None = typer.Option(None, help="A valve encoder on its own bus: its port's symlink."),
+            ) -> None:
+    """Serve an emulated OpenManipulator-X (Protocol 2.0 on a pseudo-terminal, backed by the simulated arm in
+    real time) until Ctrl-C: point a setup's port at LINK to rehearse a session. Type an angle (degrees) and
+    Enter to set the valve, as an operator's hand would."""
+    import math
+
+    from bc2rl.cli.common import check_task
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+    from bc2rl.hardware.setup import parse_setup
+
+    check_task(task)
+    s = load(setup) if setup else parse_setup({})
+    try:
+        emu = EmulatedSetup(s, task=task, link=link, valve_link=valve_link)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    with emu:
+        console.print(f"emulated OpenManipulator-X on [bold]{emu.port}[/] (IDs {sorted(s.arm.ids.values())}, "
+                      f"{s.arm.baudrate} baud); in your setup file: arm.port: {emu.port}. Ctrl-C stops.")
+        try:
+            while True:
+                line = input("valve angle (degrees)> ").strip()
+                try:
+                    emu.arm.set_valve_angle(math.radians(float(line)))
+                except ValueError:
+                    console.print("type a number of degrees (0 upright, + away from the arm)")
+        except (KeyboardInterrupt, EOFError):
+            console.print("emulator stopped")

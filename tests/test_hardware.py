@@ -1,0 +1,257 @@
+"""The real-arm stack end to end on the emulated servo bus: dynamixel-sdk → pty → emulator → PyBullet."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bc2rl.hardware.setup import SetupError, load_setup, parse_setup
+
+pytestmark = pytest.mark.xdist_group("emulated_arm")  # one emulator per worker, shared by the module
+
+runner = CliRunner()
+
+
+def _write_setup(path: Path, port: str, cal: Path, **arm) -> Path:
+    import yaml
+
+    path.write_text(yaml.safe_dump({"arm": {"port": port, "calibration_dir": str(cal), **arm}}))
+    return path
+
+
+@pytest.mark.parametrize("data, key", [
+    ({"arm": {"baudrate": 12345}}, "arm.baudrate"),
+    ({"arm": {"ids": {"joint1": 11, "joint2": 11, "joint3": 13, "joint4": 14, "gripper": 15}}}, "arm.ids"),
+    ({"arm": {"speed": 1}}, "arm.speed"),
+    ({"valve": {"axle": [2.0, 0.1]}}, "valve.axle"),
+    ({"valve": {"sensor": {"type": "serial", "port": "/dev/ttyACM0"}}}, "valve.sensor.calibration"),
+    ({"valve": {"sensor": {"type": "dynamixel", "id": 12}}}, "valve.sensor.id"),
+    ({"valve": {"handle_length": "long"}}, "valve.handle_length"),
+])
+def test_setup_file_refuses_bad_values_in_one_line(data, key):
+    with pytest.raises(SetupError) as e:
+        parse_setup(data)
+    assert str(e.value).startswith(f"setup {key}:") and "\n" not in str(e.value)
+
+
+def test_setup_file_yaml_and_port(tmp_path):
+    from bc2rl.hardware.setup import setup_template
+
+    f = tmp_path / "omx.yaml"
+    f.write_text(setup_template("/dev/ttyACM0"))
+    s = load_setup(f)
+    assert s.arm.port == "/dev/ttyACM0" and s.arm.ids["gripper"] == 15 and s.valve.sensor.type == "none"
+    assert load_setup("/dev/ttyUSB3").arm.port == "/dev/ttyUSB3"
+    with pytest.raises(SetupError, match="robot init"):
+        load_setup(tmp_path / "missing.yaml")
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    """The emulated arm (reach-valve physics) and a calibrated setup file pointing at it."""
+    import builtins
+
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
+
+    root = tmp_path_factory.mktemp("rig")
+    setup_file = _write_setup(root / "omx.yaml", str(root / "omx"), root / "cal")
+    setup = load_setup(setup_file)
+    emu = EmulatedSetup(setup, task="reach-valve", link=str(root / "omx"))
+    emu.start()
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm))
+    answer, builtins.input = builtins.input, lambda *a: "y"
+    try:
+        robot.connect(calibrate=True)
+    finally:
+        builtins.input = answer
+    robot.disconnect()
+    yield {"emu": emu, "setup": setup, "file": setup_file, "root": root}
+    emu.close()
+
+
+def test_robot_check_passes_on_the_emulated_arm(rig):
+    from bc2rl.cli import app
+
+    result = runner.invoke(app, ["robot", "check", str(rig["file"])])
+    assert result.exit_code == 0, result.output
+    assert "every servo answers" in result.output and "1020" in result.output
+
+
+@pytest.mark.parametrize("fault, expected", [
+    ("missing", "servo ID 13 (joint3) does not answer"),
+    ("model", "servo ID 12 (joint2) is model 1060"),
+    ("baud", "but IDs 11, 12, 13, 14, 15 answer at 1000000"),
+])
+def test_robot_check_names_the_faulty_servo(tmp_path, fault, expected):
+    from bc2rl.cli import app
+    from bc2rl.hardware.emulator import EmulatedServo, ServoBusEmulator
+
+    servos = [EmulatedServo(i, model_number=1060 if (fault == "model" and i == 12) else 1020) for i in range(11, 16)]
+    with ServoBusEmulator(servos, link=tmp_path / "bus") as bus:
+        if fault == "missing":
+            bus.remove(13)
+        setup = _write_setup(tmp_path / "s.yaml", str(tmp_path / "bus"), tmp_path / "cal",
+                             **({"baudrate": 57600} if fault == "baud" else {}))
+        result = runner.invoke(app, ["robot", "check", str(setup)])
+    assert result.exit_code == 1
+    assert expected in " ".join(result.output.split())
+
+
+def test_connect_refuses_an_unverified_calibration(rig, tmp_path):
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX, RobotFault
+
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(rig["setup"].arm, calibration_dir=tmp_path))
+    with pytest.raises(RobotFault, match="is missing: run `lerobot-calibrate --robot.type=openmanipulator_x"):
+        robot.connect(calibrate=False)
+    assert not robot.is_connected
+
+
+class _Hands:
+    """The operator at the emulated arm: sets the simulated valve as asked, and confirms."""
+
+    def __init__(self, emu) -> None:
+        self.emu = emu
+
+    def set_valve(self, angle_deg, reading_deg):
+        self.emu.arm.set_valve_angle(math.radians(angle_deg))
+        return True
+
+    def emergency_stop(self):
+        return False
+
+
+def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_dataset, tmp_path):
+    from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
+    from bc2rl.hardware import make_real_env
+    from bc2rl.policy.evaluation import evaluate
+
+    run_bc(expert_dataset("reach-valve", 6), "reach-valve", tmp_path / "bc", BCConfig(epochs=30, seed=0))
+    policy, meta = load_bc(tmp_path / "bc")
+    sim = evaluate(policy, "reach-valve", meta["env_kwargs"], 6, modes=("deterministic",), seed=0)["deterministic"]
+    env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), env_kwargs=meta["env_kwargs"])
+    try:
+        real = evaluate(policy, "reach-valve", meta["env_kwargs"], 6, modes=("deterministic",), env=env,
+                        seed=0)["deterministic"]
+        assert env.unwrapped.world.name == "real" and env.unwrapped.world.settle_times
+    finally:
+        env.close()
+    assert real["success_rate"] == sim["success_rate"]
+    assert abs(real["mean_length"] - sim["mean_length"]) <= 2
+
+
+def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
+    from bc2rl.cli import app
+    from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter, open_dataset, read_sidecar
+    from bc2rl.envs import make_env
+
+    keys = tmp_path / "keys.txt"
+    keys.write_text("enter u i i n enter k j n")  # per episode: confirm the valve, three moves, save
+    out = tmp_path / "real"
+    result = runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(out), "--episodes", "2",
+                                 "--keys-file", str(keys), "--no-display", "--robot", str(rig["file"])])
+    assert result.exit_code == 0, result.output
+    ds = open_dataset(out)
+    assert ds.num_episodes == 2 and ds.meta.robot_type == "openmanipulator_x"
+    assert read_sidecar(out)["world"] == "real"
+    env = make_env("reach-valve")
+    try:
+        with pytest.raises(DatasetError, match="recorded on the real arm"):
+            DatasetWriter(out, "reach-valve", env, read_sidecar(out)["env_kwargs"], resume=True)
+    finally:
+        env.close()
+
+
+def test_faults_on_the_emulated_arm(rig, tmp_path):
+    """A command out of the work area is refused with nothing sent; a hardware error and a servo that
+    stops answering end the episode with a one-line fault; the other servos keep their torque."""
+    from bc2rl.hardware import make_real_env
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    emu = rig["emu"]
+    env = make_real_env("reach-valve", rig["setup"], _Hands(emu))
+    u = env.unwrapped
+    try:
+        env.reset(seed=0)
+        joint2 = emu.servo("joint2")
+        goal = joint2.get("Goal_Position")
+        down = u.world.targets.copy()
+        down[1], down[2] = 1.4, 1.3  # the tool point under the plate
+        u.world.command(down)
+        assert u.world.settle()["refused"] == "the tool point would leave the work area"
+        assert joint2.get("Goal_Position") == goal  # nothing was sent
+
+        emu.servo("joint3").set_hardware_error(0x20)
+        with pytest.raises(RobotFault, match=r"servo 13 \(joint3\) reports overload"):
+            env.step(0)
+        emu.servo("joint3").set("Hardware_Error_Status", 0)
+        emu.servo("joint3").set("Torque_Enable", 1)
+
+        emu.servo("joint4").silent = True
+        with pytest.raises(RobotFault, match="stopped answering"):
+            env.step(0)
+        assert joint2.get("Torque_Enable") == 1  # the arm holds: nothing dropped
+    finally:
+        emu.servo("joint4").silent = False
+        env.close()
+    assert emu.servo("joint2").get("Torque_Enable") == 1  # disconnect holds too
+
+
+def test_ctrl_c_mid_episode_keeps_the_dataset(rig, tmp_path):
+    from bc2rl.datasets.lerobot_io import DatasetWriter, open_dataset
+    from bc2rl.hardware import make_real_env
+    from bc2rl.teleop.recorder import CommandSource, record
+
+    class Interrupting(CommandSource):
+        def __init__(self):
+            self.n = 0
+
+        def next(self, obs, info):
+            self.n += 1
+            if self.n == 3:
+                return "end"
+            if self.n == 5:
+                raise KeyboardInterrupt
+            return np.array([0.03, 0.0], dtype=np.float32)
+
+    env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]))
+    try:
+        writer = DatasetWriter(tmp_path / "ds", "reach-valve", env, {})
+        with pytest.raises(KeyboardInterrupt):
+            record(env, Interrupting(), writer, 3)
+    finally:
+        env.close()
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.num_episodes == 1 and len(ds) == 2
+
+
+def test_lerobot_record_with_bc2rl_plugins(rig, tmp_path):
+    """LeRobot's own lerobot-record finds the robot and the keyboard (installed as a plugin) and records."""
+    from bc2rl.datasets.lerobot_io import open_dataset
+
+    keys = tmp_path / "keys.txt"
+    keys.write_text("u u i")
+    s = rig["setup"].arm
+    cmd = [str(Path(sys.executable).with_name("lerobot-record")), "--robot.type=openmanipulator_x",
+           f"--robot.port={s.port}", f"--robot.id={s.id}", f"--robot.calibration_dir={s.calibration_dir}",
+           "--teleop.type=joint_keyboard", "--teleop.source=file", f"--teleop.keys_file={keys}",
+           "--dataset.repo_id=local/lr", f"--dataset.root={tmp_path / 'lr'}", "--dataset.num_episodes=1",
+           "--dataset.episode_time_s=1", "--dataset.reset_time_s=0", "--dataset.fps=10",
+           "--dataset.single_task=reach the valve", "--dataset.push_to_hub=false", "--display_data=false",
+           "--play_sounds=false"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "openmanipulator_x" and info["total_frames"] >= 5
+    actions = open_dataset(tmp_path / "lr").hf_dataset["action"]
+    first, last = np.asarray(actions[0]), np.asarray(actions[-1])
+    assert last[1] - first[1] == pytest.approx(0.03, abs=1e-6)  # the keys' increments, from the present pose
