@@ -202,7 +202,7 @@ def test_pipeline_end_to_end(tmp_path):
 
 def test_compare_cli_refuses_bad_options_in_one_line(tmp_path):
     for flags, says in ((["--methods", "ppo,bc_ppo"], "add bc to --methods"),
-                        (["--env-kwargs", '{"observe_vale": false}'], "unexpected keyword argument 'observe_vale'"),
+                        (["--env-kwargs", '{"observe_vale": false}'], 'unknown env option "observe_vale"'),
                         (["--env-kwargs", "[1]"], "must be a JSON object"),
                         (["--demo-style", "sloppy"], "unknown --demo-style 'sloppy'"),
                         (["--bc-reg-loss", "l1"], "unknown BC term 'l1'"),

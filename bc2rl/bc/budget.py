@@ -16,16 +16,25 @@ budget: the training loss of two minibatches an epoch is too noisy to stop on. d
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from bc2rl.bc.trainer import BCConfig
 
 DEFAULT_EPOCHS = 30
 MIN_STEPS = 200
 MIN_VAL_EPISODES = 2
+
+
+class BudgetSettings(Protocol):
+    """The training settings the budget reads: :class:`bc2rl.bc.trainer.BCConfig` has them all. Named
+    here, so this module needs nothing from the trainer, which imports it."""
+
+    epochs: int | None  # None: the default budget
+    min_steps: int
+    min_val_episodes: int
+    batch_size: int
+    val_fraction: float
+    seed: int
 
 
 def split_episodes(episodes: np.ndarray, val_fraction: float, seed: int,
@@ -41,7 +50,7 @@ def split_episodes(episodes: np.ndarray, val_fraction: float, seed: int,
     return ~val, val
 
 
-def epoch_budget(cfg: BCConfig, train_frames: int) -> int:
+def epoch_budget(cfg: BudgetSettings, train_frames: int) -> int:
     """The most epochs BC runs on ``train_frames`` frames: ``cfg.epochs``, or by default
     ``DEFAULT_EPOCHS`` or as many as make ``cfg.min_steps`` gradient steps, whichever is more."""
     if cfg.epochs is not None:
@@ -49,7 +58,7 @@ def epoch_budget(cfg: BCConfig, train_frames: int) -> int:
     return max(DEFAULT_EPOCHS, math.ceil(cfg.min_steps / max(1, math.ceil(train_frames / cfg.batch_size))))
 
 
-def plan(episodes: np.ndarray, cfg: BCConfig) -> dict:
+def plan(episodes: np.ndarray, cfg: BudgetSettings) -> dict:
     """What BC trains on and for how long (bc_meta.json's ``budget``): episodes and frames on each
     side of the split, gradient steps per epoch and the most epochs."""
     train, val = split_episodes(episodes, cfg.val_fraction, cfg.seed, cfg.min_val_episodes)

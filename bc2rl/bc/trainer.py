@@ -26,6 +26,7 @@ from bc2rl.bc.budget import MIN_STEPS, MIN_VAL_EPISODES, epoch_budget, plan, spl
 from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.actions import command_names
+from bc2rl.envs.options import check_env_options
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
 from bc2rl.policy.network import action_targets, architecture, build_policy, demonstrated_targets, describe_space
 
@@ -96,6 +97,10 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         if key not in ds.features:
             raise BCError(f"{root} has no {key} feature: it was not recorded for a bc2rl task")
     kwargs = {**sidecar.get("env_kwargs", {}), **(env_kwargs or {})}
+    try:
+        check_env_options(spec.name, kwargs)
+    except ValueError as e:
+        raise BCError(f"the env options for {root} (its meta/bc2rl.json's, with those given) are refused: {e}") from None
     env = make_env(spec.name, **kwargs)
     try:
         u = env.unwrapped

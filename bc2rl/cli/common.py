@@ -55,10 +55,11 @@ def check_task(task: str, variant: str = "thesis") -> dict:
 
 
 def parse_env_kwargs(text: str | None, task: str, variant: str) -> dict:
-    """``--env-kwargs`` JSON, checked by building the task's env with it once."""
+    """``--env-kwargs`` JSON, checked (names, types, limits; on top of the variant's options) without
+    building an env, so a command refuses them before it writes anything."""
     import json
 
-    from bc2rl.envs import make_env
+    from bc2rl.envs.options import check_env_options
 
     if not text:
         return {}
@@ -69,9 +70,9 @@ def parse_env_kwargs(text: str | None, task: str, variant: str) -> dict:
     if not isinstance(kwargs, dict):
         raise UserError("--env-kwargs must be a JSON object of env options, e.g. '{\"observe_valve\": false}'")
     try:
-        make_env(task, **{**check_task(task, variant), **kwargs}).close()
-    except (TypeError, ValueError) as e:
-        raise UserError(f"--env-kwargs {text}: {str(e).split(' was raised')[0]} (the README lists the env options)") from None
+        check_env_options(task, {**check_task(task, variant), **kwargs})
+    except ValueError as e:
+        raise UserError(f"--env-kwargs: {e}") from None
     return kwargs
 
 

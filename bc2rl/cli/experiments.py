@@ -76,11 +76,14 @@ def map_cmd(
     spec = get_task(run_task)
     deterministic = spec.evaluates_greedily(env_kwargs) if stochastic is None else not stochastic
     n_cells = math.prod(a.n for a in axes)
-    with Progress(console=console, transient=True) as progress:
-        bar = progress.add_task(f"map: {n_cells} cells × {episodes_per_cell} episodes", total=n_cells)
-        rows = run_map(model, run_task, env_kwargs, axes, episodes_per_cell, deterministic=deterministic, seed=seed,
-                       workers=workers, on_cell=lambda _: progress.advance(bar), backend=backend,
-                       ray_address=ray_address)
+    try:
+        with Progress(console=console, transient=True) as progress:
+            bar = progress.add_task(f"map: {n_cells} cells × {episodes_per_cell} episodes", total=n_cells)
+            rows = run_map(model, run_task, env_kwargs, axes, episodes_per_cell, deterministic=deterministic, seed=seed,
+                           workers=workers, on_cell=lambda _: progress.advance(bar), backend=backend,
+                           ray_address=ray_address)
+    except MapError as e:
+        raise UserError(str(e)) from None
     write_csv(rows, csv_path)
     mode = "greedy" if deterministic else "stochastic"
     plot_map(rows, axes, [training_range(run_task, variant, a.param) for a in axes],
@@ -188,8 +191,8 @@ def sweep(
     eval_episodes: int = typer.Option(30, min=1, help="Curve episodes per evaluation (the score's episodes)."),
     heldout_episodes: int = typer.Option(100, min=1, help="Held-out episodes of each trial's final policy."),
     seed: int = typer.Option(0, help="PPO seed of every trial; the sampler's seed."),
-    storage: str | None = typer.Option(None, help="Optuna storage URL shared by many workers, e.g. "
-                                       "sqlite:///sweep.db (default: a journal file in --out)."),
+    storage: str | None = typer.Option(None, help="Optuna storage shared by many workers: an RDB URL such as "
+                                       "sqlite:///sweep.db, or a journal file's path (default: a journal file in --out)."),
     study_name: str = typer.Option("bc2rl", help="The study's name in the storage."),
     workers: int = typer.Option(1, min=1, help="Trials at once (local processes or Ray tasks)."),
     backend: str = typer.Option("local", help=BACKEND_HELP),
@@ -199,7 +202,7 @@ def sweep(
     from rich.progress import Progress
 
     from bc2rl.experiments.backends import BackendError, check_backend
-    from bc2rl.experiments.sweep import SweepConfig, SweepError, run_sweep
+    from bc2rl.experiments.sweep import SweepConfig, SweepError, check_sweep, run_sweep
 
     check_task(task, variant)
     try:
@@ -208,6 +211,7 @@ def sweep(
                           variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant), timesteps=timesteps,
                           eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                           seed=seed, storage=storage, study_name=study_name)
+        check_sweep(cfg, out)  # its refusals print alone, before the progress bar
         with Progress(console=console) as progress:
             bar = progress.add_task(f"sweep {task}", total=None)
             result = run_sweep(cfg, out, backend=backend, workers=workers, address=ray_address,

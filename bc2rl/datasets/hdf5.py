@@ -26,6 +26,7 @@ import numpy as np
 
 from bc2rl.datasets.lerobot_io import IMAGE_FEATURE, DatasetError, DatasetWriter, load_arrays, open_dataset, read_sidecar
 from bc2rl.envs import TASKS, get_task, make_env
+from bc2rl.envs.options import check_env_options
 
 #: robomimic's EnvType for plain gym environments.
 GYM_ENV_TYPE = 2
@@ -130,6 +131,10 @@ def import_hdf5(path: Path | str, root: Path | str, overwrite: bool = False) -> 
         if not names:
             raise DatasetError(f"{path} holds no demos")
         env_kwargs = env_args.get("env_kwargs") or {}
+        try:
+            check_env_options(task, env_kwargs)
+        except ValueError as e:
+            raise DatasetError(f"{path}'s env_args record env options that are refused: {e}") from None
         first = f["data"][names[0]]
         camera = tuple(first[f"obs/{IMAGE_KEY}"].shape[1:3]) if f"obs/{IMAGE_KEY}" in first else None
         env = make_env(task, **env_kwargs)

@@ -11,6 +11,7 @@ observation is read, as the thesis's arm stopped before each observation.
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any
 
@@ -21,9 +22,10 @@ from gymnasium import spaces
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
+from bc2rl.envs.options import check_env_options
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, sized_valve, valve_shape
 from bc2rl.envs.tasks import (GRIP_RADIUS, GRIP_STEPS, HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT,
-                              REWARD_MODES, VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
+                              VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
                               grip_point, in_work_area)
 from bc2rl.envs.world import PyBulletWorld, World
 
@@ -103,17 +105,12 @@ class ValveEnv(gym.Env):
         render_height: int = 240,
         world: World | None = None,
     ) -> None:
-        active_joints = tuple(int(j) for j in active_joints)
-        if active_joints not in ACTIVE_JOINT_SETS:
-            raise ValueError(f"active_joints {active_joints} is not one of {ACTIVE_JOINT_SETS}")
         if task not in GOAL_ANGLE_DEG and task != "reach":
             raise ValueError(f"task must be 'reach', 'push', 'turn' or 'reach-turn', not {task!r}")
-        if reward_mode not in REWARD_MODES:
-            raise ValueError(f"reward_mode {reward_mode!r} is not one of {', '.join(REWARD_MODES)}")
-        if turn_direction not in TURN_DIRECTIONS:
-            raise ValueError(f"turn_direction {turn_direction!r} is not one of {', '.join(TURN_DIRECTIONS)}")
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']}")
+        options = dict(locals())
+        check_env_options(task, {k: options[k] for k in inspect.signature(ValveEnv.__init__).parameters
+                                 if k not in ("self", "task")})
+        active_joints = tuple(int(j) for j in active_joints)
         self.valve_shape = sized_valve(handle_length, handle_radius, axle_radius, valve_scale)
         #: The grip point's distance from the axle: the thesis's, moved with the handle's length.
         self.grip_radius_nominal = GRIP_RADIUS * self.valve_shape.stem_length / valve_shape().stem_length

@@ -13,6 +13,7 @@ their own writes safe to repeat (Ray retries a job whose worker died): compare's
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -21,6 +22,9 @@ from multiprocessing import get_context
 from bc2rl.processes import die_with_parent
 
 BACKENDS = ("local", "ray")
+#: Seconds a Ray cluster's address has to accept a TCP connection before it counts as unreachable:
+#: ray.init would otherwise retry an unreachable GCS about 20 times, some 35 s each, without a word.
+RAY_CONNECT_TIMEOUT = 3.0
 
 
 class BackendError(Exception):
@@ -34,11 +38,55 @@ class JobResult:
     node: str  # where it ran: "local", or the Ray node's id
 
 
-def check_backend(backend: str, address: str | None = None) -> None:
+def check_backend(backend: str, address: str | None = None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Refuse an unknown backend, a --ray-address without --backend ray, and a Ray cluster address
+    (``address``, else RAY_ADDRESS) where nothing accepts a connection within ``timeout`` seconds."""
     if backend not in BACKENDS:
         raise BackendError(f"unknown backend {backend!r}: choose {' or '.join(BACKENDS)}")
     if address and backend != "ray":
         raise BackendError("--ray-address goes with --backend ray")
+    if backend == "ray":
+        check_ray_address(address, timeout)
+
+
+def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Refuse (one line) a cluster address, ``address`` or else RAY_ADDRESS, that is not HOST:PORT or
+    where nothing accepts a TCP connection within ``timeout`` seconds; no address: an embedded Ray."""
+    address_given = bool(address)
+    flag = "--ray-address" if address_given else "RAY_ADDRESS"
+    address = address or os.environ.get("RAY_ADDRESS")
+    if not address or address == "local":  # local: ray.init starts a cluster of its own
+        return
+    # ray://HOST:PORT is a Ray Client server's address; auto, the cluster `ray start` left on this machine
+    hostport = _local_cluster(flag) if address == "auto" else address.removeprefix("ray://")
+    if hostport is None:
+        return
+    host, _, port = hostport.rpartition(":")
+    host = host.strip("[]")  # an IPv6 literal, [::1]:6379
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise BackendError(f"{flag} {address} is not HOST:PORT: give the head node's address as "
+                           "`ray start --head` prints it, e.g. 10.0.0.1:6379")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:  # refused, timed out, unknown host, no route
+        why = f"no answer within {timeout:g} s" if isinstance(e, TimeoutError) else (e.strerror or type(e).__name__).lower()
+        raise BackendError(f"no Ray cluster at {address} ({why}): start one with `ray start "
+                           f"--head`, fix {flag}, or {'drop' if address_given else 'unset'} it for an embedded Ray") from None
+
+
+def _local_cluster(flag: str) -> str | None:
+    """HOST:PORT of the cluster ``auto`` joins (the one `ray start` left on this machine), by Ray's own
+    lookup, or a BackendError if there is none; None if this Ray cannot say (ray.init will look)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # as _run_ray: before Ray is imported
+    try:
+        from ray._private.services import canonicalize_bootstrap_address_or_die
+    except ImportError:  # no Ray (run_jobs says how to install it), or a Ray that moved its lookup
+        return None
+    try:
+        return canonicalize_bootstrap_address_or_die("auto")
+    except ConnectionError as e:  # none, or several
+        raise BackendError(f"{flag} auto: {str(e).split('. ')[0]}: give the cluster's HOST:PORT, start one with "
+                           f"`ray start --head`, or drop {flag} for an embedded Ray") from None
 
 
 def _one_thread(fn: Callable, args: tuple):

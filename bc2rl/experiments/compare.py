@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bc2rl.envs.options import check_env_options
 from bc2rl.envs.rollout import wilson_interval
 from bc2rl.experiments.backends import BackendError, check_backend, run_jobs
 
@@ -97,6 +98,7 @@ class CompareConfig:
             raise ValueError("the BC→PPO and residual-over-BC methods start from BC's runs: add bc to --methods")
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
+        check_env_options(self.task, self.env_options())  # before compare.json, the dataset or any run
         try:
             check_backend(self.backend, self.ray_address)
         except BackendError as e:

@@ -19,6 +19,7 @@ import numpy as np
 
 from bc2rl.envs import get_task, make_env
 from bc2rl.envs.experts import make_expert
+from bc2rl.envs.options import check_env_options
 from bc2rl.envs.rollout import run_episodes, wilson_interval
 from bc2rl.experiments.backends import run_jobs
 from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, predictor
@@ -138,6 +139,11 @@ def run_map(model: str, task: str, env_kwargs: dict, axes: list[Axis], episodes_
         raise MapError("pass one axis (--x) for a curve or two different ones (--x and --y) for a map")
     grid = np.meshgrid(*(a.values() for a in axes), indexing="ij")
     cells = [{a.param: float(g.flat[i]) for a, g in zip(axes, grid)} for i in range(grid[0].size)]
+    for cell in cells:  # before any job: an axis past an option's limits (negative friction) fails them all
+        try:
+            check_env_options(task, cell_kwargs(env_kwargs, cell))
+        except ValueError as e:
+            raise MapError(f"the cell {cell} is beyond what the env accepts, narrow the axis ({e})") from None
     args = [(model, task, env_kwargs, cell, episodes_per_cell, seed, deterministic) for cell in cells]
     jobs = run_jobs(_run_cell, args, backend=backend, workers=workers or min(len(cells), os.cpu_count() or 1),
                     address=ray_address, on_done=(lambda job: on_cell(job.value)) if on_cell else None)

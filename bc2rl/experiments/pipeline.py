@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from bc2rl.bc.trainer import load_bc, run_bc
+from bc2rl.bc.trainer import load_bc, load_demonstrations, run_bc
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import LABELS, bc_run_config
 from bc2rl.experiments.demos import record_demos
@@ -32,6 +32,8 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
     out = Path(out)
     say = on_stage or (lambda stage, text: None)
     env_kwargs = get_task(task).env_kwargs(variant)
+    if dataset is not None:  # demonstrations BC cannot train on (other task, bad env options) are refused before out
+        load_demonstrations(dataset, task)[1].close()
     prepare_out(out, overwrite)
     t0 = time.perf_counter()
     times = {}

@@ -9,10 +9,10 @@ the search rewards learning fast and staying up; each trial's final policy is al
 held-out episodes, which choose nothing and report how the chosen settings generalise.
 
 The study lives in an Optuna storage: by default a journal file in the sweep folder
-(``optuna.journal``), or any storage URL (``sqlite:///…``, ``postgresql://…``) that workers on
-many machines share. Trials run as jobs of :mod:`bc2rl.experiments.backends` (local processes or
-Ray tasks), each loading the study, so a sweep resumes where it stopped: ``trials`` is the total
-it aims at, and finished trials count. Writes ``trials.csv`` and ``trials.md`` (one row per
+(``optuna.journal``), or another journal file, or an RDB URL (``sqlite:///…``, ``postgresql://…``)
+that workers on many machines share. Trials run as jobs of :mod:`bc2rl.experiments.backends`
+(local processes or Ray tasks), each loading the study, so a sweep resumes where it stopped:
+``trials`` is the total it aims at, and finished trials count. Writes ``trials.csv`` and ``trials.md`` (one row per
 trial) and ``best.json`` (the best trial's settings and the command that reruns them).
 """
 
@@ -51,6 +51,8 @@ OPTIONS = {"learning_rate": "--learning-rate", "ent_coef": "--ent-coef", "clip_r
            "value_pretrain_epochs": "--value-pretrain", "critic_warmup_steps": "--critic-warmup",
            "residual_temperature": "--residual-temperature", "residual_std": "--residual-std"}
 JOURNAL = "optuna.journal"
+#: What ``--storage`` accepts, for the refusal of one that cannot be opened.
+STORAGE_FORMS = "a journal file path (e.g. sweep.journal) or an RDB URL such as sqlite:///sweep.db"
 
 
 class SweepError(Exception):
@@ -87,13 +89,31 @@ class SweepConfig:
 
 
 def storage_for(cfg: SweepConfig, out: Path):
-    """The Optuna storage: ``cfg.storage`` (a URL), or the journal file in ``out``."""
-    if cfg.storage:
+    """The Optuna storage: ``cfg.storage`` (an RDB URL, or else a journal file's path), or the journal
+    file in ``out``."""
+    if cfg.storage and "://" in cfg.storage:
         return cfg.storage
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
-    return JournalStorage(JournalFileBackend(str(out / JOURNAL)))
+    return JournalStorage(JournalFileBackend(cfg.storage or str(out / JOURNAL)))
+
+
+def open_storage(cfg: SweepConfig, out: Path):
+    """The storage ``cfg.storage`` names, opened (an RDB's tables created), or a SweepError naming the
+    accepted forms; None for the default journal, which lives in ``out`` and waits for it."""
+    if not cfg.storage:
+        return None
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        storage = storage_for(cfg, out)
+        return optuna.storages.RDBStorage(storage) if isinstance(storage, str) else storage
+    except Exception as e:  # noqa: BLE001  (SQLAlchemy, its drivers and the file system each raise their own)
+        why = (str(e).strip().splitlines() or [""])[0]
+        raise SweepError(f"--storage {cfg.storage} cannot be opened ({type(e).__name__}: {why}): "
+                         f"pass {STORAGE_FORMS}") from None
 
 
 def suggest(trial, space: dict[str, tuple[str, object]]) -> dict:
@@ -185,6 +205,7 @@ def run_trial(cfg: SweepConfig, out: Path, sampler_seed: int) -> int:
 
 def _check(cfg: SweepConfig) -> None:
     from bc2rl.envs import get_task
+    from bc2rl.envs.options import check_env_options
 
     if cfg.trials < 1 or cfg.timesteps < 1:
         raise SweepError("--trials and --timesteps must be positive")
@@ -209,6 +230,29 @@ def _check(cfg: SweepConfig) -> None:
         if meta["task"] != cfg.task:
             raise SweepError(f"the BC run {cfg.init} was trained for {meta['task']}, not {cfg.task}: "
                              f"pass --task {meta['task']} or a BC run of {cfg.task}")
+    try:  # every trial's options, the BC run's included
+        check_env_options(cfg.task, env_options(cfg))
+    except ValueError as e:
+        raise SweepError(str(e)) from None
+
+
+def _record(cfg: SweepConfig) -> dict:
+    """sweep.json's content: the settings a resumed sweep must repeat."""
+    return asdict(cfg) | {"trials": None}  # the target count may grow on a rerun
+
+
+def check_sweep(cfg: SweepConfig, out: Path | str):
+    """Refuse, before anything is written, a sweep that cannot run as asked (SweepError, one line): its
+    settings, a folder holding another sweep, a storage that cannot be opened. Returns the opened
+    storage (None: the default journal in ``out``)."""
+    _check(cfg)
+    record = Path(out) / "sweep.json"
+    # a sweep recorded before a setting existed ran with its default
+    recorded = {**asdict(SweepConfig(task=cfg.task, trials=cfg.trials)), **json.loads(record.read_text())} \
+        if record.exists() else None
+    if recorded is not None and recorded | {"trials": None} != _record(cfg):
+        raise SweepError(f"{out} holds a sweep with other settings: pass the same settings to resume, or another --out")
+    return open_storage(cfg, Path(out))
 
 
 def run_sweep(cfg: SweepConfig, out: Path | str, backend: str = "local", workers: int = 1,
@@ -218,20 +262,14 @@ def run_sweep(cfg: SweepConfig, out: Path | str, backend: str = "local", workers
 
     from bc2rl.experiments.backends import run_jobs
 
-    _check(cfg)
     out = Path(out)
+    storage = check_sweep(cfg, out)
     out.mkdir(parents=True, exist_ok=True)
-    record = out / "sweep.json"
-    mine = asdict(cfg) | {"trials": None}  # the target count may grow on a rerun
-    # a sweep recorded before a setting existed ran with its default
-    recorded = {**asdict(SweepConfig(task=cfg.task, trials=cfg.trials)), **json.loads(record.read_text())} \
-        if record.exists() else None
-    if recorded is not None and recorded | {"trials": None} != mine:
-        raise SweepError(f"{out} holds a sweep with other settings: pass the same settings to resume, or another --out")
-    record.write_text(json.dumps(mine, indent=1))
+    (out / "sweep.json").write_text(json.dumps(_record(cfg), indent=1))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name=cfg.study_name, storage=storage_for(cfg, out), direction="maximize",
-                                load_if_exists=True)
+    if storage is None:  # the default journal, now that out exists
+        storage = storage_for(cfg, out)
+    study = optuna.create_study(study_name=cfg.study_name, storage=storage, direction="maximize", load_if_exists=True)
     finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     todo = max(0, cfg.trials - len(finished))
     run_jobs(run_trial, [(cfg, out, cfg.seed + len(study.trials) + k) for k in range(todo)], backend=backend,

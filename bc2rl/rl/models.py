@@ -12,6 +12,7 @@ import gymnasium as gym
 from bc2rl.bc.trainer import META_FILE, POLICY_FILE, BCError, load_bc
 from bc2rl.datasets.lerobot_io import DatasetError, read_sidecar
 from bc2rl.envs import get_task, make_env
+from bc2rl.envs.options import check_env_options
 from bc2rl.lerobot_env.adapter import LeRobotEnv
 from bc2rl.lerobot_env.policy import LeRobotPolicy, LeRobotPolicyError, find_pretrained
 from bc2rl.policy.evaluation import ModelError
@@ -65,6 +66,7 @@ def load_model(path, task: str | None = None) -> LoadedModel:
         except BCError as e:
             raise ModelError(str(e)) from None
         kind, run_task, env_kwargs, residual = "bc", meta["task"], meta["env_kwargs"], None
+        source = (path if path.is_dir() else path.parent) / META_FILE
     else:
         if path.is_dir():
             if not (path / "ppo.zip").exists():
@@ -86,11 +88,22 @@ def load_model(path, task: str | None = None) -> LoadedModel:
         except (ResidualError, TypeError) as e:
             raise ModelError(f"{config} has a bad residual entry ({e})") from None
         kind = "ppo" if residual is None else "residual"
+        source = config or path
     if run_task is None:
         raise ModelError(f"{path} does not say its task: pass --task")
     if task is not None and task != run_task:
         raise ModelError(f"{path} was trained for {run_task}, not {task}: pass --task {run_task}")
+    _check_recorded(source, run_task, env_kwargs)
     return LoadedModel(policy, run_task, env_kwargs, kind, residual)
+
+
+def _check_recorded(source: Path, task: str, env_kwargs: dict) -> None:
+    """Refuse env options a model's files record that no env accepts (edited by hand, or from a version
+    with other options), before anything builds an env with them."""
+    try:
+        check_env_options(task, env_kwargs)
+    except ValueError as e:
+        raise ModelError(f"{source} records env options that are refused: {e}") from None
 
 
 def _load_lerobot(folder: Path, task: str | None) -> LoadedModel:
@@ -109,5 +122,6 @@ def _load_lerobot(folder: Path, task: str | None) -> LoadedModel:
                          "pass --task (and --variant)")
     if task is not None and task != run_task:
         raise ModelError(f"{folder} was trained on {run_task} demonstrations ({root}), not {task}: pass --task {run_task}")
+    _check_recorded(root, run_task, env_kwargs)
     policy.task_text = get_task(run_task).description
     return LoadedModel(policy, run_task, env_kwargs, f"lerobot-{policy.type}")

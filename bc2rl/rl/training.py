@@ -29,6 +29,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from bc2rl.envs import get_task, make_env
+from bc2rl.envs.options import check_env_options
 from bc2rl.envs.rollout import wilson_interval
 from bc2rl.policy.evaluation import CURVE_SEED_BASE, SeedCycle, curve_seeds
 from bc2rl.policy.network import architecture, policy_kwargs
@@ -323,6 +324,10 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_target_entropy
 
     out = Path(out)
+    try:  # the options may come from a BC run's meta or a config file: refused before any env or folder
+        check_env_options(cfg.task, cfg.env_kwargs)
+    except ValueError as e:
+        raise RunError(str(e)) from None
     if cfg.eval_deterministic is None:
         cfg.eval_deterministic = get_task(cfg.task).evaluates_greedily(cfg.env_kwargs)
     if cfg.timesteps < 1 or cfg.n_envs < 1:
