@@ -26,6 +26,8 @@ class OpenManipulatorXConfig(RobotConfig):
     max_relative_target: float | None = 0.1
     gripper_current: int = 200
     release_on_disconnect: bool = False
+    #: The latency (ms) dynamixel-sdk allows for in each answer's timeout (its own default: 16).
+    latency_timer_ms: int = 16
     #: A Dynamixel on the valve's axle, torque off, on the arm's bus (its ID), read as ``valve.pos`` (rad).
     valve_id: int | None = None
     valve_zero_ticks: int = 2048
@@ -38,4 +40,4 @@ class OpenManipulatorXConfig(RobotConfig):
         calibration_dir = calibration_dir or arm.calibration_dir
         return cls(id=arm.id, calibration_dir=None if calibration_dir is None else Path(calibration_dir), port=arm.port, baudrate=arm.baudrate,
                    ids=dict(arm.ids), max_relative_target=arm.max_step, gripper_current=arm.gripper_current,
-                   release_on_disconnect=arm.release_on_disconnect, **overrides)
+                   release_on_disconnect=arm.release_on_disconnect, latency_timer_ms=arm.latency_timer_ms, **overrides)

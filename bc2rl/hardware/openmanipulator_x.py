@@ -51,6 +51,8 @@ REST_TOLERANCE = 0.1
 JOINT_SETTINGS = {"Position_P_Gain": 800, "Position_I_Gain": 100, "Position_D_Gain": 100,
                   "Profile_Velocity": 20, "Profile_Acceleration": 10}
 TIME_BASED_PROFILE = 4  # Drive_Mode bit 2
+#: Sync reads tried before the bus counts as lost (a missed answer is retried once its stale bytes are dropped).
+READ_TRIES = 3
 #: Hardware_Error_Status bits (X-series e-manual).
 HARDWARE_ERRORS = {0x01: "input voltage", 0x04: "overheating", 0x08: "motor encoder", 0x10: "electrical shock",
                    0x20: "overload"}
@@ -74,6 +76,14 @@ def gripper_to_ticks(metres: float) -> int:
 
 def ticks_to_gripper(ticks: float) -> float:
     return ticks_to_rad(ticks) * GRIPPER_M_PER_RAD
+
+
+def set_latency_timer(ms: int) -> None:
+    """The USB adapter's latency (ms) that dynamixel-sdk allows for in every answer's timeout (its
+    default 16 waits 34 ms at 1 Mbps; a U2D2 set to 1 ms answers well within that)."""
+    import dynamixel_sdk.port_handler as ph
+
+    ph.LATENCY_TIMER = int(ms)
 
 
 def describe_hardware_error(bits: int) -> str:
@@ -148,9 +158,12 @@ class OpenManipulatorX(Robot):
         if self.is_connected:
             raise DeviceAlreadyConnectedError(f"{self} already connected")
         self.bus.port_handler.baudrate = self.config.baudrate
+        set_latency_timer(self.config.latency_timer_ms)
         try:
             self.bus.connect()
         except (ConnectionError, RuntimeError) as e:
+            if self.bus.port_handler.is_open:
+                self.bus.port_handler.closePort()
             raise RobotFault(_first_problem(str(e) or repr(e.__cause__), self.config.port)) from None
         self.bus.set_baudrate(self.config.baudrate)
         try:
@@ -259,11 +272,16 @@ class OpenManipulatorX(Robot):
 
     # --------------------------------------------------------------------------- reading
     def _sync_read(self, register: str, motors: list[str]) -> dict[str, int]:
-        try:
-            return self.bus.sync_read(register, motors, normalize=False)
-        except ConnectionError as e:
-            raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): the arm holds "
-                             "its last goals; check the cable and the 12 V supply") from None
+        for attempt in range(READ_TRIES):
+            try:
+                return self.bus.sync_read(register, motors, normalize=False)
+            except ConnectionError as e:
+                # A late answer stays in the input buffer, where the next exchange would take it for its own.
+                self.bus.port_handler.ser.reset_input_buffer()
+                if attempt == READ_TRIES - 1:
+                    raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): the arm "
+                                     "holds its last goals; check the cable and the 12 V supply") from None
+        raise AssertionError("unreachable")
 
     def present_positions(self) -> dict[str, float]:
         """Present positions: joints in rad, the gripper in m (and the valve's encoder, rad)."""

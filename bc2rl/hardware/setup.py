@@ -43,6 +43,7 @@ class ArmSetup:
     grip_current: int = 120  # |Present_Current| above which a stalled close counts as holding
     release_on_disconnect: bool = False  # torque off on disconnect, only where the arm rests (docs/REAL.md)
     calibration_dir: str | None = None  # where the calibration is kept (None: LeRobot's own folder)
+    latency_timer_ms: int = 16  # the adapter's latency dynamixel-sdk allows for in each answer's timeout
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,7 @@ def _arm(data: Any) -> ArmSetup:
     _number("arm.settle_timeout", arm.settle_timeout, 0.05, 30)
     _number("arm.gripper_current", arm.gripper_current, 1, 1193, integer=True)
     _number("arm.grip_current", arm.grip_current, 1, 1193, integer=True)
+    _number("arm.latency_timer_ms", arm.latency_timer_ms, 1, 100, integer=True)
     if arm.calibration_dir is not None and (not isinstance(arm.calibration_dir, str) or not arm.calibration_dir):
         raise _fail("arm.calibration_dir", f"{arm.calibration_dir!r} is not a folder", "give a path or leave it out")
     if not isinstance(arm.release_on_disconnect, bool):
@@ -241,6 +243,7 @@ arm:
   gripper_current: 200        # the gripper's Goal_Current (ROBOTIS's setting, about 0.54 A)
   grip_current: 120           # a stalled close above this |current| holds the handle
   release_on_disconnect: false  # true: torque off on disconnect, but only in the rest pose
+  latency_timer_ms: 16        # the USB adapter's latency the bus's timeouts allow for (dynamixel-sdk's 16)
 valve:
   axle: [{x:.3f}, {z:.3f}]         # X, Z of the axle's centre from the robot base, m (measure it)
   handle_length: 0.04         # axle centre line to the handle's tip, m
