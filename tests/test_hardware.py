@@ -17,12 +17,16 @@ from bc2rl.hardware.setup import SetupError, load_setup, parse_setup
 pytestmark = pytest.mark.xdist_group("emulated_arm")  # one emulator per worker, shared by the module
 
 runner = CliRunner()
+TESTS_LATENCY = 50
 
 
 def _write_setup(path: Path, port: str, cal: Path, **arm) -> Path:
     import yaml
 
-    path.write_text(yaml.safe_dump({"arm": {"port": port, "calibration_dir": str(cal), **arm}}))
+    # The emulator answers from this process's threads, which share the interpreter with the SDK's busy
+    # wait: the latency allowance (100 ms timeouts) keeps a loaded machine from missing answers.
+    path.write_text(yaml.safe_dump({"arm": {"port": port, "calibration_dir": str(cal), "latency_timer_ms": TESTS_LATENCY,
+                                            **arm}}))
     return path
 
 
@@ -111,9 +115,20 @@ def test_connect_refuses_an_unverified_calibration(rig, tmp_path):
     from bc2rl.hardware.openmanipulator_x import OpenManipulatorX, RobotFault
 
     robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(rig["setup"].arm, calibration_dir=tmp_path))
-    with pytest.raises(RobotFault, match="is missing: run `lerobot-calibrate --robot.type=openmanipulator_x"):
-        robot.connect(calibrate=False)
-    assert not robot.is_connected
+    robot.connect(calibrate=False)  # as lerobot-calibrate connects, before it calibrates
+    try:
+        goal = rig["emu"].servo("joint2").get("Goal_Position")
+        with pytest.raises(RobotFault, match="is missing: run `lerobot-calibrate --robot.type=openmanipulator_x"):
+            robot.send_action({"joint2.pos": 0.1})
+        assert rig["emu"].servo("joint2").get("Goal_Position") == goal  # nothing was sent
+    finally:
+        robot.disconnect()
+    with pytest.raises(RobotFault, match="is missing"):
+        from bc2rl.hardware import make_real_env
+        from bc2rl.hardware.setup import parse_setup
+
+        make_real_env("reach-valve", parse_setup({"arm": {"port": rig["setup"].arm.port, "calibration_dir": str(tmp_path),
+                                                          "latency_timer_ms": TESTS_LATENCY}}), _Hands(rig["emu"]))
 
 
 class _Hands:
@@ -135,7 +150,7 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
     from bc2rl.hardware import make_real_env
     from bc2rl.policy.evaluation import evaluate
 
-    run_bc(expert_dataset("reach-valve", 6), "reach-valve", tmp_path / "bc", BCConfig(epochs=30, seed=0))
+    run_bc(expert_dataset("reach-valve", 6), "reach-valve", tmp_path / "bc", BCConfig(epochs=30, seed=0, eval_episodes=2))
     policy, meta = load_bc(tmp_path / "bc")
     sim = evaluate(policy, "reach-valve", meta["env_kwargs"], 6, modes=("deterministic",), seed=0)["deterministic"]
     env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), env_kwargs=meta["env_kwargs"])
@@ -147,6 +162,15 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
         env.close()
     assert real["success_rate"] == sim["success_rate"]
     assert abs(real["mean_length"] - sim["mean_length"]) <= 2
+
+    from bc2rl.cli import app
+
+    keys = tmp_path / "keys.txt"
+    keys.write_text("enter enter")  # the operator confirms the valve before each episode
+    result = runner.invoke(app, ["eval", str(tmp_path / "bc"), "--robot", str(rig["file"]), "--episodes", "2",
+                                 "--seed", "0", "--keys-file", str(keys)])
+    assert result.exit_code == 0, result.output
+    assert "on the real arm" in result.output and "stochastic" not in result.output
 
 
 def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
@@ -163,6 +187,12 @@ def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
     ds = open_dataset(out)
     assert ds.num_episodes == 2 and ds.meta.robot_type == "openmanipulator_x"
     assert read_sidecar(out)["world"] == "real"
+    keys.write_text("enter")
+    replayed = runner.invoke(app, ["datasets", "replay", str(out), "--episode", "1", "--robot", str(rig["file"]),
+                                   "--keys-file", str(keys)])
+    assert replayed.exit_code in (0, 1) and "max joint error" in replayed.output, replayed.output
+    in_sim = runner.invoke(app, ["datasets", "replay", str(out), "--episode", "1"])  # the gap to the simulation
+    assert in_sim.exit_code in (0, 1) and "frames" in in_sim.output and "3" in in_sim.output, in_sim.output
     env = make_env("reach-valve")
     try:
         with pytest.raises(DatasetError, match="recorded on the real arm"):
@@ -234,24 +264,138 @@ def test_ctrl_c_mid_episode_keeps_the_dataset(rig, tmp_path):
     assert ds.num_episodes == 1 and len(ds) == 2
 
 
-def test_lerobot_record_with_bc2rl_plugins(rig, tmp_path):
-    """LeRobot's own lerobot-record finds the robot and the keyboard (installed as a plugin) and records."""
+def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch):
+    """LeRobot's own calibrate, teleoperate, record and replay find bc2rl's robot and keyboard (the
+    plugin make installs) and drive the arm; the keys' increments start from the present pose."""
+    import builtins
+
+    from lerobot.scripts import lerobot_calibrate, lerobot_record, lerobot_replay, lerobot_teleoperate
+
     from bc2rl.datasets.lerobot_io import open_dataset
 
     keys = tmp_path / "keys.txt"
     keys.write_text("u u i")
     s = rig["setup"].arm
-    cmd = [str(Path(sys.executable).with_name("lerobot-record")), "--robot.type=openmanipulator_x",
-           f"--robot.port={s.port}", f"--robot.id={s.id}", f"--robot.calibration_dir={s.calibration_dir}",
-           "--teleop.type=joint_keyboard", "--teleop.source=file", f"--teleop.keys_file={keys}",
-           "--dataset.repo_id=local/lr", f"--dataset.root={tmp_path / 'lr'}", "--dataset.num_episodes=1",
-           "--dataset.episode_time_s=1", "--dataset.reset_time_s=0", "--dataset.fps=10",
-           "--dataset.single_task=reach the valve", "--dataset.push_to_hub=false", "--display_data=false",
-           "--play_sounds=false"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
+    robot = [f"--robot.type=openmanipulator_x", f"--robot.port={s.port}", f"--robot.id={s.id}",
+             f"--robot.calibration_dir={s.calibration_dir}", f"--robot.latency_timer_ms={TESTS_LATENCY}"]
+    teleop = ["--teleop.type=joint_keyboard", "--teleop.source=file", f"--teleop.keys_file={keys}"]
+    monkeypatch.setattr(builtins, "input", lambda *a: "y")
+    for script, args in ((lerobot_calibrate, robot),
+                         (lerobot_teleoperate, robot + teleop + ["--teleop_time_s=0.3", "--fps=20"]),
+                         (lerobot_record, robot + teleop + [
+                             "--dataset.repo_id=local/lr", f"--dataset.root={tmp_path / 'lr'}",
+                             "--dataset.num_episodes=1", "--dataset.episode_time_s=1", "--dataset.reset_time_s=0",
+                             "--dataset.fps=10", "--dataset.single_task=reach the valve", "--dataset.push_to_hub=false",
+                             "--display_data=false", "--play_sounds=false"]),
+                         (lerobot_replay, robot + ["--dataset.repo_id=local/lr", f"--dataset.root={tmp_path / 'lr'}",
+                                                   "--dataset.episode=0", "--play_sounds=false"])):
+        monkeypatch.setattr(sys, "argv", [script.__name__] + args)
+        script.main()
     info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
     assert info["robot_type"] == "openmanipulator_x" and info["total_frames"] >= 5
-    actions = open_dataset(tmp_path / "lr").hf_dataset["action"]
-    first, last = np.asarray(actions[0]), np.asarray(actions[-1])
-    assert last[1] - first[1] == pytest.approx(0.03, abs=1e-6)  # the keys' increments, from the present pose
+    actions = np.asarray(open_dataset(tmp_path / "lr").hf_dataset["action"])
+    present = np.asarray(open_dataset(tmp_path / "lr").hf_dataset["observation.state"])[0]
+    assert actions[-1][1] - present[1] == pytest.approx(0.06, abs=0.01)  # u u: joint2 twice 0.03 from where it was
+    assert actions[-1][2] - present[2] == pytest.approx(0.03, abs=0.01)  # i: joint3 once
+
+
+def test_turn_valve_grip_and_valve_encoder_on_the_emulated_arm(tmp_path):
+    """The grip is read from the gripper's stalled close, the valve from a Dynamixel encoder on the
+    arm's bus: the scripted expert turns the emulated valve as it turns the simulated one."""
+    import builtins
+
+    from bc2rl.envs.experts import make_expert
+    from bc2rl.hardware import make_real_env
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+
+    setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
+                                 "latency_timer_ms": TESTS_LATENCY}, "valve": {"sensor": {"type": "dynamixel", "id": 21}}})
+    with EmulatedSetup(setup, task="turn-valve", link=str(tmp_path / "omx")) as emu:
+        answer, builtins.input = builtins.input, lambda *a: "y"
+        try:
+            env = make_real_env("turn-valve", setup, _Hands(emu), calibrate=True)
+        finally:
+            builtins.input = answer
+        try:
+            expert = make_expert(env)
+            obs, info = env.reset(seed=0)
+            assert info["grip_held"]
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(expert(obs, info))
+                done = terminated or truncated
+            assert info["is_success"] and info["grip_held"] and not info["grip_lost"]
+            assert info["valve_angle"] == pytest.approx(emu.arm.world.valve_angle(), abs=0.05)  # it turns on meanwhile
+            assert info["valve_angle"] < -math.radians(85)  # turned toward the arm
+        finally:
+            env.close()
+
+
+def test_a_bus_answering_at_30_ms(tmp_path):
+    """Servos answering 30 ms late (near dynamixel-sdk's 34 ms timeout): with the setup's latency
+    allowance the session runs, each step's settle time taking the bus's delay."""
+    from bc2rl.hardware import make_real_env
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+
+    setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
+                                 "latency_timer_ms": 25}})
+    import builtins
+
+    with EmulatedSetup(setup, link=str(tmp_path / "omx"), response_delay=0.03) as emu:
+        answer, builtins.input = builtins.input, lambda *a: "y"
+        try:
+            env = make_real_env("reach-valve", setup, _Hands(emu), calibrate=True)
+        finally:
+            builtins.input = answer
+        try:
+            world = env.unwrapped.world
+            for _ in range(2):
+                world.command(world.joint_positions() + np.array([0.0, -0.03, 0.0, 0.0]))
+                settled = world.settle()
+                assert settled["settle_time"] >= 0.03, settled  # at least one read of the Moving flags
+            assert world.joint_positions()[1] == pytest.approx(emu.arm.world.joint_positions()[1], abs=0.005)
+        finally:
+            env.close()
+
+
+def test_emergency_stop_key_holds_the_arm_and_keeps_the_dataset(rig, tmp_path):
+    from bc2rl.cli import app
+    from bc2rl.datasets.lerobot_io import open_dataset
+
+    keys = tmp_path / "keys.txt"
+    keys.write_text("enter u n enter u space u")
+    out = tmp_path / "ds"
+    result = runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(out), "--episodes", "3",
+                                 "--keys-file", str(keys), "--no-display", "--robot", str(rig["file"])])
+    assert result.exit_code == 1
+    assert "emergency stop: the arm holds where it is" in " ".join(result.output.split())
+    assert open_dataset(out).num_episodes == 1
+    assert rig["emu"].servo("joint2").get("Torque_Enable") == 1
+
+
+def test_serial_line_valve_sensor(tmp_path):
+    """A microcontroller's lines ("A <raw>"), two reference points, and a silent sensor's fault."""
+    import os
+    import pty
+    import time
+    import tty
+
+    from bc2rl.hardware.valve_sensor import SensorFault, SerialLineSensor, parse_line
+
+    assert parse_line("A 512") == 512 and parse_line("853\r") == 853 and parse_line("hello") is None
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    setup = parse_setup({"valve": {"sensor": {"type": "serial", "port": os.ttyname(slave), "baudrate": 115200,
+                                              "calibration": [[512, 0.0], [853, 60.0]], "timeout": 0.2}}})
+    sensor = SerialLineSensor(setup.valve.sensor)
+    try:
+        os.write(master, b"garbage\nA 682.5\n")
+        time.sleep(0.1)
+        assert math.degrees(sensor.angle()) == pytest.approx(30.0)
+        time.sleep(0.3)
+        with pytest.raises(SensorFault, match="sent no reading for 0.2 s"):
+            sensor.angle()
+    finally:
+        sensor.close()
+        os.close(master)
+        os.close(slave)

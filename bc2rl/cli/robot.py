@@ -128,17 +128,11 @@ def calibrate(setup: str = typer.Argument(..., help="Setup file, or a port."),
     s = load(setup)
     robot = _robot(s, calibration_dir)
     with robot_faults():
-        robot.bus.port_handler.baudrate = s.arm.baudrate
-        try:
-            robot.bus.connect()
-        except (ConnectionError, RuntimeError) as e:
-            from bc2rl.hardware.openmanipulator_x import RobotFault, _first_problem
-
-            raise RobotFault(_first_problem(str(e), s.arm.port)) from None
+        robot.connect(calibrate=False)  # as lerobot-calibrate does
         try:
             robot.calibrate()
         finally:
-            robot.bus.port_handler.closePort()
+            robot.disconnect()
 
 
 @robot_app.command("release")
@@ -152,7 +146,9 @@ def release(setup: str = typer.Argument(..., help="Setup file, or a port."),
 
     from lerobot.motors.dynamixel.tables import X_SERIES_CONTROL_TABLE
 
-    port, packets = dxl.PortHandler(s.arm.port), dxl.PacketHandler(2.0)
+    from bc2rl.hardware.openmanipulator_x import port_handler
+
+    port, packets = port_handler(s.arm.port, s.arm.latency_timer_ms), dxl.PacketHandler(2.0)
     port.baudrate = s.arm.baudrate
     if not port.openPort():
         raise UserError(f"cannot open {s.arm.port}: check the port")

@@ -195,11 +195,12 @@ class PyBulletWorld(World):
         self.robot.gripper_force, self.robot.gripper_target = float(force), None
         self.robot.set_gripper(target)
 
-    def release(self, index: int | None) -> None:
-        """Switch arm joint ``index``'s motor off (None: the fingers'): gravity and contacts move it."""
+    def release(self, index: int | None, friction: float = 0.0) -> None:
+        """Switch arm joint ``index``'s motor off (None: the fingers'): gravity and contacts move it,
+        against ``friction`` (N·m; a gearbox's resistance to being back-driven)."""
         joints = self.robot.finger_ids if index is None else [self.robot.arm_ids[index]]
         for j in joints:
-            self.client.setJointMotorControl2(self.robot.body, j, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0)
+            self.client.setJointMotorControl2(self.robot.body, j, p.VELOCITY_CONTROL, targetVelocity=0.0, force=friction)
 
     def joint_and_gripper_positions(self) -> tuple[np.ndarray, float]:
         return self.robot.joint_and_gripper_positions()
@@ -243,6 +244,10 @@ class PyBulletWorld(World):
     def joint_velocities(self) -> np.ndarray:
         """Measured velocities of joint1..joint4, rad/s."""
         return np.array([s[1] for s in self.client.getJointStates(self.robot.body, self.robot.arm_ids)])
+
+    def gripper_velocity(self) -> float:
+        """The fingers' mean velocity, m/s."""
+        return float(np.mean([s[1] for s in self.client.getJointStates(self.robot.body, self.robot.finger_ids)]))
 
     def forbidden_contact(self) -> bool:
         return any(c[3] not in self.robot.tool_link_ids for c in self.contacts())

@@ -38,6 +38,7 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
     robot.connect(calibrate=calibrate)
     sensor = None
     try:
+        robot.require_calibration()
         sensor = open_sensor(setup, robot)
         world = RealWorld(robot, setup, sensor, operator, valve_locked=spec.kind == "reach",
                           needs_valve=spec.kind != "reach")

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 
 from lerobot.motors.dynamixel.tables import MODEL_NUMBER_TABLE, X_SERIES_CONTROL_TABLE
 
-from bc2rl.hardware.openmanipulator_x import MODEL, describe_hardware_error, from_ticks, limits, to_ticks
+from bc2rl.hardware.openmanipulator_x import (MODEL, describe_hardware_error, from_ticks, limits, port_handler,
+                                             to_ticks)
 from bc2rl.hardware.setup import BAUD_RATES, Setup
 
 EXPECTED_MODEL = MODEL_NUMBER_TABLE[MODEL]  # 1020, XM430-W350
@@ -44,7 +45,7 @@ def check_setup(setup: Setup) -> CheckReport:
     import dynamixel_sdk as dxl
 
     report = CheckReport()
-    port = dxl.PortHandler(setup.arm.port)
+    port = port_handler(setup.arm.port, setup.arm.latency_timer_ms)
     packets = dxl.PacketHandler(2.0)
     port.baudrate = setup.arm.baudrate
     try:
@@ -119,7 +120,7 @@ def _no_answer(port, packets, setup: Setup) -> str:
     """Why no servo answered: another baud rate, or nothing on the bus."""
     import dynamixel_sdk as dxl
 
-    for baud in BAUD_RATES:
+    for baud in sorted(BAUD_RATES, key=lambda b: (b != 1_000_000, b != 57_600, b)):  # the likeliest first
         if baud == setup.arm.baudrate:
             continue
         port.setBaudRate(baud)

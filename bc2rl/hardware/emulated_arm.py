@@ -17,14 +17,18 @@ import numpy as np
 
 from bc2rl.envs import get_task
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, PUSH_GRIPPER_FORCE, sized_valve
-from bc2rl.envs.valve_env import INITIAL_JOINTS, SUBSTEPS, TIME_STEP
+from bc2rl.envs.valve_env import SUBSTEPS, TIME_STEP
 from bc2rl.envs.world import PyBulletWorld
 from bc2rl.hardware.emulator import EmulatedServo, ServoBusEmulator
-from bc2rl.hardware.openmanipulator_x import ARM, TICKS_PER_TURN, from_ticks, to_ticks
+from bc2rl.hardware.openmanipulator_x import ARM, GRIPPER_M_PER_RAD, REST_POSE, TICKS_PER_TURN, from_ticks, to_ticks
 from bc2rl.hardware.setup import Setup
 
+#: A limp joint's resistance to being back-driven through its gearbox (N·m; a stand-in, docs/REAL.md).
+LIMP_FRICTION = 0.3
 #: Present_Velocity's unit (0.229 rpm) in rad/s.
 VELOCITY_UNIT = 0.229 * 2 * math.pi / 60
+#: Ticks short of its goal at which a still gripper counts as blocked (on the handle).
+STALL_TICKS = 20
 #: Goal_Current's unit is 2.69 mA; ROBOTIS's gripper setting (200) gives the simulated fingers their force.
 GRIPPER_CURRENT_REF = 200
 
@@ -42,7 +46,7 @@ class SimulatedArm:
         self.world = PyBulletWorld(shape, self.grasps, locked=spec.kind == "reach", time_step=TIME_STEP,
                                    substeps=SUBSTEPS)
         x, z = v.axle
-        q0 = np.array(INITIAL_JOINTS["reach"])
+        q0 = REST_POSE.copy()  # as the last session left it: holding its rest pose
         self.world.reset({"valve_x": x, "valve_z": z, "handle_angle": 0.0, "valve_friction": 0.002,
                           "valve_damping": 0.001}, q0, GRIPPER_CLOSED)
         self.ids = dict(setup.arm.ids)
@@ -59,9 +63,7 @@ class SimulatedArm:
         """The servos on the arm's bus: the five of the arm, and the valve's encoder where it shares the bus."""
         out = []
         for name, i in self.ids.items():
-            s = EmulatedServo(i)
-            s.set("Torque_Enable", 0)
-            out.append(s)
+            out.append(EmulatedServo(i))
         s = self.setup.valve.sensor
         if self.valve_id is not None and s.port in (None, self.setup.arm.port):
             out.append(EmulatedServo(self.valve_id))
@@ -69,6 +71,7 @@ class SimulatedArm:
             self.before_read(out)
             for servo in out:
                 servo.set("Goal_Position", servo.get("Present_Position"))
+                servo.set("Torque_Enable", int(servo.id != self.valve_id))
         return out
 
     def on_write(self, servo: EmulatedServo, address: int, data: bytes) -> None:
@@ -80,7 +83,7 @@ class SimulatedArm:
             if touched("Torque_Enable"):
                 self._torque[name] = bool(servo.get("Torque_Enable"))
                 if not self._torque[name]:
-                    self.world.release(None if name == "gripper" else ARM.index(name))
+                    self.world.release(None if name == "gripper" else ARM.index(name), LIMP_FRICTION)
             if self._torque[name] and (touched("Torque_Enable") or touched("Goal_Position") or touched("Goal_Current")):
                 goal = servo.get("Goal_Position") - servo.get("Homing_Offset")
                 if name == "gripper":
@@ -109,9 +112,13 @@ class SimulatedArm:
                     continue
                 homing = servo.get("Homing_Offset")
                 if name == "gripper":
-                    pos, v = opening, 0.0
+                    pos, v = opening, self.world.gripper_velocity() / GRIPPER_M_PER_RAD
+                    # Current-based position mode: blocked short of its goal, the servo drives up to its goal current.
+                    error = to_ticks(name, pos) - (servo.get("Goal_Position") - homing)
+                    blocked = abs(error) > STALL_TICKS and abs(v / VELOCITY_UNIT) <= servo.get("Moving_Threshold")
                     full = self._gripper_force(servo) or 1.0
-                    current = -abs(float(np.mean(torques))) / full * servo.get("Goal_Current")
+                    share = 1.0 if blocked else min(1.0, abs(float(np.mean(torques))) / full)
+                    current = -np.sign(error or 1) * share * servo.get("Goal_Current")
                 else:
                     i = ARM.index(name)
                     pos, v = q[i], vel[i]

@@ -51,6 +51,10 @@ REST_TOLERANCE = 0.1
 JOINT_SETTINGS = {"Position_P_Gain": 800, "Position_I_Gain": 100, "Position_D_Gain": 100,
                   "Profile_Velocity": 20, "Profile_Acceleration": 10}
 TIME_BASED_PROFILE = 4  # Drive_Mode bit 2
+#: The settings in EEPROM (written only by calibrate, torque off): joints in position mode, the
+#: gripper in current-based position mode, all with a time-based profile and no return delay.
+EEPROM_SETTINGS = {m: {"Operating_Mode": (OperatingMode.CURRENT_POSITION if m == "gripper" else OperatingMode.POSITION).value,
+                       "Drive_Mode": TIME_BASED_PROFILE, "Return_Delay_Time": 0} for m in (*ARM, "gripper")}
 #: Sync reads tried before the bus counts as lost (a missed answer is retried once its stale bytes are dropped).
 READ_TRIES = 3
 #: Hardware_Error_Status bits (X-series e-manual).
@@ -78,12 +82,17 @@ def ticks_to_gripper(ticks: float) -> float:
     return ticks_to_rad(ticks) * GRIPPER_M_PER_RAD
 
 
-def set_latency_timer(ms: int) -> None:
-    """The USB adapter's latency (ms) that dynamixel-sdk allows for in every answer's timeout (its
-    default 16 waits 34 ms at 1 Mbps; a U2D2 set to 1 ms answers well within that)."""
-    import dynamixel_sdk.port_handler as ph
+def port_handler(port: str, latency_ms: int):
+    """dynamixel-sdk's PortHandler for ``port``, its answers' timeouts allowing for ``latency_ms`` of
+    USB adapter latency instead of the SDK's global 16 (34 ms at 1 Mbps)."""
+    import dynamixel_sdk as dxl
 
-    ph.LATENCY_TIMER = int(ms)
+    class PortHandler(dxl.PortHandler):
+        def setPacketTimeout(self, packet_length):  # noqa: N802 (the SDK's name)
+            self.packet_start_time = self.getCurrentTime()
+            self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * latency_ms + 2.0
+
+    return PortHandler(port)
 
 
 def describe_hardware_error(bits: int) -> str:
@@ -120,8 +129,16 @@ class OpenManipulatorX(Robot):
         if config.valve_id is not None:
             motors["valve"] = Motor(config.valve_id, MODEL, MotorNormMode.DEGREES)
         self.bus = DynamixelMotorsBus(port=config.port, motors=motors, calibration=self._arm_calibration())
+        if config.latency_timer_ms != 16:  # the bus's port, and the group readers and writers built on it
+            import dynamixel_sdk as dxl
+
+            bus = self.bus
+            bus.port_handler = port_handler(config.port, config.latency_timer_ms)
+            bus.sync_reader = dxl.GroupSyncRead(bus.port_handler, bus.packet_handler, 0, 0)
+            bus.sync_writer = dxl.GroupSyncWrite(bus.port_handler, bus.packet_handler, 0, 0)
         self.limits = limits()
         self.last_observation: dict[str, float] = {}
+        self.unverified: str | None = None  # why commands are refused until calibrate() (None: verified)
         from lerobot.cameras.utils import make_cameras_from_configs
 
         self.cameras = make_cameras_from_configs(config.cameras)
@@ -151,31 +168,36 @@ class OpenManipulatorX(Robot):
     # --------------------------------------------------------------------------- connection
     def connect(self, calibrate: bool = True) -> None:
         """Open the bus (LeRobot's handshake pings every ID and checks its model number), check the
-        calibration (``calibrate``: run :meth:`calibrate` where it does not match; otherwise refuse),
-        configure the servos and hold the present pose with torque on."""
+        calibration, configure the servos and hold the present pose with torque on.
+
+        A calibration that is missing or does not match the servos is run where ``calibrate``;
+        otherwise the arm stays as it is, torque untouched, and refuses every command until
+        :meth:`calibrate` (what ``lerobot-calibrate`` calls next) has verified it."""
         from lerobot.utils.errors import DeviceAlreadyConnectedError
 
         if self.is_connected:
             raise DeviceAlreadyConnectedError(f"{self} already connected")
         self.bus.port_handler.baudrate = self.config.baudrate
-        set_latency_timer(self.config.latency_timer_ms)
-        try:
-            self.bus.connect()
-        except (ConnectionError, RuntimeError) as e:
-            if self.bus.port_handler.is_open:
-                self.bus.port_handler.closePort()
-            raise RobotFault(_first_problem(str(e) or repr(e.__cause__), self.config.port)) from None
+        for attempt in range(READ_TRIES):  # a ping missed once (a busy USB adapter) is not a missing servo
+            try:
+                self.bus.connect()
+                break
+            except (ConnectionError, RuntimeError) as e:
+                if self.bus.port_handler.is_open:
+                    self.bus.port_handler.closePort()
+                if attempt == READ_TRIES - 1 or "Missing motor IDs" not in str(e):
+                    raise RobotFault(_first_problem(str(e) or repr(e.__cause__), self.config.port)) from None
         self.bus.set_baudrate(self.config.baudrate)
         try:
-            if not self.is_calibrated:
-                if not calibrate:
-                    raise RobotFault(
-                        f"the calibration of '{self.id}' ({self.calibration_fpath}) "
-                        f"{'does not match the servos' if self.calibration else 'is missing'}: run "
-                        f"`lerobot-calibrate --robot.type={self.name} --robot.port={self.config.port} --robot.id={self.id}`"
-                        " (or `python cli.py robot calibrate SETUP`)")
+            self.unverified = None if self.is_calibrated else (
+                f"the calibration of '{self.id}' ({self.calibration_fpath}) "
+                f"{'does not match the servos' if self.calibration else 'is missing'}: run "
+                f"`lerobot-calibrate --robot.type={self.name} --robot.port={self.config.port} --robot.id={self.id}`"
+                " (or `python cli.py robot calibrate SETUP`)")
+            if self.unverified and calibrate:
                 self.calibrate()
-            self.configure()
+            elif not self.unverified:
+                self.configure()
         except BaseException:
             if self.bus.is_connected:
                 self.bus.port_handler.closePort()
@@ -193,17 +215,19 @@ class OpenManipulatorX(Robot):
         return arm == {k: v for k, v in self.bus.read_calibration().items() if k in self.motors}
 
     def calibrate(self) -> None:
-        """Record the servos' homing offsets, write the URDF's joint limits (and the gripper's
-        stroke) as their position limits, and save it where LeRobot keeps calibrations.
+        """Write the servos' settings that live in EEPROM (operating modes, the time-based profile,
+        the shortest return delay, the URDF's joint limits and the gripper's stroke as position
+        limits), keep their homing offsets, and save the calibration where LeRobot keeps them.
 
-        The OpenManipulator-X leaves ROBOTIS calibrated (2048 ticks is 0 rad); this checks that the
-        arm agrees before saving: it shows the present angles and asks the operator to confirm them.
+        EEPROM is written with torque off, so the operator supports the arm first (it is asked). The
+        OpenManipulator-X leaves ROBOTIS calibrated (2048 ticks is 0 rad); the present angles are
+        shown for the operator to confirm before anything is saved. Then the arm holds its pose.
         """
+        print(f"Calibrating {self}: torque goes off while the servos' settings are written; support the arm.")
         self.bus.disable_torque(list(self.motors))
         offsets = self.bus.sync_read("Homing_Offset", list(self.motors), normalize=False)
         present = self.present_positions()
-        print(f"Calibrating {self}: the arm reads (rad; gripper m) "
-              + ", ".join(f"{m} {present[m]:+.3f}" for m in self.motors))
+        print("The arm reads (rad; gripper m) " + ", ".join(f"{m} {present[m]:+.3f}" for m in self.motors))
         print("With every joint at 0 rad the arm stands straight up (docs/REAL.md, \"Calibration\").")
         answer = input("Do these angles match the arm? [y/N] ").strip().lower()
         if answer not in ("y", "yes"):
@@ -214,23 +238,29 @@ class OpenManipulatorX(Robot):
             lo, hi = (int(np.clip(to_ticks(m, v), 0, TICKS_PER_TURN - 1)) for v in self.limits[m])
             calibration[m] = MotorCalibration(id=self.bus.motors[m].id, drive_mode=TIME_BASED_PROFILE,
                                               homing_offset=int(offsets[m]), range_min=min(lo, hi), range_max=max(lo, hi))
-        for m in self.motors:
-            self.bus.write("Drive_Mode", m, TIME_BASED_PROFILE)
+        for m, settings in EEPROM_SETTINGS.items():
+            for reg, value in settings.items():
+                self.bus.write(reg, m, value)
         self.bus.write_calibration(calibration)
         self.calibration = {**self.calibration, **calibration}
         self._save_calibration()
         print(f"Calibration saved to {self.calibration_fpath}")
+        self.unverified = None
+        self.configure()
 
     def configure(self) -> None:
-        """ROBOTIS's operating settings, torque off while they are written; then hold the present pose."""
-        motors = list(self.motors)
-        self.bus.disable_torque(motors)
-        self.bus.configure_motors()  # Return_Delay_Time 0
+        """Check the EEPROM settings calibration wrote (never switching torque off: the arm would drop),
+        write ROBOTIS's RAM settings (PID, profile, the gripper's goal current), then hold the pose."""
+        for m, settings in EEPROM_SETTINGS.items():
+            for reg, value in settings.items():
+                found = self.bus.read(reg, m, normalize=False)
+                if found != value:
+                    raise RobotFault(f"servo {self.bus.motors[m].id} ({m}) has {reg} {found}, not {value}: run "
+                                     f"`lerobot-calibrate --robot.type={self.name} --robot.port={self.config.port} "
+                                     f"--robot.id={self.id}`, which writes it (torque off: support the arm)")
         for m in ARM:
-            self.bus.write("Operating_Mode", m, OperatingMode.POSITION.value)
             for reg, value in JOINT_SETTINGS.items():
                 self.bus.write(reg, m, value)
-        self.bus.write("Operating_Mode", "gripper", OperatingMode.CURRENT_POSITION.value)
         self.bus.write("Goal_Current", "gripper", int(self.config.gripper_current))
         if self.config.valve_id is not None:  # the valve's servo is an encoder: never under torque
             self.bus.disable_torque("valve")
@@ -254,7 +284,9 @@ class OpenManipulatorX(Robot):
             raise DeviceNotConnectedError(f"{self} is not connected")
         _CONNECTED.pop(self.id, None)
         try:
-            if self.config.release_on_disconnect and self.at_rest():
+            if self.unverified:  # never configured: torque stays as it was found
+                pass
+            elif self.config.release_on_disconnect and self.at_rest():
                 self.release()
                 logger.info("%s rests: torque off", self)
             else:
@@ -265,6 +297,11 @@ class OpenManipulatorX(Robot):
             self.bus.port_handler.closePort()
             for cam in self.cameras.values():
                 cam.disconnect()
+
+    def require_calibration(self) -> None:
+        """Refuse (RobotFault) an arm whose calibration has not been verified."""
+        if self.unverified:
+            raise RobotFault(self.unverified)
 
     def at_rest(self) -> bool:
         present = self.present_positions()
@@ -347,6 +384,7 @@ class OpenManipulatorX(Robot):
 
         if not self.is_connected:
             raise DeviceNotConnectedError(f"{self} is not connected")
+        self.require_calibration()
         goal = self.safe_goal(action)
         try:
             self.bus.sync_write("Goal_Position", {m: to_ticks(m, v) for m, v in goal.items()}, normalize=False)

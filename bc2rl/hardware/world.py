@@ -175,7 +175,9 @@ class RealWorld(World):
         self._gripper_target = float(target)
         self.robot.send_action({"gripper.pos": float(target)})
 
-    def settle(self) -> dict[str, Any]:
+    def settle(self, motors: tuple[str, ...] = ARM) -> dict[str, Any]:
+        """Wait until none of ``motors`` moves (the arm's joints: the gripper closes over several steps,
+        as the simulated one does), or the setup's ``settle_timeout``."""
         if self._refused is not None:
             return {"refused": self._refused, "settle_time": 0.0}
         start = time.monotonic()
@@ -186,7 +188,7 @@ class RealWorld(World):
                 self.robot.hold()
                 raise EmergencyStop("emergency stop: the arm holds where it is")
             state = self._read()
-            if not any(state["moving"][m] for m in ARM) or time.monotonic() >= deadline:
+            if not any(state["moving"][m] for m in motors) or time.monotonic() >= deadline:
                 break
             time.sleep(POLL)
         elapsed = time.monotonic() - start
@@ -219,10 +221,10 @@ class RealWorld(World):
         self._drive(waypoint, self.valve_angle())
         self._set_valve(angle)
         self._drive(np.asarray(q0, dtype=float), angle)
-        if grasp_start:
+        if grasp_start:  # the task starts holding the handle: wait until the fingers have closed on it
             self.set_gripper(gripper)
-            for _ in range(max(1, settle_steps)):
-                self.settle()
+            time.sleep(0.05)
+            self.settle((*ARM, "gripper"))
         self._state = None
 
     def _set_valve(self, angle: float) -> None:

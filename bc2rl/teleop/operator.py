@@ -23,8 +23,9 @@ class WatchedKeys(KeySource):
         self.estop = False
 
     def poll_estop(self) -> bool:
-        """Take the keys pressed so far; True once the emergency-stop key was among them."""
-        while not self.estop:
+        """Take the keys pressed so far; True once the emergency-stop key was among them. A key file is
+        not read ahead: a script's keys are all there at once, and its stop counts where it stands."""
+        while not self.estop and self.keys.name != "file":
             key = self.keys.read(0)
             if key is None:
                 break
@@ -32,8 +33,6 @@ class WatchedKeys(KeySource):
                 self.estop = True
             else:
                 self._pending.append(key)
-                if self.keys.name == "file":  # a script's keys are all there at once: leave the rest unread
-                    break
         return self.estop
 
     def read(self, timeout: float | None = None) -> str | None:
