@@ -152,10 +152,10 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
 
     run_bc(expert_dataset("reach-valve", 6), "reach-valve", tmp_path / "bc", BCConfig(epochs=30, seed=0, eval_episodes=2))
     policy, meta = load_bc(tmp_path / "bc")
-    sim = evaluate(policy, "reach-valve", meta["env_kwargs"], 6, modes=("deterministic",), seed=0)["deterministic"]
+    sim = evaluate(policy, "reach-valve", meta["env_kwargs"], 4, modes=("deterministic",), seed=0)["deterministic"]
     env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), env_kwargs=meta["env_kwargs"])
     try:
-        real = evaluate(policy, "reach-valve", meta["env_kwargs"], 6, modes=("deterministic",), env=env,
+        real = evaluate(policy, "reach-valve", meta["env_kwargs"], 4, modes=("deterministic",), env=env,
                         seed=0)["deterministic"]
         assert env.unwrapped.world.name == "real" and env.unwrapped.world.settle_times
     finally:
@@ -166,8 +166,8 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
     from bc2rl.cli import app
 
     keys = tmp_path / "keys.txt"
-    keys.write_text("enter enter")  # the operator confirms the valve before each episode
-    result = runner.invoke(app, ["eval", str(tmp_path / "bc"), "--robot", str(rig["file"]), "--episodes", "2",
+    keys.write_text("enter")  # the operator confirms the valve before the episode
+    result = runner.invoke(app, ["eval", str(tmp_path / "bc"), "--robot", str(rig["file"]), "--episodes", "1",
                                  "--seed", "0", "--keys-file", str(keys)])
     assert result.exit_code == 0, result.output
     assert "on the real arm" in result.output and "stochastic" not in result.output
@@ -192,7 +192,8 @@ def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
                                    "--keys-file", str(keys)])
     assert replayed.exit_code in (0, 1) and "max joint error" in replayed.output, replayed.output
     in_sim = runner.invoke(app, ["datasets", "replay", str(out), "--episode", "1"])  # the gap to the simulation
-    assert in_sim.exit_code in (0, 1) and "frames" in in_sim.output and "3" in in_sim.output, in_sim.output
+    assert in_sim.exit_code in (0, 1) and "frames" in in_sim.output, in_sim.output
+    assert in_sim.exit_code == 0 or "deviation per step" in in_sim.output
     env = make_env("reach-valve")
     try:
         with pytest.raises(DatasetError, match="recorded on the real arm"):

@@ -96,6 +96,9 @@ def datasets_replay(
     table.add_row("max joint error", f"{result.max_state_error:.2e} rad")
     table.add_row("max environment-state error", f"{result.max_env_state_error:.2e}")
     table.add_row("max reward error", f"{result.max_reward_error:.2e}")
+    if not result.matches:  # where the worlds part: the deviation step by step
+        table.add_row("joint deviation per step (rad)", " ".join(f"{d:.3f}" for d in result.joint_deviation))
+        table.add_row("environment-state deviation per step", " ".join(f"{d:.3f}" for d in result.env_state_deviation))
     table.add_row("success (recorded / replayed)", f"{result.recorded_success} / {result.replayed_success}")
     table.add_row("ended where the recording ended", str(result.ended_together))
     console.print(table)

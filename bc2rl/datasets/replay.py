@@ -31,6 +31,10 @@ class ReplayResult:
     recorded_success: bool
     replayed_success: bool
     ended_together: bool  # the env terminated exactly where the recording did
+    #: Per recorded frame: the largest joint deviation (rad) and environment-state deviation (the
+    #: valve's and the goal vector's, scaled as observed) of the replay from the recording.
+    joint_deviation: list[float] | None = None
+    env_state_deviation: list[float] | None = None
 
     @property
     def matches(self) -> bool:
@@ -73,11 +77,12 @@ def replay_episode(root: Path | str, episode: int, gui: bool = False, video: Pat
         if on_frame:
             on_frame(env)
         n = len(ep["action"])
-        state_err = env_err = reward_err = 0.0
+        reward_err = 0.0
+        joint_dev, env_dev = [], []
         ended_at = None
         for t in range(n):
-            state_err = max(state_err, float(np.abs(info["robot_state"] - ep["observation.state"][t]).max()))
-            env_err = max(env_err, float(np.abs(info["environment_state"] - ep["observation.environment_state"][t]).max()))
+            joint_dev.append(float(np.abs(info["robot_state"] - ep["observation.state"][t]).max()))
+            env_dev.append(float(np.abs(info["environment_state"] - ep["observation.environment_state"][t]).max()))
             action = u.action_for(ep["action"][t])
             _, reward, terminated, truncated, info = env.step(action)
             reward_err = max(reward_err, abs(reward - float(ep["next.reward"][t])))
@@ -93,8 +98,8 @@ def replay_episode(root: Path | str, episode: int, gui: bool = False, video: Pat
         ended_together = (ended_at == n - 1) if recorded_done else ended_at is None
         if writer:
             writer.close()
-        return ReplayResult(episode, n, state_err, env_err, reward_err, bool(ep["next.success"][-1]),
-                            bool(info["is_success"]), ended_together)
+        return ReplayResult(episode, n, max(joint_dev), max(env_dev), reward_err, bool(ep["next.success"][-1]),
+                            bool(info["is_success"]), ended_together, joint_dev, env_dev)
     finally:
         if writer:
             writer.abort()  # no-op once closed; drops the partial file otherwise
