@@ -166,11 +166,12 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
     from bc2rl.cli import app
 
     keys = tmp_path / "keys.txt"
-    keys.write_text("enter")  # the operator confirms the valve before the episode
+    keys.write_text("enter n")  # the operator confirms the valve, and judges the episode a failure
     result = runner.invoke(app, ["eval", str(tmp_path / "bc"), "--robot", str(rig["file"]), "--episodes", "1",
                                  "--seed", "0", "--keys-file", str(keys)])
     assert result.exit_code == 0, result.output
     assert "on the real arm" in result.output and "stochastic" not in result.output
+    assert "0.0%" in result.output  # the operator's verdict, not the env's (the policy succeeds from seed 0)
 
 
 def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
@@ -237,6 +238,89 @@ def test_faults_on_the_emulated_arm(rig, tmp_path):
     assert emu.servo("joint2").get("Torque_Enable") == 1  # disconnect holds too
 
 
+def test_a_servo_lost_mid_recording_keeps_the_dataset(rig, tmp_path):
+    """joint3 drops off the bus during the second episode: one line, exit 1, the first episode on
+    disk and readable, the other servos holding."""
+    from bc2rl.cli import app
+    from bc2rl.datasets.lerobot_io import open_dataset
+
+    emu, plant = rig["emu"], rig["emu"].bus.plant
+    writes = []
+
+    class LoseJoint3:  # the plant, until joint3 has taken its 30th write after the first episode
+        def on_write(self, servo, address, data):
+            plant.on_write(servo, address, data)
+            writes.append(servo.id)
+            if (out / "meta" / "info.json").exists() and writes.count(13) > 30:
+                emu.servo("joint3").silent = True
+
+        def before_read(self, servos):
+            plant.before_read(servos)
+
+    keys = tmp_path / "keys.txt"
+    keys.write_text("enter u n enter " + "i k " * 20 + "n")
+    out = tmp_path / "ds"
+    emu.bus.plant = LoseJoint3()
+    try:
+        result = runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(out), "--episodes", "2",
+                                     "--keys-file", str(keys), "--no-display", "--robot", str(rig["file"])])
+    finally:
+        emu.bus.plant = plant
+        emu.servo("joint3").silent = False
+    assert result.exit_code == 1
+    assert "stopped: the servos on" in result.output and "stopped answering" in result.output
+    assert open_dataset(out).num_episodes == 1
+    assert all(emu.servo(m).get("Torque_Enable") == 1 for m in ("joint1", "joint2", "joint4"))
+
+
+def test_commands_beyond_the_limits(rig):
+    """The driver clamps to the URDF's limits and the step cap, and refuses a non-finite value with nothing sent."""
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX, ticks_to_rad
+
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(rig["setup"].arm))
+    robot.connect(calibrate=False)
+    try:
+        present = robot.present_positions()
+        sent = robot.send_action({"joint2.pos": 9.0, "joint3.pos": -9.0})
+        assert sent["joint2.pos"] == pytest.approx(present["joint2"] + 0.1)  # the step cap
+        assert sent["joint3.pos"] == pytest.approx(present["joint3"] - 0.1)
+        robot.config.max_relative_target = None
+        sent = robot.send_action({"joint2.pos": 9.0})
+        assert sent["joint2.pos"] == 1.5  # the URDF's limit
+        robot.present_positions()  # a read's answer comes after the emulator has taken the (unanswered) sync write
+        assert ticks_to_rad(rig["emu"].servo("joint2").get("Goal_Position")) == pytest.approx(1.5, abs=0.002)
+        goal = rig["emu"].servo("joint4").get("Goal_Position")
+        with pytest.raises(ValueError, match="not a finite position, nothing sent"):
+            robot.send_action({"joint4.pos": float("nan")})
+        robot.present_positions()
+        assert rig["emu"].servo("joint4").get("Goal_Position") == goal
+    finally:
+        robot.config.max_relative_target = 0.1
+        robot.hold()
+        robot.disconnect()
+
+
+def test_valve_encoder_on_its_own_bus(tmp_path):
+    from bc2rl.hardware.emulator import EmulatedServo, ServoBusEmulator
+    from bc2rl.hardware.valve_sensor import DynamixelEncoder, SensorFault
+
+    encoder = EmulatedServo(21, position=2048 - 512)
+    with ServoBusEmulator([encoder], link=tmp_path / "valve") as bus:
+        setup = parse_setup({"valve": {"sensor": {"type": "dynamixel", "id": 21, "port": str(tmp_path / "valve"),
+                                                  "direction": -1}}})
+        sensor = DynamixelEncoder(setup.valve.sensor)
+        try:
+            assert sensor.angle() == pytest.approx(math.pi / 4)  # a quarter of a half turn, direction reversed
+            assert encoder.get("Torque_Enable") == 0
+            encoder.silent = True
+            with pytest.raises(SensorFault, match="stopped answering"):
+                sensor.angle()
+        finally:
+            sensor.close()
+        assert bus.port
+
+
 def test_ctrl_c_mid_episode_keeps_the_dataset(rig, tmp_path):
     from bc2rl.datasets.lerobot_io import DatasetWriter, open_dataset
     from bc2rl.hardware import make_real_env
@@ -263,6 +347,7 @@ def test_ctrl_c_mid_episode_keeps_the_dataset(rig, tmp_path):
         env.close()
     ds = open_dataset(tmp_path / "ds")
     assert ds.num_episodes == 1 and len(ds) == 2
+    assert rig["emu"].servo("joint2").get("Torque_Enable") == 1  # interrupted, the arm holds
 
 
 def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch):

@@ -296,7 +296,8 @@ def eval_cmd(
     seed: int = typer.Option(HELDOUT_SEED_BASE, help="First episode seed (default: the first held-out seed, "
                              "disjoint from demonstrations, curves and expert development)."),
     robot: str | None = typer.Option(None, help="Deploy on the real arm (a setup file or a port; docs/REAL.md): "
-                                     "the first mode only, the operator setting the valve before each episode."),
+                                     "the first mode only, the operator setting the valve before each episode "
+                                     "and, without a valve sensor, confirming each success (y/n)."),
     keys_file: Path | None = typer.Option(None, help="--robot: the operator's keys from a file (else the keyboard)."),
 ) -> None:
     """Success rate (95 % CI), mean return and length, deterministic and stochastic (a LeRobot
@@ -323,7 +324,7 @@ def eval_cmd(
             if gui or video is not None:
                 raise UserError("--robot deploys on the real arm: drop --gui and --video")
             with robot_faults():
-                env = loaded.wrap(real_env_factory(load(robot), keys_file)(run_task, env_kwargs))
+                env = loaded.wrap(real_env_factory(load(robot), keys_file, judged=True)(run_task, env_kwargs))
         else:
             env = loaded.wrap(make_env(run_task, render_mode=render_mode, **env_kwargs))
         writer = VideoWriter(video, fps=env.metadata["render_fps"], overwrite=overwrite) if video else None

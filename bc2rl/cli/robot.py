@@ -64,13 +64,16 @@ def operator_keys(keys_file: Path | None, keyboard: str = "auto"):
     return panel_operator(keys)
 
 
-def real_env_factory(setup, keys_file: Path | None = None):
-    """``make(task, env_kwargs)`` building the task's env on the real arm of ``setup``."""
+def real_env_factory(setup, keys_file: Path | None = None, judged: bool = False):
+    """``make(task, env_kwargs)`` building the task's env on the real arm of ``setup``; ``judged``: where
+    the setup has no valve sensor, the operator confirms each episode's success."""
     from bc2rl.hardware import make_real_env
+    from bc2rl.hardware.world import OperatorJudgesSuccess
 
     def make(task: str, env_kwargs: dict):
         operator, _ = operator_keys(keys_file)
-        return make_real_env(task, setup, operator, env_kwargs=env_kwargs)
+        env = make_real_env(task, setup, operator, env_kwargs=env_kwargs)
+        return OperatorJudgesSuccess(env, operator) if judged and setup.valve.sensor.type == "none" else env
 
     return make
 

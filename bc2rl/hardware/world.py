@@ -18,6 +18,7 @@ import math
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from bc2rl.envs.kinematics import arm_geometry, planar_points, tool_position
@@ -53,6 +54,27 @@ class Operator:
     def emergency_stop(self) -> bool:
         """Whether the emergency-stop key was pressed since the last call."""
         return False
+
+    def judge_success(self, computed: bool) -> bool:
+        """At an episode's end, whether it succeeded, as the operator sees it (``computed``: the env's verdict)."""
+        return computed
+
+
+class OperatorJudgesSuccess(gym.Wrapper):
+    """Success as the operator confirms it at each episode's end, where no sensor measures the task
+    (reach-valve on a setup without one: the env's verdict rests on a hand-measured valve pose).
+    ``info["computed_success"]`` keeps the env's own verdict."""
+
+    def __init__(self, env: gym.Env, operator: Operator) -> None:
+        super().__init__(env)
+        self.operator = operator
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            info = {**info, "computed_success": bool(info.get("is_success")),
+                    "is_success": self.operator.judge_success(bool(info.get("is_success")))}
+        return obs, reward, terminated, truncated, info
 
 
 def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:

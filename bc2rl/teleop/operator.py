@@ -48,7 +48,7 @@ class WatchedKeys(KeySource):
 
 class PanelOperator(Operator):
     """Asks on the console, answers with the session's keys (Enter or ``c`` confirms, Esc or ``q``
-    stops, space is the emergency stop)."""
+    stops, ``y``/``n`` judge an episode, space is the emergency stop)."""
 
     def __init__(self, keys: WatchedKeys, console: Console | None = None) -> None:
         self.keys, self.console = keys, console or Console(stderr=True)
@@ -66,3 +66,11 @@ class PanelOperator(Operator):
 
     def emergency_stop(self) -> bool:
         return self.keys.poll_estop()
+
+    def judge_success(self, computed: bool) -> bool:
+        self.console.print(f"episode over; the env computes {'success' if computed else 'failure'}: was it a success? "
+                           "y or n")
+        while True:
+            key = self.keys.read(0.2)
+            if key in ("y", "n"):
+                return key == "y"
