@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -362,7 +361,7 @@ def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch):
     keys = tmp_path / "keys.txt"
     keys.write_text("u u i")
     s = rig["setup"].arm
-    robot = [f"--robot.type=openmanipulator_x", f"--robot.port={s.port}", f"--robot.id={s.id}",
+    robot = ["--robot.type=openmanipulator_x", f"--robot.port={s.port}", f"--robot.id={s.id}",
              f"--robot.calibration_dir={s.calibration_dir}", f"--robot.latency_timer_ms={TESTS_LATENCY}"]
     teleop = ["--teleop.type=joint_keyboard", "--teleop.source=file", f"--teleop.keys_file={keys}"]
     monkeypatch.setattr(builtins, "input", lambda *a: "y")
