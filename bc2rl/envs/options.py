@@ -18,6 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The joint sets a policy can drive (joint1 locked by default, as in the thesis).
+ACTIVE_JOINT_SETS: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3, 4), (1, 2, 3, 4))
+#: Turn directions: away from the robot (+) or toward it (-). Toward is the default: the arm cannot
+#: hold the handle's grip point past about 45 degrees away (it lies beyond the axle, out of reach).
+TURN_DIRECTIONS = {"away": 1, "toward": -1}
+#: The env's render modes: TinyRenderer images (headless) or the PyBullet GUI window.
+RENDER_MODES: tuple[str, ...] = ("rgb_array", "human")
+
 #: The largest joint increment per step (rad) an env accepts: the tool then moves about 10 cm a
 #: step, ten times the reach goal's tolerance; beyond it a policy can only jump past its goals.
 MAX_DELTA = 0.5
@@ -80,13 +88,11 @@ OPTIONS: dict[str, Option] = {
 
 
 def _choices() -> dict[str, tuple]:
-    """The accepted values of the enumerated options, from where the env defines them (imported here,
-    not at the top: the env module may import this one)."""
+    """The accepted values of the enumerated options."""
     from bc2rl.envs.tasks import REWARD_MODES
-    from bc2rl.envs.valve_env import ACTIVE_JOINT_SETS, TURN_DIRECTIONS, ValveEnv
 
     return {"active_joints": ACTIVE_JOINT_SETS, "turn_direction": tuple(TURN_DIRECTIONS),
-            "reward_mode": REWARD_MODES, "render_mode": tuple(ValveEnv.metadata["render_modes"])}
+            "reward_mode": REWARD_MODES, "render_mode": RENDER_MODES}
 
 
 def _show(value) -> str:

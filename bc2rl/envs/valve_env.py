@@ -22,7 +22,7 @@ from gymnasium import spaces
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
 from bc2rl.envs.observations import ObservationLayout
-from bc2rl.envs.options import check_env_options
+from bc2rl.envs.options import RENDER_MODES, TURN_DIRECTIONS, check_env_options
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, sized_valve, valve_shape
 from bc2rl.envs.tasks import (GRIP_RADIUS, GRIP_STEPS, HANDLE_ANGLES, PUSH_MIN_IMPROVEMENT, REACH_MIN_IMPROVEMENT,
                               VALVE_CENTRE, GripMonitor, PushTask, ReachTask, ReachTurnTask, TurnTask,
@@ -43,13 +43,8 @@ INITIAL_JOINTS: dict[str, tuple[float, ...]] = {
 }
 #: Default goal turn (degrees) of the tasks that turn the valve.
 GOAL_ANGLE_DEG = {"push": 60.0, "turn": 90.0, "reach-turn": 90.0}
-#: Turn directions: away from the robot (+) or toward it (-). Toward is the default: the arm cannot
-#: hold the handle's grip point past about 45 degrees away (it lies beyond the axle, out of reach).
-TURN_DIRECTIONS = {"away": 1, "toward": -1}
 #: Env steps of physics in reset() that let the closed fingers settle on the handle (turn-valve).
 GRIP_SETTLE_STEPS = 3
-
-ACTIVE_JOINT_SETS: tuple[tuple[int, ...], ...] = ((2, 3), (2, 3, 4), (1, 2, 3, 4))
 
 Range = tuple[float, float] | None
 
@@ -66,7 +61,7 @@ class ValveEnv(gym.Env):
     env builds; :func:`bc2rl.hardware.make_real_env` passes the real arm's.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": int(round(1 / (TIME_STEP * SUBSTEPS)))}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": int(round(1 / (TIME_STEP * SUBSTEPS)))}
 
     def __init__(
         self,
