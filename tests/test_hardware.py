@@ -144,6 +144,19 @@ class _Hands:
         return False
 
 
+def _calibrated_env(task: str, setup, emu):
+    """The task's env on an emulated arm of its own, calibrated there (the operator confirms the angles)."""
+    import builtins
+
+    from bc2rl.hardware import make_real_env
+
+    answer, builtins.input = builtins.input, lambda *a: "y"
+    try:
+        return make_real_env(task, setup, _Hands(emu), calibrate=True)
+    finally:
+        builtins.input = answer
+
+
 def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_dataset, tmp_path):
     from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
     from bc2rl.hardware import make_real_env
@@ -387,20 +400,13 @@ def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch):
 def test_turn_valve_grip_and_valve_encoder_on_the_emulated_arm(tmp_path):
     """The grip is read from the gripper's stalled close, the valve from a Dynamixel encoder on the
     arm's bus: the scripted expert turns the emulated valve as it turns the simulated one."""
-    import builtins
-
     from bc2rl.envs.experts import make_expert
-    from bc2rl.hardware import make_real_env
     from bc2rl.hardware.emulated_arm import EmulatedSetup
 
     setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
                                  "latency_timer_ms": TESTS_LATENCY}, "valve": {"sensor": {"type": "dynamixel", "id": 21}}})
     with EmulatedSetup(setup, task="turn-valve", link=str(tmp_path / "omx")) as emu:
-        answer, builtins.input = builtins.input, lambda *a: "y"
-        try:
-            env = make_real_env("turn-valve", setup, _Hands(emu), calibrate=True)
-        finally:
-            builtins.input = answer
+        env = _calibrated_env("turn-valve", setup, emu)
         try:
             expert = make_expert(env)
             obs, info = env.reset(seed=0)
@@ -419,19 +425,13 @@ def test_turn_valve_grip_and_valve_encoder_on_the_emulated_arm(tmp_path):
 def test_a_bus_answering_at_30_ms(tmp_path):
     """Servos answering 30 ms late (near dynamixel-sdk's 34 ms timeout): with the setup's latency
     allowance the session runs, each step's settle time taking the bus's delay."""
-    from bc2rl.hardware import make_real_env
     from bc2rl.hardware.emulated_arm import EmulatedSetup
 
     setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
                                  "latency_timer_ms": 25}})
-    import builtins
 
     with EmulatedSetup(setup, link=str(tmp_path / "omx"), response_delay=0.03) as emu:
-        answer, builtins.input = builtins.input, lambda *a: "y"
-        try:
-            env = make_real_env("reach-valve", setup, _Hands(emu), calibrate=True)
-        finally:
-            builtins.input = answer
+        env = _calibrated_env("reach-valve", setup, emu)
         try:
             world = env.unwrapped.world
             for _ in range(2):
