@@ -76,15 +76,21 @@ def record(
     resume: bool = typer.Option(False, help="Append to an existing dataset (same task and features)."),
     overwrite: bool = typer.Option(False, help="Replace an existing dataset."),
     robot: str | None = typer.Option(None, help=ROBOT_HELP),
+    policy: Path | None = typer.Option(None, help="Correct this policy (BC, PPO, residual or LeRobot model): it drives, "
+                                       "and any movement key replaces its command for that step (t holds control "
+                                       "until pressed again); --source expert: the scripted expert corrects it."),
+    pace: float = typer.Option(0.5, min=0.0, help="--policy with keys: seconds the policy waits for a key each step."),
 ) -> None:
     """Record demonstrations (keyboard, scripted keys or the scripted expert) into a LeRobot dataset, in
-    simulation or on the real arm (--robot)."""
+    simulation or on the real arm (--robot); with --policy, an operator's corrections of a running policy."""
     from bc2rl.datasets.lerobot_io import DatasetError, DatasetWriter
     from bc2rl.envs import make_env
     from bc2rl.hardware import make_real_env
     from bc2rl.teleop.display import OperatorDisplay
     from bc2rl.teleop.keys import FileKeySource, KeyMap, KeySourceError, has_display, open_key_source
     from bc2rl.teleop.recorder import ExpertCommands, KeyboardCommands, RecordingStats, expert_source
+    from bc2rl.policy.evaluation import ModelError
+    from bc2rl.teleop.corrections import ExpertCorrections, KeyboardCorrections
     from bc2rl.teleop.recorder import record as record_loop
 
     env_kwargs = check_task(task, variant)
@@ -94,6 +100,8 @@ def record(
         raise UserError("--keys-file goes with --source keys")
     if expert_style != "precise" and source != "expert":
         raise UserError("--expert-style goes with --source expert")
+    if policy is not None and (noise or expert_style != "precise"):
+        raise UserError("--policy with --source expert corrects with the expert itself: drop --noise and --expert-style")
     show_gui = (has_display() and robot is None) if gui is None else gui
     if show_gui and not has_display():
         raise UserError("--gui needs a display (none found): drop --gui")
@@ -117,23 +125,30 @@ def record(
     try:
         try:
             who = expert_source(noise, expert_style, seed) if source == "expert" else {"source": "keys"}
+            proposer = None
+            if policy is not None:
+                proposer = _proposer(policy, task, env)
+                who = {**who, "corrects": str(policy), "kind": proposer.loaded.kind}
             writer = DatasetWriter(dataset, task, env, env_kwargs, camera=cam, resume=resume, overwrite=overwrite,
-                                   source=who)
+                                   source=who, corrections=policy is not None)
             if show_gui:  # the window opens once keys answer: keys pressed into a window still busy are lost
                 writer.prepare()
                 env.close()
                 env = make_env(task, render_mode="human", **env_kwargs)
             keymap_obj = KeyMap.parse(env.unwrapped.active_joints, keymap, gripper=env.unwrapped.gripper_actions)
             if source == "expert":
-                commands = ExpertCommands(env, noise=noise, seed=seed, style=expert_style)
+                commands = (ExpertCommands(env, noise=noise, seed=seed, style=expert_style) if proposer is None
+                            else ExpertCorrections(proposer, env))
             else:
                 if keys is None:
                     keys = FileKeySource(keys_file) if keys_file is not None else open_key_source(keyboard, env)
-                commands = KeyboardCommands(keys, keymap_obj, env.unwrapped.delta)
-        except (DatasetError, KeySourceError, ValueError) as e:
+                commands = (KeyboardCommands(keys, keymap_obj, env.unwrapped.delta) if proposer is None
+                            else KeyboardCorrections(proposer, keys, keymap_obj, env.unwrapped.delta, pace))
+        except (DatasetError, KeySourceError, ModelError, ValueError) as e:
             raise UserError(str(e)) from None
-        panel = OperatorDisplay(task, keymap_obj.help() if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
-                                console, env=env) if display else None
+        helps = keymap_obj.help() + ("   t: hold control" if proposer is not None else "")
+        panel = OperatorDisplay(task, helps if source == "keys" else f"scripted expert ({expert_style}, noise {noise})",
+                                console, env=env, corrections=commands if proposer is not None else None) if display else None
         stats = RecordingStats()
         try:
             with robot_faults(), (panel or contextlib.nullcontext()):
@@ -150,6 +165,18 @@ def record(
             keys.close()
         env.close()
     _session_summary(stats, writer.num_episodes, dataset)
+
+
+def _proposer(model: Path, task: str, env):
+    """The policy a correction session runs, refused in one line if it was trained for another task or env."""
+    from bc2rl.policy.evaluation import check_spaces
+    from bc2rl.rl.models import load_model
+    from bc2rl.teleop.corrections import PolicyProposer
+
+    loaded = load_model(model, task)
+    proposer = PolicyProposer(loaded, env)
+    check_spaces(loaded.policy, proposer.view)
+    return proposer
 
 
 def _session_summary(stats, total: int, dataset: Path) -> None:

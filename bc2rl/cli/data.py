@@ -41,6 +41,11 @@ def datasets_info(dataset: Path = typer.Argument(..., help="Dataset folder.")) -
     summary.add_row("episode length", f"mean {lengths.mean():.1f}, min {lengths.min()}, max {lengths.max()}"
                     if len(lengths) else "–")
     summary.add_row("env options", str(sidecar.get("env_kwargs", {})))
+    if "is_intervention" in arrays:  # a correction session's
+        took = np.asarray(arrays["is_intervention"], dtype=bool).reshape(-1)
+        summary.add_row("takeovers", f"{took.sum()} of {len(took)} frames ({took.mean():.1%}), in "
+                                     f"{len(np.unique(ep[took]))} of {ds.num_episodes} episodes")
+    summary.add_row("recorded on", f"the {sidecar.get('world', 'sim')} arm")
     console.print(summary)
     stats = Table(title="per-feature stats (LeRobot meta/stats.json)")
     stats.add_column("feature", overflow="fold")  # folded, never cut: the names tell the features apart

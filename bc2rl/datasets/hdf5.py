@@ -80,6 +80,9 @@ def export_hdf5(root: Path | str, out: Path | str, overwrite: bool = False, vali
                 demo.create_dataset("rewards", data=arrays["next.reward"][rows])
                 demo.create_dataset("dones", data=arrays["next.done"][rows].astype(np.uint8))
                 demo.create_dataset("successes", data=arrays["next.success"][rows].astype(np.uint8))
+                if "is_intervention" in arrays:  # a correction session's takeovers and the policy's proposals
+                    demo.create_dataset("interventions", data=arrays["is_intervention"][rows].astype(np.uint8))
+                    demo.create_dataset("policy_actions", data=arrays["policy_action"][rows])
                 obs = {key: arrays[feat][rows] for feat, key in OBS_KEYS.items()}
                 demo.create_dataset("states", data=np.concatenate([obs["state"], obs["environment_state"]], axis=1))
                 if has_images:

@@ -99,8 +99,14 @@ def repo_id_for(root: Path) -> str:
     return f"local/{Path(root).resolve().name}"
 
 
-def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, dict]:
-    """LeRobot feature dictionary for episodes of ``env`` (optionally with a front camera (h, w))."""
+#: A correction session's columns (bc2rl.teleop.corrections): whether the operator took over the
+#: step (HIL-SERL's name) and the command the policy proposed.
+CORRECTION_FEATURES = ("is_intervention", "policy_action")
+
+
+def dataset_features(env, camera: tuple[int, int] | None = None, corrections: bool = False) -> dict[str, dict]:
+    """LeRobot feature dictionary for episodes of ``env`` (optionally with a front camera (h, w), and
+    with a correction session's :data:`CORRECTION_FEATURES`)."""
     u = env.unwrapped
     state = list(u.obs_layout.state_names)
     action = command_names(u.active_joints, u.gripper_actions)
@@ -115,6 +121,9 @@ def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, di
         "next.done": {"dtype": "bool", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
     }
+    if corrections:
+        features["is_intervention"] = {"dtype": "bool", "shape": (1,), "names": None}
+        features["policy_action"] = {"dtype": "float32", "shape": (len(action),), "names": action}
     if camera is not None:
         h, w = camera
         features[IMAGE_FEATURE] = {"dtype": "video", "shape": (h, w, 3), "names": ["height", "width", "channels"]}
@@ -122,7 +131,7 @@ def dataset_features(env, camera: tuple[int, int] | None = None) -> dict[str, di
 
 
 def lerobot_frame(state, env_state, action, reward: float, done: bool, success: bool, task: str,
-                  image: np.ndarray | None = None) -> dict:
+                  image: np.ndarray | None = None, extras: dict | None = None) -> dict:
     """One step as the frame dict ``LeRobotDataset.add_frame`` takes (dtypes cast as LeRobot checks them)."""
     frame = {
         "observation.state": np.asarray(state, dtype=np.float32),
@@ -135,6 +144,9 @@ def lerobot_frame(state, env_state, action, reward: float, done: bool, success: 
     }
     if image is not None:
         frame[IMAGE_FEATURE] = image
+    if extras:
+        frame["is_intervention"] = np.array([bool(extras["is_intervention"])], dtype=bool)
+        frame["policy_action"] = np.asarray(extras["policy_action"], dtype=np.float32)
     return frame
 
 
@@ -361,11 +373,13 @@ class DatasetWriter:
     """
 
     def __init__(self, root: Path | str, task: str, env, env_kwargs: dict, camera: tuple[int, int] | None = None,
-                 resume: bool = False, overwrite: bool = False, source: dict | None = None) -> None:
+                 resume: bool = False, overwrite: bool = False, source: dict | None = None,
+                 corrections: bool = False) -> None:
         self.root = Path(root)
         self.spec = get_task(task)
         self.fps = int(env.metadata["render_fps"])
-        self.features = dataset_features(env, camera)
+        self.features = dataset_features(env, camera, corrections)
+        self.corrections = corrections
         self.camera = camera
         self.env_kwargs = _jsonable(dict(env_kwargs))
         self.world = getattr(env.unwrapped, "world", None)
@@ -462,12 +476,16 @@ class DatasetWriter:
         once: add one blank frame and drop it. The dataset itself is not touched."""
         blank = {k: np.zeros(v["shape"], dtype=np.uint8 if v["dtype"] == "video" else v["dtype"])
                  for k, v in self.features.items()}
+        extras = {"is_intervention": False, "policy_action": blank["action"]} if self.corrections else None
         self.add_frame(blank["observation.state"], blank["observation.environment_state"], blank["action"], 0.0,
-                       False, False, blank.get(IMAGE_FEATURE))
+                       False, False, blank.get(IMAGE_FEATURE), extras)
         self.discard_episode()
 
-    def add_frame(self, state, env_state, action, reward: float, done: bool, success: bool, image=None) -> None:
-        frame = lerobot_frame(state, env_state, action, reward, done, success, self.spec.description, image)
+    def add_frame(self, state, env_state, action, reward: float, done: bool, success: bool, image=None,
+                  extras: dict | None = None) -> None:
+        if bool(extras) != self.corrections:
+            raise DatasetError("a correction session's frames carry is_intervention and policy_action, and only they do")
+        frame = lerobot_frame(state, env_state, action, reward, done, success, self.spec.description, image, extras)
         self._dataset().add_frame(frame)
 
     def save_episode(self, seed: int, configuration: dict) -> int:

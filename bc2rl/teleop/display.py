@@ -15,8 +15,9 @@ class OperatorDisplay:
     """Live panel: observation (scaled and raw), reward, step, success, episode count, key help,
     and beside them the arm and the valve seen from the side (:class:`SideView`) when ``env`` is given."""
 
-    def __init__(self, task: str, help_text: str, console: Console | None = None, env=None) -> None:
+    def __init__(self, task: str, help_text: str, console: Console | None = None, env=None, corrections=None) -> None:
         self.task, self.help_text, self.env = task, help_text, env
+        self.corrections = corrections  # a correction session's source: who drives, the proposal, the takeovers
         self.view = SideView() if env is not None else None
         self.console = console or Console()
         self.live = Live(console=self.console, auto_refresh=False, transient=False)
@@ -41,6 +42,12 @@ class OperatorDisplay:
         t.add_row("step", str(step) + ("  [green]ready[/]" if step == 0 else ""))
         t.add_row("success", "[green]yes[/]" if info.get("is_success") else "no")
         t.add_row("episodes saved", f"{saved} / {episodes}")
+        c = self.corrections
+        if c is not None and c.proposed is not None:
+            who = "[yellow]operator[/]" + (" (holding: t hands back)" if getattr(c, "holding", False) else "")
+            t.add_row("driving", who if c.intervened else "policy")
+            t.add_row("policy proposes", np.array2string(c.proposed, precision=3))
+            t.add_row("takeovers", str(c.takeovers))
         t.add_row("keys", self.help_text)
         body = t
         if self.view is not None:

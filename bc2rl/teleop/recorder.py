@@ -26,6 +26,14 @@ class CommandSource:
     def next(self, obs: np.ndarray, info: dict) -> Command:
         raise NotImplementedError
 
+    def start_episode(self) -> None:
+        """An episode starts (after its reset)."""
+
+    def frame_extras(self) -> dict | None:
+        """The last command's columns beyond the demonstration's (a correction's takeover flag and the
+        policy's proposal), or None."""
+        return None
+
 
 class KeyboardCommands(CommandSource):
     """Key presses through a :class:`KeyMap`: one joint increment per key press."""
@@ -35,7 +43,11 @@ class KeyboardCommands(CommandSource):
 
     def next(self, obs, info) -> Command:
         key = self.keys.read(self.poll)
-        hit = None if key is None else self.keymap.lookup(key)
+        return None if key is None else self.command(key)
+
+    def command(self, key: str) -> Command:
+        """What ``key`` commands: a joint increment, a gripper command, a control, or None."""
+        hit = self.keymap.lookup(key)
         if hit is None:
             return None
         if hit[0] not in ("move", "gripper"):
@@ -103,6 +115,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
             obs, info = env.reset(seed=ep_seed)
             started = time.perf_counter()
             configuration = info["configuration"]
+            source.start_episode()
             frames = 0
             ret = 0.0
             if display:
@@ -118,6 +131,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                         writer.discard_episode()
                         stats.discarded += 1
                         obs, info = env.reset(seed=ep_seed)
+                        source.start_episode()
                         started = time.perf_counter()
                         frames, ret = 0, 0.0
                         if display:
@@ -132,7 +146,7 @@ def record(env, source: CommandSource, writer: DatasetWriter, episodes: int, see
                 applied = u.command_of(action)
                 next_obs, reward, terminated, truncated, next_info = env.step(action)
                 writer.add_frame(info["robot_state"], info["environment_state"], applied, reward,
-                                 terminated or truncated, next_info["is_success"], image)
+                                 terminated or truncated, next_info["is_success"], image, source.frame_extras())
                 frames += 1
                 stats.frames += 1
                 ret += reward

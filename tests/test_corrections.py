@@ -1,0 +1,74 @@
+"""Correcting a running policy: takeovers recorded as LeRobot columns, the stand-in operator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bc2rl.cli import app
+from bc2rl.cli.common import UserError
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def bc_run(expert_dataset, tmp_path_factory):
+    """A BC policy for reach-valve (thesis), trained briefly on expert demonstrations."""
+    from bc2rl.bc.trainer import BCConfig, run_bc
+
+    out = tmp_path_factory.mktemp("corrections") / "bc"
+    run_bc(expert_dataset("reach-valve", 6), "reach-valve", out, BCConfig(epochs=5, seed=0, eval_episodes=0))
+    return out
+
+
+def _record(tmp_path, bc_run, name: str, *flags: str):
+    return runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(tmp_path / name), "--episodes", "1",
+                               "--policy", str(bc_run), "--no-display", *flags])
+
+
+def test_keyboard_takeovers_are_recorded_frame_by_frame(tmp_path, bc_run):
+    from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
+
+    keys = tmp_path / "keys.txt"
+    # policy, policy, takeover (u), policy, hold (t): two operator steps (k, k), release (t), policy, save
+    keys.write_text(". . u . t k k t . n")
+    result = _record(tmp_path, bc_run, "ds", "--keys-file", str(keys))
+    assert result.exit_code == 0, result.output
+    ds = open_dataset(tmp_path / "ds")
+    a = load_arrays(ds)
+    assert a["is_intervention"].tolist() == [False, False, True, False, True, True, False]
+    took = a["is_intervention"]
+    np.testing.assert_allclose(a["action"][~took], a["policy_action"][~took])  # the policy's own steps
+    np.testing.assert_allclose(a["action"][2], [0.03, 0.0])  # u: joint2 up, whatever the policy proposed
+    np.testing.assert_allclose(a["action"][4], [0.0, -0.03])  # k: joint3 down
+    info = runner.invoke(app, ["datasets", "info", str(tmp_path / "ds")])
+    assert "3 of 7 frames (42.9%), in 1 of 1 episodes" in " ".join(info.output.split())
+    replay = runner.invoke(app, ["datasets", "replay", str(tmp_path / "ds")])
+    assert replay.exit_code == 0, replay.output
+    plain = runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(tmp_path / "ds"), "--episodes", "1",
+                                "--source", "expert", "--no-display", "--resume"])
+    assert "features differ in is_intervention" in str(plain.exception)  # demonstrations do not mix in silently
+
+
+def test_the_stand_in_operator_is_deterministic(tmp_path, bc_run):
+    from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
+
+    runs = []
+    for name in ("a", "b"):
+        result = _record(tmp_path, bc_run, name, "--source", "expert", "--seed", "3")
+        assert result.exit_code == 0, result.output
+        runs.append(load_arrays(open_dataset(tmp_path / name)))
+    assert runs[0]["is_intervention"].tolist() == runs[1]["is_intervention"].tolist()
+    np.testing.assert_array_equal(runs[0]["action"], runs[1]["action"])
+    took = runs[0]["is_intervention"]
+    departs = ~np.all(np.isclose(runs[0]["action"], runs[0]["policy_action"]), axis=1)
+    assert took.any() and not departs[~took].any()  # it took over; where the policy drove, its command was applied
+    assert bool(runs[0]["next.success"][-1])  # the expert's corrections carry the episode to the goal
+
+
+def test_a_policy_for_another_task_is_refused_in_one_line(tmp_path, bc_run):
+    result = runner.invoke(app, ["record", "--task", "push-valve", "--dataset", str(tmp_path / "ds"), "--episodes", "1",
+                                 "--policy", str(bc_run), "--source", "expert", "--no-display"])
+    assert isinstance(result.exception, UserError) and "\n" not in str(result.exception)
+    assert "reach-valve" in str(result.exception) and not (tmp_path / "ds").exists()
