@@ -185,6 +185,15 @@ def test_bc_policy_scores_on_the_emulated_arm_what_it_scores_in_sim(rig, expert_
     assert "on the real arm" in result.output and "stochastic" not in result.output
     assert "0.0%" in result.output  # the operator's verdict, not the env's (the policy succeeds from seed 0)
 
+    keys.write_text("enter . u . n")  # correcting the policy on the arm: the valve, policy, takeover, policy, save
+    result = runner.invoke(app, ["record", "--task", "reach-valve", "--dataset", str(tmp_path / "corr"), "--episodes",
+                                 "1", "--policy", str(tmp_path / "bc"), "--keys-file", str(keys), "--no-display",
+                                 "--robot", str(rig["file"])])
+    assert result.exit_code == 0, result.output
+    from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
+
+    assert load_arrays(open_dataset(tmp_path / "corr"))["is_intervention"].tolist() == [False, True, False]
+
 
 def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
     from bc2rl.cli import app
