@@ -72,3 +72,52 @@ def test_a_policy_for_another_task_is_refused_in_one_line(tmp_path, bc_run):
                                  "--policy", str(bc_run), "--source", "expert", "--no-display"])
     assert isinstance(result.exception, UserError) and "\n" not in str(result.exception)
     assert "reach-valve" in str(result.exception) and not (tmp_path / "ds").exists()
+
+
+def test_bc_on_demonstrations_and_corrections(tmp_path, bc_run, expert_dataset):
+    """BC trains on several datasets at once; a correction session's policy frames weigh 0 by default
+    (HG-DAgger) and as told otherwise; the weights are what the run records for the warm start."""
+    from bc2rl.bc.trainer import BCConfig, load_bc, load_bc_demonstrations, run_bc
+
+    assert _record(tmp_path, bc_run, "corr", "--source", "expert", "--seed", "3").exit_code == 0
+    demos = expert_dataset("reach-valve", 6)
+    run_bc([demos, tmp_path / "corr"], "reach-valve", tmp_path / "bc", BCConfig(epochs=2, eval_episodes=0))
+    _, meta = load_bc(tmp_path / "bc")
+    assert [fp["path"] for fp in meta["dataset"]["datasets"]] == [str(demos.resolve()), str((tmp_path / "corr").resolve())]
+    both, env = load_bc_demonstrations(meta)
+    env.close()
+    corr = meta["dataset"]["datasets"][1]
+    assert len(both.obs) == meta["dataset"]["datasets"][0]["frames"] + corr["frames"]
+    assert both.labelled.sum() == meta["dataset"]["datasets"][0]["frames"] + corr["takeovers"]
+    assert len(np.unique(both.episodes)) == 6 + 1  # the datasets' episodes kept apart
+    run_bc([demos, tmp_path / "corr"], "reach-valve", tmp_path / "bc_all",
+           BCConfig(epochs=2, eval_episodes=0, policy_frame_weight=0.5))
+    every, env = load_bc_demonstrations(load_bc(tmp_path / "bc_all")[1])
+    env.close()
+    assert every.labelled.all() and set(np.unique(every.weights)) == {0.5, 1.0}
+
+    from bc2rl.rl.training import RunConfig, warm_start_inputs
+
+    cfg = RunConfig(task="reach-valve", timesteps=64, env_kwargs=meta["env_kwargs"], init=str(tmp_path / "bc"),
+                    stabilisers={"bc_reg_weight": 1.0, "bc_reg_target": "demos"})
+    _, _, obs, targets, _ = warm_start_inputs(cfg)  # finetune's demo term: the operator's frames only
+    assert len(obs) == len(targets) == both.labelled.sum() < len(both.obs)
+    other = runner.invoke(app, ["bc", "--dataset", str(demos), "--dataset", str(expert_dataset("push-valve", 2)),
+                                "--task", "reach-valve", "--out", str(tmp_path / "mixed")])
+    assert isinstance(other.exception, UserError) and "push-valve" in str(other.exception)
+
+
+def test_one_dagger_round_end_to_end(tmp_path, bc_run):
+    import json
+
+    result = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
+                                 "--episodes-per-round", "2", "--eval-episodes", "3"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads((tmp_path / "dagger" / "rounds.json").read_text())
+    assert [r["round"] for r in rows] == [0, 1]
+    assert rows[1]["labelled_frames"] == rows[0]["labelled_frames"] + rows[1]["takeover_frames"]
+    assert 0 < rows[1]["takeover_frames"] <= rows[1]["frames"]
+    assert (tmp_path / "dagger" / "round_1" / "bc" / "bc_meta.json").exists()
+    again = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
+                                "--episodes-per-round", "2", "--eval-episodes", "3"])  # resumes: nothing is redone
+    assert again.exit_code == 0 and json.loads((tmp_path / "dagger" / "rounds.json").read_text()) == rows

@@ -40,6 +40,11 @@ class BCError(Exception):
     """Input that BC cannot train on; the message says why and what to do."""
 
 
+#: A correction session's frames in BC's loss: the operator's takeovers count as demonstrations;
+#: the policy's own frames are left out (HG-DAgger trains on the human segments only).
+TAKEOVER_WEIGHT, POLICY_FRAME_WEIGHT = 1.0, 0.0
+
+
 @dataclass
 class BCConfig:
     epochs: int | None = None  # None: the default budget (bc2rl.bc.budget); a number: that many at most
@@ -53,6 +58,8 @@ class BCConfig:
     patience: int = 10  # epochs without a better validation loss before stopping (with a validation split)
     log_std: float | None = None  # Box actions: None = from the demonstrated actions' spread
     eval_episodes: int = HELDOUT_EPISODES  # on the held-out seeds
+    takeover_weight: float = TAKEOVER_WEIGHT  # a correction session's takeover frames in the loss
+    policy_frame_weight: float = POLICY_FRAME_WEIGHT  # ... and the policy's own frames (0: left out, as HG-DAgger)
     arch: dict = field(default_factory=architecture)
 
 
@@ -67,6 +74,14 @@ class Demonstrations:
     env_kwargs: dict
     fingerprint: dict
     rewards: np.ndarray | None = None  # (N,) float32, the reward each frame's action earned (next.reward)
+    #: (N,) float32 weight of each frame in BC's loss, or None (all 1): a correction session's takeover
+    #: frames and the policy's own frames weigh as :func:`load_demonstrations` was told.
+    weights: np.ndarray | None = None
+
+    @property
+    def labelled(self) -> np.ndarray:
+        """Which frames carry an operator's action (a demonstration's, or a takeover's): weight above 0."""
+        return np.ones(len(self.obs), bool) if self.weights is None else self.weights > 0
 
 
 def _fingerprint(root: Path, arrays: dict[str, np.ndarray], num_episodes: int) -> dict:
@@ -77,11 +92,15 @@ def _fingerprint(root: Path, arrays: dict[str, np.ndarray], num_episodes: int) -
             "sha256": h.hexdigest()}
 
 
-def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = None) -> tuple[Demonstrations, object]:
+def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = None,
+                        takeover_weight: float = TAKEOVER_WEIGHT,
+                        policy_frame_weight: float = POLICY_FRAME_WEIGHT) -> tuple[Demonstrations, object]:
     """Read a dataset for ``task``; returns the demonstrations and the task env they fit.
 
     The env is built with the dataset's recorded env kwargs (``meta/bc2rl.json``), updated by
-    ``env_kwargs``. Every mismatch is a :class:`BCError` with one line.
+    ``env_kwargs``. Every mismatch is a :class:`BCError` with one line. A correction session's
+    frames get weights: ``takeover_weight`` for the operator's, ``policy_frame_weight`` for the
+    policy's own.
     """
     try:
         spec = get_task(task)
@@ -129,21 +148,85 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
         else:
             actions = np.stack([u.action_for(a) for a in inc]).astype(np.float32)
         rewards = arrays["next.reward"].reshape(-1).astype(np.float32) if "next.reward" in arrays else None
+        fingerprint = _fingerprint(root, arrays, ds.num_episodes)
+        weights = None
+        if "is_intervention" in arrays:
+            took = np.asarray(arrays["is_intervention"], bool).reshape(-1)
+            weights = np.where(took, takeover_weight, policy_frame_weight).astype(np.float32)
+            fingerprint.update(takeovers=int(took.sum()), takeover_weight=float(takeover_weight),
+                               policy_frame_weight=float(policy_frame_weight))
+            if not (weights > 0).any():
+                raise BCError(f"{root} has no frame to learn from: no takeover (or pass a --policy-frame-weight above 0)")
         demos = Demonstrations(obs, actions, arrays["episode_index"].astype(np.int64), spec.name, kwargs,
-                               _fingerprint(root, arrays, ds.num_episodes), rewards)
+                               fingerprint, rewards, weights)
         return demos, env
     except BaseException:
         env.close()
         raise
 
 
-def bc_loss(policy, obs: th.Tensor, actions: th.Tensor, loss: str) -> th.Tensor:
+def combine_demonstrations(parts: list[Demonstrations]) -> Demonstrations:
+    """Several datasets' demonstrations as one (their episodes kept apart), refused in one line where
+    they are of different tasks or env options."""
+    first = parts[0]
+    for d in parts[1:]:
+        if (d.task, d.env_kwargs) != (first.task, first.env_kwargs):
+            raise BCError(f"{d.fingerprint['path']} holds {d.task} demonstrations with env options {d.env_kwargs}, "
+                          f"but {first.fingerprint['path']} {first.task} with {first.env_kwargs}: train on datasets of "
+                          "one task and env")
+    offsets = np.cumsum([0] + [int(d.episodes.max()) + 1 for d in parts[:-1]])
+    rewards = None if any(d.rewards is None for d in parts) else np.concatenate([d.rewards for d in parts])
+    weights = (None if all(d.weights is None for d in parts)
+               else np.concatenate([np.ones(len(d.obs), np.float32) if d.weights is None else d.weights for d in parts]))
+    fingerprint = {**first.fingerprint, "datasets": [d.fingerprint for d in parts]}
+    return Demonstrations(np.concatenate([d.obs for d in parts]), np.concatenate([d.actions for d in parts]),
+                          np.concatenate([d.episodes + o for d, o in zip(parts, offsets)]), first.task, first.env_kwargs,
+                          fingerprint, rewards, weights)
+
+
+def load_datasets(datasets: Path | str | list, task: str, env_kwargs: dict | None = None,
+                  takeover_weight: float = TAKEOVER_WEIGHT,
+                  policy_frame_weight: float = POLICY_FRAME_WEIGHT) -> tuple[Demonstrations, object]:
+    """One dataset's demonstrations, or several datasets' combined (:func:`combine_demonstrations`)."""
+    roots = list(datasets) if isinstance(datasets, (list, tuple)) else [datasets]
+    parts, env = [], None
+    try:
+        for root in roots:
+            demos, part_env = load_demonstrations(root, task, env_kwargs, takeover_weight, policy_frame_weight)
+            parts.append(demos)
+            if env is None:
+                env = part_env
+            else:
+                part_env.close()
+        return (parts[0] if len(parts) == 1 else combine_demonstrations(parts)), env
+    except BaseException:
+        if env is not None:
+            env.close()
+        raise
+
+
+def load_bc_demonstrations(meta: dict) -> tuple[Demonstrations, object]:
+    """The demonstrations a BC run (its bc_meta.json) trained on, weighted as it weighed them."""
+    prints = meta["dataset"].get("datasets") or [meta["dataset"]]
+    config = meta.get("config", {})
+    return load_datasets([fp["path"] for fp in prints], meta["task"], meta["env_kwargs"],
+                         config.get("takeover_weight", TAKEOVER_WEIGHT), config.get("policy_frame_weight", POLICY_FRAME_WEIGHT))
+
+
+def bc_loss(policy, obs: th.Tensor, actions: th.Tensor, loss: str, weights: th.Tensor | None = None) -> th.Tensor:
     """MSE to the one-hot demonstrated action (Discrete: on the probabilities) or to the
-    demonstrated action (Box: on the Gaussian mean); or the negative log-likelihood."""
+    demonstrated action (Box: on the Gaussian mean); or the negative log-likelihood. ``weights``:
+    each frame's weight (the weighted mean)."""
     if loss == "nll":
         _, log_prob, _ = policy.evaluate_actions(obs, actions)
-        return -log_prob.mean()
-    return th.nn.functional.mse_loss(action_targets(policy, obs), demonstrated_targets(policy.action_space, actions))
+        per_frame = -log_prob
+    elif weights is None:
+        return th.nn.functional.mse_loss(action_targets(policy, obs), demonstrated_targets(policy.action_space, actions))
+    else:
+        per_frame = ((action_targets(policy, obs) - demonstrated_targets(policy.action_space, actions)) ** 2).mean(dim=-1)
+    if weights is None:
+        return per_frame.mean()
+    return (per_frame * weights).sum() / weights.sum().clamp_min(1e-8)
 
 
 @dataclass
@@ -172,10 +255,12 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
               if n.startswith(("mlp_extractor.policy_net.", "action_net.")) or (n == "log_std" and cfg.loss == "nll")]
     optimizer = th.optim.Adam(params, lr=cfg.learning_rate)
     train_mask, val_mask = split_episodes(demos.episodes, cfg.val_fraction, cfg.seed, cfg.min_val_episodes)
-    max_epochs = epoch_budget(cfg, int(train_mask.sum()))
+    labelled = demos.labelled  # frames of weight 0 (a policy's own, in corrections) are left out of the batches
+    max_epochs = epoch_budget(cfg, int((train_mask & labelled).sum()))
     obs = th.as_tensor(demos.obs)
     act = th.as_tensor(demos.actions)
-    tr_idx, val_idx = np.flatnonzero(train_mask), np.flatnonzero(val_mask)
+    w = None if demos.weights is None else th.as_tensor(demos.weights)
+    tr_idx, val_idx = np.flatnonzero(train_mask & labelled), np.flatnonzero(val_mask & labelled)
     rng = np.random.default_rng(cfg.seed)
     logs: list[EpochLog] = []
     best, best_epoch, best_state, stale = float("inf"), 0, None, 0
@@ -185,7 +270,7 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
         order = rng.permutation(tr_idx)
         for start in range(0, len(order), cfg.batch_size):
             batch = order[start:start + cfg.batch_size]
-            loss = bc_loss(policy, obs[batch], act[batch], cfg.loss)
+            loss = bc_loss(policy, obs[batch], act[batch], cfg.loss, None if w is None else w[batch])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -193,7 +278,8 @@ def train_policy(demos: Demonstrations, env, cfg: BCConfig,
             count += len(batch)
         train_loss = total / count
         with th.no_grad():
-            val_loss = float(bc_loss(policy, obs[val_idx], act[val_idx], cfg.loss)) if len(val_idx) else None
+            val_loss = (float(bc_loss(policy, obs[val_idx], act[val_idx], cfg.loss, None if w is None else w[val_idx]))
+                        if len(val_idx) else None)
         log = EpochLog(epoch, train_loss, val_loss, time.perf_counter() - t0, max_epochs)
         logs.append(log)
         if on_epoch:
@@ -226,7 +312,7 @@ def _finish_out(building: Path, out: Path) -> None:
     os.replace(building, out)
 
 
-def run_bc(dataset: Path | str, task: str, out: Path | str, cfg: BCConfig, overwrite: bool = False,
+def run_bc(dataset: Path | str | list, task: str, out: Path | str, cfg: BCConfig, overwrite: bool = False,
            env_kwargs: dict | None = None, on_epoch: Callable[[EpochLog], None] | None = None,
            tensorboard: bool = True) -> dict:
     """Train, evaluate and save a BC policy into ``out``; returns the report.
@@ -243,7 +329,7 @@ def run_bc(dataset: Path | str, task: str, out: Path | str, cfg: BCConfig, overw
         raise BCError("--epochs, --batch-size and --lr must be positive (--min-steps at least 0)")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise BCError(f"{out} already exists: pass --overwrite to replace it or choose another --out")
-    demos, env = load_demonstrations(dataset, task, env_kwargs)
+    demos, env = load_datasets(dataset, task, env_kwargs, cfg.takeover_weight, cfg.policy_frame_weight)
     building = _prepare_out(out, overwrite)
     try:
         writer = None

@@ -26,9 +26,13 @@ def _parse_hidden(hidden: str) -> list[int]:
 
 @app.command()
 def bc(
-    dataset: Path = typer.Option(..., help="LeRobot dataset of demonstrations."),
+    dataset: list[Path] = typer.Option(..., help="LeRobot dataset of demonstrations (repeat it for several: "
+                                       "demonstrations and corrections, of one task and env)."),
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder for bc_policy.pth, bc_meta.json, bc_report.json, tensorboard/."),
+    takeover_weight: float = typer.Option(1.0, min=0.0, help="Corrections: the weight of the operator's takeover frames."),
+    policy_frame_weight: float = typer.Option(0.0, min=0.0, help="Corrections: the weight of the policy's own frames "
+                                              "(0: left out, as HG-DAgger trains on the human segments only)."),
     epochs: int | None = typer.Option(None, help=f"Epochs at most (default: {DEFAULT_EPOCHS}, or as many as make --min-steps "
                                       "gradient steps; early stopping may end sooner)."),
     min_steps: int = typer.Option(MIN_STEPS, min=0, help="Without --epochs: train for at least this many gradient "
@@ -61,7 +65,8 @@ def bc(
     except ValueError as e:
         raise UserError(str(e)) from None
     cfg = BCConfig(epochs=epochs, min_steps=min_steps, batch_size=batch_size, learning_rate=lr, seed=seed, loss=loss,
-                   val_fraction=val_fraction, patience=patience, log_std=log_std, eval_episodes=eval_episodes, arch=arch)
+                   val_fraction=val_fraction, patience=patience, log_std=log_std, eval_episodes=eval_episodes, arch=arch,
+                   takeover_weight=takeover_weight, policy_frame_weight=policy_frame_weight)
     env_kwargs = {} if continuous is None else {"continuous": continuous}
     columns = (TextColumn("BC"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[losses]}"), TimeElapsedColumn())
     progress = Progress(*columns, console=console)  # started at the first epoch: input errors print alone
@@ -74,7 +79,8 @@ def bc(
         progress.update(bar, completed=log.epoch, total=log.max_epochs, losses=f"train {log.train_loss:.4f}  val {val}")
 
     try:
-        report = run_bc(dataset, task, out, cfg, overwrite=overwrite, env_kwargs=env_kwargs, on_epoch=on_epoch)
+        report = run_bc(dataset if len(dataset) > 1 else dataset[0], task, out, cfg, overwrite=overwrite,
+                        env_kwargs=env_kwargs, on_epoch=on_epoch)
     except BCError as e:
         raise UserError(str(e)) from None
     finally:
@@ -281,6 +287,40 @@ def train(
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
              env_kwargs, vec_env=vec_env, torch_threads=torch_threads)
+
+
+@app.command()
+def dagger(
+    init: Path = typer.Option(..., help="The BC run to start from (its demonstrations stay in every retraining)."),
+    out: Path = typer.Option(..., help="Folder for round_<r>/corrections, round_<r>/bc, rounds.csv and rounds.json "
+                             "(an existing one resumes)."),
+    rounds: int = typer.Option(5, min=1, help="Rounds of correction and retraining."),
+    episodes_per_round: int = typer.Option(5, min=1, help="Corrected episodes per round."),
+    seed: int = typer.Option(0, help="Seed of every retraining."),
+    eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out episodes of each round's evaluation."),
+) -> None:
+    """HG-DAgger, headless: the scripted expert corrects the policy, BC retrains on the demonstrations and every
+    round's takeovers, the held-out success is measured; one row per round."""
+    from bc2rl.bc.trainer import BCError
+    from bc2rl.experiments.dagger import run_dagger
+    from bc2rl.policy.evaluation import ModelError
+
+    table = Table(title=f"HG-DAgger from {init} ({episodes_per_round} corrected episodes a round)")
+    for col in ("round", "takeover rate", "labelled frames", "success", "95 % CI"):
+        table.add_column(col, justify="right")
+
+    def row(r) -> None:
+        lo, hi = r.success_ci95
+        rate = f"{r.takeover_rate:.1%} ({r.takeover_frames} of {r.frames})" if r.round else "–"
+        table.add_row(str(r.round), rate, str(r.labelled_frames), f"{r.success_rate:.1%}", f"{lo:.1%}–{hi:.1%}")
+        console.print(f"round {r.round}: success {r.success_rate:.1%} on {r.episodes} held-out episodes", highlight=False)
+
+    try:
+        run_dagger(init, out, rounds, episodes_per_round, seed=seed, eval_episodes=eval_episodes, on_round=row)
+    except (BCError, ModelError, ValueError) as e:
+        raise UserError(str(e)) from None
+    console.print(table)
+    console.print(f"rounds: {out / 'rounds.csv'}")
 
 
 @app.command("eval")

@@ -234,17 +234,16 @@ def warm_start_inputs(cfg: RunConfig):
     """(BC policy, its meta, probe observations, the BC term's targets on them, the demonstrations
     or None) for ``cfg.init``: the targets are the BC policy's outputs, or with ``bc_reg_target``
     ``demos`` the demonstrated actions."""
-    from bc2rl.bc.trainer import BCError, load_bc, load_demonstrations
+    from bc2rl.bc.trainer import BCError, load_bc, load_bc_demonstrations
     from bc2rl.policy.network import action_targets, demonstrated_targets
 
     try:
         bc_policy, meta = load_bc(cfg.init)
     except BCError as e:
         raise RunError(str(e)) from None
-    dataset = meta["dataset"]["path"]
     demos = None
-    try:
-        demos, env = load_demonstrations(dataset, meta["task"], meta["env_kwargs"])
+    try:  # every dataset the BC run trained on, a correction session's takeovers weighed as BC weighed them
+        demos, env = load_bc_demonstrations(meta)
         env.close()
         obs = demos.obs
     except BCError as e:
@@ -257,7 +256,8 @@ def warm_start_inputs(cfg: RunConfig):
         rng = np.random.default_rng(cfg.seed)  # no dataset: probe with uniform observations
         obs = rng.uniform(-1, 1, size=(256, int(meta["observation_space"]["shape"][0]))).astype(np.float32)
     if cfg.stabilisers.get("bc_reg_target", "bc") == "demos" and demos is not None:
-        targets = demonstrated_targets(bc_policy.action_space, demos.actions).numpy()
+        obs = demos.obs[demos.labelled]  # the operator's actions only: not a corrected policy's own steps
+        targets = demonstrated_targets(bc_policy.action_space, demos.actions[demos.labelled]).numpy()
     else:
         with th.no_grad():
             targets = action_targets(bc_policy, th.as_tensor(obs)).numpy()
