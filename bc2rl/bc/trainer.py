@@ -155,8 +155,6 @@ def load_demonstrations(root: Path | str, task: str, env_kwargs: dict | None = N
             weights = np.where(took, takeover_weight, policy_frame_weight).astype(np.float32)
             fingerprint.update(takeovers=int(took.sum()), takeover_weight=float(takeover_weight),
                                policy_frame_weight=float(policy_frame_weight))
-            if not (weights > 0).any():
-                raise BCError(f"{root} has no frame to learn from: no takeover (or pass a --policy-frame-weight above 0)")
         demos = Demonstrations(obs, actions, arrays["episode_index"].astype(np.int64), spec.name, kwargs,
                                fingerprint, rewards, weights)
         return demos, env
@@ -198,7 +196,11 @@ def load_datasets(datasets: Path | str | list, task: str, env_kwargs: dict | Non
                 env = part_env
             else:
                 part_env.close()
-        return (parts[0] if len(parts) == 1 else combine_demonstrations(parts)), env
+        demos = parts[0] if len(parts) == 1 else combine_demonstrations(parts)
+        if not demos.labelled.any():
+            raise BCError(f"{', '.join(map(str, roots))}: no frame to learn from (corrections without a takeover): add "
+                          "demonstrations, or pass a --policy-frame-weight above 0")
+        return demos, env
     except BaseException:
         if env is not None:
             env.close()
