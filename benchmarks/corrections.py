@@ -1,0 +1,113 @@
+"""Learning from corrections: BC after rounds of the stand-in operator's takeovers (HG-DAgger)
+against BC from 20, 50 and 100 full demonstrations, by operator-labelled frames.
+
+    python benchmarks/corrections.py [--tasks reach-valve reach-turn-valve] [--seeds 5] [--rounds 4]
+
+On each task's random variant and seeds 0 … S−1: BC from 20 expert demonstrations (recorded as
+``cli.py compare`` records them), then ``cli.py dagger``'s loop from it (the scripted expert
+correcting, 5 episodes a round), and BC from 20, 50 and 100 demonstrations. Every BC is greedy on
+the same held-out episodes (200 per seed); the table gives the IQM over seeds with its 95 %
+interval, the operator-labelled frames (a demonstration's every frame, a correction's takeovers)
+and the takeover rate of each round. Resumable: finished runs under ``runs/corrections`` are kept.
+The table goes into docs/RESULTS.md between this script's markers, the takeover-rate plot into
+docs/results/corrections_takeovers.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from report import REPO, machine, write_section
+
+DOC = REPO / "docs" / "RESULTS.md"
+PLOT = REPO / "docs" / "results" / "corrections_takeovers.png"
+DEMOS = (20, 50, 100)
+EPISODES_PER_ROUND = 5
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=["reach-valve", "reach-turn-valve"])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--out", type=Path, default=Path("runs/corrections"))
+    args = ap.parse_args()
+
+    from bc2rl.bc.trainer import BCConfig, run_bc
+    from bc2rl.envs import get_task
+    from bc2rl.experiments.compare import fmt_interval
+    from bc2rl.experiments.dagger import run_dagger
+    from bc2rl.experiments.demos import record_demos
+    from bc2rl.experiments.stats import iqm_interval
+    from bc2rl.policy.evaluation import HELDOUT_EPISODES
+
+    cmd = (f"python benchmarks/corrections.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
+           f"--rounds {args.rounds}")
+    lines = [f"Command: `{cmd}`. Machine: {machine()}.", "",
+             f"Greedy held-out success of BC ({HELDOUT_EPISODES} episodes per seed, IQM over {args.seeds} seeds with "
+             "95 % interval) against the frames an operator labelled: every frame of a full demonstration, only the "
+             f"takeovers of a correction. DAgger: from BC on 20 expert demonstrations, {EPISODES_PER_ROUND} episodes "
+             "a round corrected by the scripted expert (`cli.py dagger`; it takes over after two consecutive "
+             "departures), BC retrained on the demonstrations and every round's takeovers (the policy's own frames "
+             "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames (mean over seeds).", ""]
+    curves = {}
+    for task in args.tasks:
+        env_kwargs = get_task(task).env_kwargs("random")
+        rows: dict[str, tuple[list[float], list[int], str]] = {}
+        for n in DEMOS:
+            dataset = record_demos(task, env_kwargs, args.out / task / f"{n}_expert" / "dataset", n)
+            rates, frames = [], []
+            for seed in range(args.seeds):
+                folder = args.out / task / f"{n}_expert" / f"bc_seed_{seed}"
+                if not (folder / "bc_report.json").exists():
+                    run_bc(dataset, task, folder, BCConfig(seed=seed), overwrite=True, tensorboard=False)
+                report = json.loads((folder / "bc_report.json").read_text())
+                rates.append(report["deterministic"]["success_rate"])
+                frames.append(json.loads((folder / "bc_meta.json").read_text())["dataset"]["frames"])
+            rows[f"BC, {n} demonstrations"] = (rates, frames, "–")
+            print(task, n, np.mean(rates), flush=True)
+        per_round = [[] for _ in range(args.rounds + 1)]
+        for seed in range(args.seeds):
+            init = args.out / task / "20_expert" / f"bc_seed_{seed}"
+            for r in run_dagger(init, args.out / task / f"dagger_seed_{seed}", args.rounds, EPISODES_PER_ROUND,
+                                seed=seed):
+                per_round[r.round].append(r)
+            print(task, "dagger seed", seed, [round(r.success_rate, 3) for r in per_round[-1][-1:]], flush=True)
+        for r in range(1, args.rounds + 1):
+            rs = per_round[r]
+            rows[f"DAgger, round {r}"] = ([x.success_rate for x in rs], [x.labelled_frames for x in rs],
+                                          f"{np.mean([x.takeover_rate for x in rs]):.1%}")
+        curves[task] = [float(np.mean([x.takeover_rate for x in per_round[r]])) for r in range(1, args.rounds + 1)]
+        lines += [f"**{task}** (random variant)", "", "| method | success | labelled frames | takeover rate |",
+                  "|---|---:|---:|---:|"]
+        for name, (rates, frames, takeover) in rows.items():
+            i = iqm_interval(rates)
+            lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} |")
+        lines.append("")
+    _plot(curves)
+    lines.append(f"![takeover rate per round](results/{PLOT.name})")
+    write_section("corrections", "\n".join(lines), doc=DOC)
+    print("wrote", DOC)
+
+
+def _plot(curves: dict[str, list[float]]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for task, rates in curves.items():
+        ax.plot(range(1, len(rates) + 1), [100 * r for r in rates], marker="o", label=task)
+    ax.set_xlabel("round")
+    ax.set_ylabel("takeover rate (% of frames)")
+    ax.set_title("The stand-in operator's takeovers per round")
+    ax.legend()
+    fig.tight_layout()
+    PLOT.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(PLOT, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
