@@ -1,11 +1,25 @@
-"""Test-wide settings: headless, offline."""
+"""Test-wide settings: headless, offline; under pytest-xdist, one thread per worker."""
 
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # The workers share the machine's cores: one thread each, for torch here and in the commands the
+    # tests start (inherited). Two threads beside a busy core cost more than they gain: on 2 cores, a
+    # 400 × 400 QR (PPO's orthogonal init) took 49 ms on 2 threads against 5 ms on 1.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    # and where a test asks for more threads, they sleep while they wait instead of spinning on a
+    # core another worker needs (the 2-thread pipeline check took 54 s of CPU spinning, 42 s passive)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    import torch
+
+    torch.set_num_threads(1)
 
 
 @pytest.fixture
@@ -23,6 +37,19 @@ def make():
     yield _make
     for env in envs:
         env.close()
+
+
+@pytest.fixture
+def fast_bootstrap(monkeypatch):
+    """A tenth of the bootstrap replications (200 for the tables' intervals, 50 for the curves'
+    bands) for the tests that run whole compares: they check what the tables, files and plots hold
+    and how compares resume, not the intervals' precision (tests/test_evaluation.py checks the
+    statistics at the full count). Saves ~7 s per compare."""
+    from bc2rl.experiments import stats
+
+    monkeypatch.setattr(stats, "BOOTSTRAP_REPS", 200)
+    curve = stats.iqm_curve
+    monkeypatch.setattr(stats, "iqm_curve", lambda values, reps=50: curve(values, reps))
 
 
 @pytest.fixture(scope="session")

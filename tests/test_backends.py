@@ -9,6 +9,9 @@ from bc2rl.experiments.backends import BackendError, check_backend, run_jobs
 from bc2rl.experiments.compare import CompareConfig, run_compare
 
 ray = pytest.importorskip("ray")
+# Under pytest-xdist every test here runs on one worker, one after the other: one Ray at a time on
+# this machine (an embedded Ray of 2 CPUs, or the simulated cluster), never two starving each other.
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.usefixtures("fast_bootstrap")]
 
 TINY = dict(task="reach-valve", seeds=2, timesteps=256, eval_freq=128, eval_episodes=2, heldout_episodes=2,
             methods=("ppo",))

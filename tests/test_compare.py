@@ -19,6 +19,9 @@ TINY = dict(task="reach-valve", seeds=2, timesteps=256, demos=5, eval_freq=128, 
             workers=1)
 
 
+pytestmark = pytest.mark.usefixtures("fast_bootstrap")
+
+
 @pytest.fixture(autouse=True)
 def _small_ppo(monkeypatch):
     """Tiny rollouts so a 256-step run still has several evaluations and updates."""
@@ -184,20 +187,58 @@ def test_scratch_only_compare_records_no_demonstrations(tmp_path, monkeypatch):
         CompareConfig(**{**TINY, "methods": ("ppo", "dqn")})
 
 
-def test_pipeline_end_to_end(tmp_path):
+def _outcomes(summary: dict) -> str:
+    """A pipeline's results without what measures the machine (timings), as JSON text: NaN (the
+    rollout success rate before any training episode ended) equals NaN there."""
+    from bc2rl.policy.evaluation import outcomes
+
+    curves = {k: [{f: v for f, v in row.items() if f != "wall_time"} for row in c] for k, c in summary["curves"].items()}
+    return json.dumps({"metrics": {k: outcomes(m) for k, m in summary["metrics"].items()}, "curves": curves},
+                      sort_keys=True)
+
+
+def test_pipeline_end_to_end_runs_its_stages_side_by_side_with_the_sequential_results(tmp_path, monkeypatch):
+    """The CLI runs BC→PPO and PPO from scratch (each then evaluated) and BC's evaluation in two
+    processes on one torch thread each, and says so; a two-thread process running every stage one
+    after the other (as the pipeline did before) gets the same results to the bit. (BC for one
+    epoch: cheap on two threads, and BC→PPO then trains with the BC term too.)"""
+    import os
+
+    import torch as th
+
+    from bc2rl.experiments.pipeline import run_pipeline
+
     out = tmp_path / "pipe"
     r = subprocess.run([sys.executable, str(REPO / "cli.py"), "pipeline", "--task", "reach-valve", "--out", str(out),
-                        "--timesteps", "512", "--demos", "5", "--eval-episodes", "5", "--n-envs", "1"],
-                       capture_output=True, text=True)
+                        "--timesteps", "512", "--demos", "5", "--eval-episodes", "5", "--n-envs", "1", "--bc-epochs", "1",
+                        "--workers", "2"],
+                       capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"})
     assert r.returncode == 0, r.stderr[-3000:]
     for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
         assert stage in r.stdout
+    text = " ".join(r.stdout.split())
+    assert ("side by side: [3/5] and [4/5], each then evaluated, and BC's evaluation: 3 jobs on 2 local processes, "
+            "1 torch thread each (the networks initialised on 2, as in this process)") in text
+    assert all(f"done: {label} (" in text for label in ("BC→PPO", "PPO from scratch", "BC"))
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["metrics"]) == {"bc", "finetune", "ppo"}
+    assert summary["parallel"]["processes"] == 2 and summary["parallel"]["init_threads"] == 2
+    assert json.loads((out / "finetune" / "config.json").read_text())["warm_start_report"]["bc_term"].startswith("on:")
     assert (out / "curves.png").stat().st_size > 0
     for sub in ("dataset/meta/info.json", "bc/bc_policy.pth", "finetune/ppo.zip", "ppo/ppo.zip"):
         assert (out / sub).exists(), sub
     assert re.search(r"BC→PPO", r.stdout)
+    monkeypatch.undo()  # the reference runs as the CLI did: the real PPO preset and bootstrap, not this module's
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        sequential = run_pipeline("reach-valve", tmp_path / "seq", dataset=out / "dataset", timesteps=512,
+                                  eval_episodes=5, n_envs=1, bc_epochs=1, workers=1, progress_bar=False)
+    finally:
+        th.set_num_threads(before)
+    assert sequential["parallel"] is None
+    assert _outcomes(sequential) == _outcomes(summary)
+    assert (tmp_path / "seq" / "curves.png").read_bytes() == (out / "curves.png").read_bytes()
 
 
 def test_compare_cli_refuses_bad_options_in_one_line(tmp_path):

@@ -437,7 +437,7 @@ def test_a_bus_answering_at_30_ms(tmp_path):
     from bc2rl.hardware.emulated_arm import EmulatedSetup
 
     setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
-                                 "latency_timer_ms": 25}})
+                                 "latency_timer_ms": TESTS_LATENCY}})
 
     with EmulatedSetup(setup, link=str(tmp_path / "omx"), response_delay=0.03) as emu:
         env = _calibrated_env("reach-valve", setup, emu)

@@ -76,6 +76,10 @@ def test_a_config_refuses_a_task_that_is_not_its_own_and_unknown_options():
         CONFIGS["push-valve"](variant="wild")
 
 
+#: Under pytest-xdist the tests of ``tiny_diffusion`` share one worker, so it trains once.
+SHARES_TINY_DIFFUSION = pytest.mark.xdist_group("tiny_diffusion")
+
+
 @pytest.fixture(scope="module")
 def tiny_diffusion(expert_dataset, tmp_path_factory):
     """A Diffusion policy trained by lerobot-train for a few steps on 3 reach-valve demonstrations."""
@@ -87,6 +91,7 @@ def tiny_diffusion(expert_dataset, tmp_path_factory):
     return out
 
 
+@SHARES_TINY_DIFFUSION
 def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_diffusion, tmp_path):
     out = tmp_path / "eval"
     proc = subprocess.run(
@@ -101,6 +106,7 @@ def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_dif
     assert len(list((out / "videos").rglob("*.mp4"))) == 2
 
 
+@SHARES_TINY_DIFFUSION
 def test_cli_eval_runs_a_lerobot_policy_on_the_held_out_episodes(tiny_diffusion):
     proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "eval", str(tiny_diffusion), "--episodes", "2"],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
@@ -112,6 +118,7 @@ def test_cli_eval_runs_a_lerobot_policy_on_the_held_out_episodes(tiny_diffusion)
     assert wrong.returncode != 0 and "trained on reach-valve demonstrations" in wrong.stderr + wrong.stdout
 
 
+@SHARES_TINY_DIFFUSION
 def test_a_lerobot_policy_starts_each_episode_afresh(tiny_diffusion):
     """The rollout loop resets the policy's queues at every episode: the same seed gives the same episode."""
     from bc2rl.policy.evaluation import evaluate
@@ -129,6 +136,7 @@ def test_a_lerobot_policy_starts_each_episode_afresh(tiny_diffusion):
     assert a["stochastic"]["policy_ms_per_step"] > 0
 
 
+@pytest.mark.usefixtures("fast_bootstrap")
 def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(tmp_path):
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
 

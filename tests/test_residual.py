@@ -153,6 +153,7 @@ def test_bad_residual_runs_are_refused_in_one_line(args, message, bc_runs, tmp_p
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.usefixtures("fast_bootstrap")
 def test_compare_runs_the_expert_and_the_residual_methods(tmp_path, monkeypatch):
     from bc2rl.rl import training
 

@@ -88,6 +88,39 @@ def test_a_run_builds_its_networks_on_its_own_torch_threads(tmp_path, monkeypatc
         th.set_num_threads(before)
 
 
+def test_init_threads_set_the_threads_until_ppo_starts_and_the_run_learns_what_it_would_on_them(bc_run, tmp_path,
+                                                                                                   monkeypatch):
+    """``init_threads`` (the pipeline's parallel stages): the networks' init and the warm start's
+    critic regression (whose partial last batch sums in a thread-dependent order) on that count,
+    PPO on the run's; the run learns, to the bit, what a run on that count throughout learns."""
+    import bc2rl.rl.training as training
+    from bc2rl.rl.ppo import WarmStartPPO
+
+    seen = {}
+
+    def spy(name, real):
+        return lambda *a, **k: (seen.setdefault(name, th.get_num_threads()), real(*a, **k))[1]
+
+    monkeypatch.setattr(training, "build_model", spy("init", training.build_model))
+    monkeypatch.setattr(training, "prepare_warm_start", spy("warm start", training.prepare_warm_start))
+    monkeypatch.setattr(WarmStartPPO, "learn", spy("learn", WarmStartPPO.learn))
+    warm = {"target_entropy": 0.0, "value_pretrain_epochs": 2}
+    before = th.get_num_threads()
+    try:
+        th.set_num_threads(1)
+        one = run_training(_cfg(init=str(bc_run), warm_start=warm, init_threads=2), tmp_path / "one", progress_bar=False)
+        assert seen == {"init": 2, "warm start": 2, "learn": 1} and th.get_num_threads() == 1
+        th.set_num_threads(2)
+        two = run_training(_cfg(init=str(bc_run), warm_start=warm), tmp_path / "two", progress_bar=False)
+    finally:
+        th.set_num_threads(before)
+    assert json.loads((tmp_path / "one" / "config.json").read_text())["init_threads"] == 2
+    curve = lambda run: json.dumps([{k: v for k, v in row.items() if k != "wall_time"} for row in run["curve"]])  # noqa: E731
+    assert curve(one) == curve(two)  # (as JSON: NaN, no training episode ended yet, equals NaN)
+    weights = [PPO.load(str(tmp_path / run / "ppo.zip"), device="cpu").policy.state_dict() for run in ("one", "two")]
+    assert all(th.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
 def test_critic_warmup_freezes_the_actor_then_releases_it(bc_run, make):
     bc_policy, meta = load_bc(bc_run)
     env = make("reach-valve")

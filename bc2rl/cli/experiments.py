@@ -241,6 +241,8 @@ def pipeline(
     eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out evaluation episodes per policy and mode."),
     n_envs: int = typer.Option(2, min=1, help="Parallel envs (SubprocVecEnv)."),
     overwrite: bool = typer.Option(False, help="Replace an existing run folder."),
+    workers: int = typer.Option(0, min=0, help="Processes for the stages after BC, which run side by side (0: one "
+                                "per core, at most 3; 1: one after the other, with progress bars). Same results."),
 ) -> None:
     """The main job: demonstrations → BC → PPO fine-tuning, against PPO from scratch on the same budget."""
     from bc2rl.bc.trainer import BCError
@@ -252,12 +254,15 @@ def pipeline(
     stages = {"record": 1, "bc": 2, "finetune": 3, "ppo": 4, "evaluate": 5}
 
     def on_stage(stage: str, text: str) -> None:
-        console.print(f"[bold]\\[{stages[stage]}/5][/] {text}")
+        if stage in stages:
+            console.print(f"[bold]\\[{stages[stage]}/5][/] {text}")
+        else:  # parallel, done: what runs side by side, and each job's end
+            console.print(f"      {text}", soft_wrap=True)
 
     try:
         summary = run_pipeline(task, out, dataset=dataset, demos=demos, timesteps=timesteps, seed=seed, variant=variant,
                                eval_episodes=eval_episodes, n_envs=n_envs, overwrite=overwrite, on_stage=on_stage,
-                               demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs)
+                               demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs, workers=workers)
     except (RunError, BCError) as e:
         raise UserError(str(e)) from None
     except KeyboardInterrupt:

@@ -240,7 +240,7 @@ class OpenManipulatorX(Robot):
                                               homing_offset=int(offsets[m]), range_min=min(lo, hi), range_max=max(lo, hi))
         for m, settings in EEPROM_SETTINGS.items():
             for reg, value in settings.items():
-                self.bus.write(reg, m, value)
+                self._write(reg, m, value)
         self.bus.write_calibration(calibration)
         self.calibration = {**self.calibration, **calibration}
         self._save_calibration()
@@ -253,18 +253,33 @@ class OpenManipulatorX(Robot):
         write ROBOTIS's RAM settings (PID, profile, the gripper's goal current), then hold the pose."""
         for m, settings in EEPROM_SETTINGS.items():
             for reg, value in settings.items():
-                found = self.bus.read(reg, m, normalize=False)
+                found = self._exchange(self.bus.read, reg, m, normalize=False)
                 if found != value:
                     raise RobotFault(f"servo {self.bus.motors[m].id} ({m}) has {reg} {found}, not {value}: run "
                                      f"`lerobot-calibrate --robot.type={self.name} --robot.port={self.config.port} "
                                      f"--robot.id={self.id}`, which writes it (torque off: support the arm)")
         for m in ARM:
             for reg, value in JOINT_SETTINGS.items():
-                self.bus.write(reg, m, value)
-        self.bus.write("Goal_Current", "gripper", int(self.config.gripper_current))
+                self._write(reg, m, value)
+        self._write("Goal_Current", "gripper", int(self.config.gripper_current))
         if self.config.valve_id is not None:  # the valve's servo is an encoder: never under torque
             self.bus.disable_torque("valve")
         self.hold()
+
+    def _exchange(self, fn, *args, **kwargs):
+        """One answered exchange (a read, or a write that waits for its status), tried again where an
+        answer is missed, after dropping its stale bytes (the next exchange would take them for its own)."""
+        for attempt in range(READ_TRIES):
+            try:
+                return fn(*args, **kwargs)
+            except ConnectionError as e:
+                self.bus.port_handler.ser.reset_input_buffer()
+                if attempt == READ_TRIES - 1:
+                    raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): "
+                                     "check the cable and the 12 V supply") from None
+
+    def _write(self, register: str, motor: str, value: int) -> None:
+        self._exchange(self.bus.write, register, motor, value, normalize=False)
 
     def hold(self) -> None:
         """Stop where the arm is: every goal set to the present position, then torque on."""

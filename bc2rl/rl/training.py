@@ -108,6 +108,7 @@ class RunConfig:
     n_envs: int = 2
     vec_env: str = "auto"  # auto (subproc when every env can have a core of its own) | dummy | subproc
     torch_threads: int | None = None  # torch's threads while training (None: 1 beside env subprocesses, else torch's default)
+    init_threads: int | None = None  # torch's threads until PPO starts: init, warm start (None: the run's; see run_threads)
     seed: int = 0
     eval_freq: int = 2_000  # env steps between evaluations
     eval_episodes: int = 50  # curve episodes per evaluation
@@ -182,6 +183,21 @@ def uses_subprocesses(vec_env: str, n_envs: int) -> bool:
     if vec_env == "auto":
         return 1 < n_envs < (os.cpu_count() or 1)
     return vec_env == "subproc"
+
+
+def run_threads(cfg: RunConfig) -> int:
+    """The torch threads a run trains on in this process: ``torch_threads``, else one beside env
+    subprocesses (they need the cores), else torch's present count.
+
+    The count changes what a run learns through what happens before PPO starts: the networks'
+    orthogonal init and the warm start's critic regression sum in a thread-dependent order (by up
+    to 2e-6), and PPO's updates turn that into another run. PPO's own updates came out the same to
+    the bit on one and two threads (30 updates of the default preset, from scratch and warm
+    started). So ``init_threads`` set to this count in the caller makes a run trained on one
+    thread in another process (the pipeline's parallel stages) learn what it would have here."""
+    if cfg.torch_threads or uses_subprocesses(cfg.vec_env, cfg.n_envs):
+        return cfg.torch_threads or 1
+    return th.get_num_threads()
 
 
 def _vec_env(cfg: RunConfig, n_envs: int, seed: int):
@@ -373,11 +389,10 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
     prepare_out(out, overwrite)
     env = _vec_env(cfg, cfg.n_envs, cfg.seed)
     eval_env = _eval_vec_env(cfg)
-    # the run's torch threads from the network's initialisation on: its orthogonal init sums in a
-    # thread-dependent order, and PPO's updates turn that into another run
-    threads = th.get_num_threads()
-    if cfg.torch_threads or uses_subprocesses(cfg.vec_env, cfg.n_envs):  # the env workers need the cores
-        th.set_num_threads(cfg.torch_threads or 1)
+    # the run's torch threads from the networks' initialisation on (run_threads: its sums depend on
+    # the count), or init_threads until PPO starts (the init and the warm start's preparations)
+    threads, training_threads = th.get_num_threads(), run_threads(cfg)
+    th.set_num_threads(cfg.init_threads or training_threads)
     try:
         use_bc_reg = cfg.init is not None and stabilisers.get("bc_reg_weight", 0) > 0
         model = build_model(replace(cfg, stabilisers=stabilisers), env, demo_obs if use_bc_reg else None,
@@ -390,6 +405,7 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                 raise RunError(str(e)) from None
             if bc_term:
                 prepared["bc_term"] = bc_term
+        th.set_num_threads(training_threads)
         model.set_logger(Logger(None, [make_output_format("csv", str(out)),
                                        make_output_format("tensorboard", str(out / "tensorboard"))]))
         config = {**asdict(cfg), "warm_start_report": prepared}
