@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -21,7 +22,8 @@ def record_demos(task: str, env_kwargs: dict, root: Path, episodes: int, seed: i
     if root.exists():
         try:
             sidecar = read_sidecar(root) or {}
-            same = sidecar.get("source") == source and sidecar.get("env_kwargs") == env_kwargs
+            # as the sidecar holds them, in JSON: a variant's ranges are tuples here, lists there
+            same = sidecar.get("source") == source and sidecar.get("env_kwargs") == json.loads(json.dumps(env_kwargs))
             if same and open_dataset(root).num_episodes == episodes:
                 return root
         except Exception:  # noqa: BLE001  (unreadable or partial: record again)

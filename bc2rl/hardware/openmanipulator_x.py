@@ -224,8 +224,8 @@ class OpenManipulatorX(Robot):
         shown for the operator to confirm before anything is saved. Then the arm holds its pose.
         """
         print(f"Calibrating {self}: torque goes off while the servos' settings are written; support the arm.")
-        self.bus.disable_torque(list(self.motors))
-        offsets = self.bus.sync_read("Homing_Offset", list(self.motors), normalize=False)
+        self._exchange(self.bus.disable_torque, list(self.motors), num_retry=2)
+        offsets = self._sync_read("Homing_Offset", list(self.motors))
         present = self.present_positions()
         print("The arm reads (rad; gripper m) " + ", ".join(f"{m} {present[m]:+.3f}" for m in self.motors))
         print("With every joint at 0 rad the arm stands straight up (docs/REAL.md, \"Calibration\").")
@@ -241,7 +241,11 @@ class OpenManipulatorX(Robot):
         for m, settings in EEPROM_SETTINGS.items():
             for reg, value in settings.items():
                 self._write(reg, m, value)
-        self.bus.write_calibration(calibration)
+        for m, cal in calibration.items():  # as the bus's write_calibration, each exchange retried
+            for reg, value in (("Homing_Offset", cal.homing_offset), ("Min_Position_Limit", cal.range_min),
+                               ("Max_Position_Limit", cal.range_max)):
+                self._write(reg, m, value)
+        self.bus.calibration = calibration
         self.calibration = {**self.calibration, **calibration}
         self._save_calibration()
         print(f"Calibration saved to {self.calibration_fpath}")
@@ -283,9 +287,9 @@ class OpenManipulatorX(Robot):
 
     def hold(self) -> None:
         """Stop where the arm is: every goal set to the present position, then torque on."""
-        present = self.bus.sync_read("Present_Position", list(self.motors), normalize=False)
+        present = self._sync_read("Present_Position", list(self.motors))
         self.bus.sync_write("Goal_Position", present, normalize=False)
-        self.bus.enable_torque(list(self.motors))
+        self._exchange(self.bus.enable_torque, list(self.motors), num_retry=2)
 
     def release(self) -> None:
         """Torque off on every servo: the arm falls unless it rests or is held by hand."""
