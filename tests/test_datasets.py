@@ -101,9 +101,7 @@ def test_transitions_refusals(expert_dataset, tmp_path):
 def test_replay_cli_video_and_errors(expert_dataset, tmp_path, run_cli):
     root = expert_dataset("reach-valve", 3, noise=0.2)
     video = tmp_path / "replay.mp4"
-    run = lambda *a: subprocess.run([sys.executable, str(REPO / "cli.py"), "datasets", "replay", str(root), *a],  # noqa: E731
-                                    capture_output=True, text=True)
-    ok = run("--episode", "2", "--video", str(video))
+    ok = run_cli("datasets", "replay", root, "--episode", "2", "--video", video)
     assert ok.returncode == 0, ok.stderr
     assert "matches" in ok.stdout
     import av
@@ -112,7 +110,6 @@ def test_replay_cli_video_and_errors(expert_dataset, tmp_path, run_cli):
         frames = sum(1 for _ in container.decode(video=0))
     n = int(np.sum(load_arrays(open_dataset(root))["episode_index"] == 2))
     assert frames == n + 1  # the reset frame and one per step
-    # the refusals in this process (the same entry point as cli.py's)
     again = run_cli("datasets", "replay", root, "--episode", "2", "--video", video)
     assert again.returncode == 2 and "already exists" in again.stderr
     missing = run_cli("datasets", "replay", root, "--episode", "9")
@@ -194,10 +191,9 @@ def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path):
     assert "Total episode: 3" in info.stdout + info.stderr and f"{frames}({frames})" in info.stdout + info.stderr
 
 
-def test_viz_command_on_a_camera_dataset(expert_dataset, tmp_path):
+def test_viz_command_on_a_camera_dataset(expert_dataset, tmp_path, run_cli):
     root = expert_dataset("reach-valve", 2, camera=(64, 64))
-    out = subprocess.run([sys.executable, str(REPO / "cli.py"), "datasets", "viz", str(root), "--episode", "1",
-                          "--output-dir", str(tmp_path / "out")], capture_output=True, text=True)
+    out = run_cli("datasets", "viz", root, "--episode", "1", "--output-dir", tmp_path / "out")
     assert out.returncode == 0, out.stderr[-2000:]
     rrd = list((tmp_path / "out").glob("*episode_1.rrd"))
     assert len(rrd) == 1 and rrd[0].stat().st_size > 10_000  # holds the camera frames

@@ -3,9 +3,6 @@ guide roll-in (JSRL), their curriculum, the untouched evaluation envs, finetune 
 
 import csv
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +16,6 @@ from bc2rl.rl.exploration import (Curriculum, CurriculumStarts, DemoResets, Guid
 from bc2rl.rl.training import (NO_STABILISERS, NO_WARM_START_PREP, RunConfig, RunError, _eval_vec_env, _vec_env,
                                resolve_exploration, resolve_ppo, run_training)
 
-REPO = Path(__file__).resolve().parent.parent
 SMALL = {"n_steps": 128, "batch_size": 64, "n_epochs": 2}
 
 
@@ -36,10 +32,6 @@ def _cfg(bc_run, **kw):
                 warm_start=dict(NO_WARM_START_PREP))
     base.update(kw)
     return RunConfig(**base)
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
 
 
 def test_resets_reach_the_recorded_states(bc_run, make):
@@ -143,14 +135,14 @@ def test_evaluation_envs_are_untouched(bc_run):
         evaluation.close()
 
 
-def test_finetune_demo_resets_and_jsrl_end_to_end(bc_run, tmp_path):
+def test_finetune_demo_resets_and_jsrl_end_to_end(bc_run, tmp_path, run_cli):
     common = ["--task", "reach-valve", "--init", str(bc_run), "--timesteps", "256", "--n-steps", "128", "--batch-size",
               "64", "--n-epochs", "2", "--eval-freq", "256", "--eval-episodes", "2", "--curriculum-window", "1",
               "--curriculum-threshold", "0.01", "--curriculum-stages", "3", "--value-pretrain", "0"]
     runs = {"resets": ["--demo-resets", "--n-envs", "1"],
             "jsrl": ["--jsrl", "--n-envs", "2", "--vec-env", "subproc", "--jsrl-horizon", "20"]}
     for name, extra in runs.items():
-        r = _cli("finetune", *common, *extra, "--out", str(tmp_path / name))
+        r = run_cli("finetune", *common, *extra, "--out", str(tmp_path / name))
         assert r.returncode == 0, r.stderr + r.stdout
         config = json.loads((tmp_path / name / "config.json").read_text())
         kind = "demo_resets" if name == "resets" else "jsrl"
@@ -162,7 +154,7 @@ def test_finetune_demo_resets_and_jsrl_end_to_end(bc_run, tmp_path):
         assert state["stage"] == config["result"]["curriculum"]["stage"] in (stages[-1], stages[-1] + 1)  # logged before a move
         if name == "resets":  # late demonstration states succeed: the 0.01 threshold moves the stage on
             assert state["stage"] >= 1 and len(state["history"]) == state["stage"] + 1
-        ev = _cli("eval", str(tmp_path / name), "--episodes", "2")
+        ev = run_cli("eval", str(tmp_path / name), "--episodes", "2")
         assert ev.returncode == 0 and "success" in ev.stdout, ev.stderr
     assert json.loads((tmp_path / "jsrl" / "config.json").read_text())["exploration"]["horizon"] == 20
 
@@ -183,7 +175,7 @@ def test_refused_combinations(bc_run, tmp_path, kw, says):
     assert not (tmp_path / "x").exists()
 
 
-def test_refused_without_the_demonstrations_or_for_another_task(bc_run, tmp_path):
+def test_refused_without_the_demonstrations_or_for_another_task(bc_run, tmp_path, run_cli):
     moved = tmp_path / "bc"
     moved.mkdir()
     meta = json.loads((bc_run / "bc_meta.json").read_text())
@@ -195,10 +187,10 @@ def test_refused_without_the_demonstrations_or_for_another_task(bc_run, tmp_path
     assert "\n" not in str(e.value) and not (tmp_path / "x").exists()
     with pytest.raises(RunError, match="--jsrl-horizon"):
         run_training(_cfg(moved, jsrl={}), tmp_path / "x", progress_bar=False)
-    r = _cli("finetune", "--task", "push-valve", "--init", str(bc_run), "--jsrl", "--out", str(tmp_path / "y"))
+    r = run_cli("finetune", "--task", "push-valve", "--init", str(bc_run), "--jsrl", "--out", str(tmp_path / "y"))
     assert r.returncode != 0 and "trained for reach-valve" in r.stderr + r.stdout and not (tmp_path / "y").exists()
-    r = _cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--task-start-share", "0.2", "--out",
-             str(tmp_path / "y"))
+    r = run_cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--task-start-share", "0.2", "--out",
+                str(tmp_path / "y"))
     assert r.returncode != 0 and "add one of them" in r.stderr + r.stdout and not (tmp_path / "y").exists()
 
 

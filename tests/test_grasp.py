@@ -2,8 +2,6 @@
 keys, and the way from a keyboard recording to a fine-tuned policy."""
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -191,19 +189,14 @@ def test_keyboard_recording_with_gripper_keys_opens_in_lerobot(tmp_path, make):
     assert KeyMap.parse((2, 3), None).lookup("f") is None
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
-
-
 def test_bc_then_finetune_on_reach_turn_valve(expert_dataset, tmp_path, run_cli):
     root = expert_dataset("reach-turn-valve", 3, variant="random")
-    # bc and eval in this process (cli.py's entry point), finetune in one of its own
     bc = run_cli("bc", "--dataset", str(root), "--task", "reach-turn-valve", "--out", str(tmp_path / "bc"), "--epochs", "3",
-              "--eval-episodes", "2")
+                 "--eval-episodes", "2")
     assert bc.returncode == 0, bc.stderr
-    ft = _cli("finetune", "--task", "reach-turn-valve", "--init", str(tmp_path / "bc"), "--timesteps", "256",
-              "--env-kwargs", '{"reward_mode": "sparse"}', "--n-steps", "128", "--eval-freq", "128",
-              "--eval-episodes", "2", "--n-envs", "1", "--out", str(tmp_path / "ft"))
+    ft = run_cli("finetune", "--task", "reach-turn-valve", "--init", str(tmp_path / "bc"), "--timesteps", "256",
+                 "--env-kwargs", '{"reward_mode": "sparse"}', "--n-steps", "128", "--eval-freq", "128",
+                 "--eval-episodes", "2", "--n-envs", "1", "--out", str(tmp_path / "ft"))
     assert ft.returncode == 0, ft.stderr
     assert (tmp_path / "ft" / "ppo.zip").exists()
     ev = run_cli("eval", str(tmp_path / "ft"), "--task", "reach-turn-valve", "--episodes", "2")

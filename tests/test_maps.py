@@ -1,19 +1,11 @@
 """Success maps: cells, files, repeatability and refusals."""
 
 import csv
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from bc2rl.experiments.maps import Axis, MapError, cell_kwargs, run_map
-
-REPO = Path(__file__).resolve().parent.parent
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
 
 
 def _rows(path: Path) -> list[dict]:
@@ -24,13 +16,13 @@ def _rows(path: Path) -> list[dict]:
 def test_a_2x2_map_writes_its_cells_and_repeats(tmp_path, run_cli):
     args = ["map", "expert", "--task", "reach-valve", "--x", "valve_x:-0.06:0.0:2", "--y", "handle_angle:-1.5:0.5:2",
             "--episodes-per-cell", "3", "--workers", "2"]
-    r = _cli(*args, "--out", str(tmp_path / "a"))
+    r = run_cli(*args, "--out", str(tmp_path / "a"))
     assert r.returncode == 0, r.stderr
     rows = _rows(tmp_path / "a.csv")
     assert [(float(r["valve_x"]), float(r["handle_angle"])) for r in rows] == [(-0.06, -1.5), (-0.06, 0.5), (0.0, -1.5), (0.0, 0.5)]
     assert all(int(r["episodes"]) == 3 and float(r["ci_low"]) <= float(r["success_rate"]) <= float(r["ci_high"]) for r in rows)
     assert (tmp_path / "a.png").stat().st_size > 0
-    # the one-process map and the refusal in this process (the same entry point as cli.py's)
+    # the one-process map, and the refusal
     assert run_cli(*args, "--out", str(tmp_path / "b"), "--workers", "1").returncode == 0
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()  # seeded: same cells, same CSV
     again = run_cli(*args, "--out", str(tmp_path / "a"))
@@ -62,12 +54,12 @@ def test_bad_axes_are_refused(axis, message, tmp_path, run_cli):
     assert not (tmp_path / "m.csv").exists()
 
 
-def test_a_trained_policy_maps_in_parallel_processes(expert_dataset, tmp_path):
+def test_a_trained_policy_maps_in_parallel_processes(expert_dataset, tmp_path, run_cli):
     """A BC policy, its cells in two processes (torch in forked workers would hang: they are spawned)."""
     from bc2rl.bc.trainer import BCConfig, run_bc
 
     run_bc(expert_dataset("push-valve", 3, variant="random"), "push-valve", tmp_path / "bc", BCConfig(epochs=2, eval_episodes=2))
-    r = _cli("map", str(tmp_path / "bc"), "--x", "valve_z:-0.02:0.02:2", "--episodes-per-cell", "2", "--workers", "2",
-             "--out", str(tmp_path / "m"))
+    r = run_cli("map", str(tmp_path / "bc"), "--x", "valve_z:-0.02:0.02:2", "--episodes-per-cell", "2", "--workers", "2",
+                "--out", str(tmp_path / "m"))
     assert r.returncode == 0, r.stderr
     assert [float(row["valve_z"]) for row in _rows(tmp_path / "m.csv")] == [-0.02, 0.02]

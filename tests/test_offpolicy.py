@@ -3,9 +3,6 @@ fixed demonstration buffer and its share of every batch, training end to end wit
 and eval, compare's dqn_demo, and the refusals."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,13 +15,8 @@ from bc2rl.datasets.transitions import Transitions
 from bc2rl.rl.offpolicy import (DemoSAC, LayerNormCritic, attach_demonstrations, build_offpolicy, large_margin_loss,
                                 penalise_takeovers, resolve_offpolicy)
 
-REPO = Path(__file__).resolve().parent.parent
 SMALL = ["--batch-size", "32", "--learning-starts", "100", "--pretrain-steps", "10", "--buffer-size", "1000",
          "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "100", "--torch-threads", "1"]
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True)
 
 
 def test_the_margin_loss_is_zero_once_the_demonstrated_action_leads_by_the_margin():
@@ -96,10 +88,10 @@ def dataset(expert_dataset):
     return expert_dataset("reach-valve", 3)
 
 
-def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path):
+def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
-    r = _cli("finetune", "--task", "reach-valve", "--algo", "dqn", "--dataset", str(dataset), "--timesteps", "200",
-             "--out", str(out), *SMALL)
+    r = run_cli("finetune", "--task", "reach-valve", "--algo", "dqn", "--dataset", str(dataset), "--timesteps", "200",
+                "--out", str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     config = json.loads((out / "config.json").read_text())
     assert config["algo"] == "dqn" and config["demos"] == [str(dataset)]
@@ -112,15 +104,15 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
     assert any((out / "checkpoints").iterdir()) and (out / "tensorboard").is_dir()
-    r = _cli("eval", str(out), "--episodes", "2")
+    r = run_cli("eval", str(out), "--episodes", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "DQN" in r.stdout and "deterministic" in r.stdout
 
 
-def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path):
+def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "sac"
-    r = _cli("finetune", "--task", "reach-valve", "--algo", "sac", "--dataset", str(dataset), "--env-kwargs",
-             '{"continuous": true}', "--timesteps", "200", "--n-critics", "3", "--out", str(out), *SMALL)
+    r = run_cli("finetune", "--task", "reach-valve", "--algo", "sac", "--dataset", str(dataset), "--env-kwargs",
+                '{"continuous": true}', "--timesteps", "200", "--n-critics", "3", "--out", str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     model = DemoSAC.load(str(out / "sac.zip"), device="cpu")
     critics = model.policy.critic
@@ -129,7 +121,7 @@ def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path):
     assert model.critic_target.target_subset == 2
     obs, act = th.zeros(4, model.observation_space.shape[0]), th.zeros(4, model.action_space.shape[0])
     assert len(model.critic_target(obs, act)) == 2 and len(critics(obs, act)) == 3
-    r = _cli("eval", str(out), "--episodes", "2")
+    r = run_cli("eval", str(out), "--episodes", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "SAC" in r.stdout
 
@@ -142,9 +134,9 @@ def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path):
     (["--n-step", "3"], "--n-step, --dataset are for --algo dqn or sac"),
     (["--algo", "dqn", "--task", "push-valve"], "holds reach-valve episodes, not push-valve"),
 ])
-def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path):
+def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path, run_cli):
     task = [] if "--task" in args else ["--task", "reach-valve"]
-    r = _cli("finetune", *task, *args, "--dataset", str(dataset), "--out", str(tmp_path / "x"), "--timesteps", "100")
+    r = run_cli("finetune", *task, *args, "--dataset", str(dataset), "--out", str(tmp_path / "x"), "--timesteps", "100")
     assert r.returncode == 2, r.stdout
     assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "x").exists()

@@ -303,8 +303,8 @@ def test_overwrite_and_resume_refusals(tmp_path, make):
 
 def test_cli_record_errors_are_one_line(tmp_path, run_cli):
     ds_dir = tmp_path / "d"
-    ok = _cli("record", "--task", "push-valve", "--dataset", str(ds_dir), "--episodes", "1", "--source", "expert",
-              "--no-display", "--env-kwargs", '{"reward_mode": "sparse"}')
+    ok = run_cli("record", "--task", "push-valve", "--dataset", str(ds_dir), "--episodes", "1", "--source", "expert",
+                 "--no-display", "--env-kwargs", '{"reward_mode": "sparse"}')
     assert ok.returncode == 0, ok.stderr
     sidecar = read_sidecar(ds_dir)  # the reward mode next.reward is in, recorded
     assert sidecar["reward_mode"] == "sparse" and sidecar["env_kwargs"] == {"reward_mode": "sparse"}
@@ -315,14 +315,13 @@ def test_cli_record_errors_are_one_line(tmp_path, run_cli):
                       "expert", "--no-display", "--env-kwargs", text)
         assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and says in bad.stderr, bad.stderr
         assert not (tmp_path / "e").exists() and not list(tmp_path.glob(".e.*"))
-    # the refusals in this process (the same entry point as cli.py's), the commands that work in their own
     again = run_cli("record", "--task", "push-valve", "--dataset", str(ds_dir), "--episodes", "1", "--source", "expert",
                     "--no-display")
     assert again.returncode == 2
     assert again.stderr.strip().count("\n") == 0 and "already exists" in again.stderr
     bad = run_cli("record", "--task", "open-door", "--dataset", str(tmp_path / "x"), "--source", "expert")
     assert bad.returncode == 2 and "unknown task 'open-door'" in bad.stderr
-    info = _cli("datasets", "info", str(ds_dir), env={**os.environ, "COLUMNS": "120"})
+    info = run_cli("datasets", "info", str(ds_dir), env={"COLUMNS": "120"})
     assert info.returncode == 0 and "success rate" in info.stdout and "100.0%" in info.stdout
     assert "│ sparse" in next(line for line in info.stdout.splitlines() if "reward (next.reward)" in line)
     stats = json.loads((ds_dir / "meta" / "stats.json").read_text())
@@ -331,7 +330,7 @@ def test_cli_record_errors_are_one_line(tmp_path, run_cli):
         assert f"{stats[key]['mean'][0]:.4g}" in row and f"{stats[key]['max'][0]:.4g}" in row
     missing = run_cli("datasets", "info", str(tmp_path / "nope"))
     assert missing.returncode == 2 and "no dataset at" in missing.stderr
-    # no display and no controlling terminal: say so and name the flags, and leave no dataset behind
+    # no display and no controlling terminal (a process of its own): say so and name the flags, and leave no dataset behind
     headless = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     for flags, says in (([], "no keyboard available"), (["--keyboard", "terminal"], "no controlling terminal"),
                         (["--keyboard", "gui", "--no-gui"], "needs the PyBullet window")):
@@ -343,9 +342,9 @@ def test_cli_record_errors_are_one_line(tmp_path, run_cli):
 
 def test_cli_records_a_human_like_operator_with_its_source(tmp_path, run_cli):
     ds_dir = tmp_path / "human"
-    ok = _cli("record", "--task", "reach-valve", "--variant", "random", "--dataset", str(ds_dir), "--episodes", "2",
-              "--source", "expert", "--expert-style", "human", "--seed", "5", "--no-display",
-              env={**os.environ, "COLUMNS": "250"})  # wide enough that no path in the summary wraps
+    ok = run_cli("record", "--task", "reach-valve", "--variant", "random", "--dataset", str(ds_dir), "--episodes", "2",
+                 "--source", "expert", "--expert-style", "human", "--seed", "5", "--no-display",
+                 env={"COLUMNS": "250"})  # wide enough that no path in the summary wraps
     assert ok.returncode == 0, ok.stderr
     sidecar = read_sidecar(ds_dir)
     assert sidecar["source"] == {"source": "expert", "noise": 0.0, "style": "human", "seed": 5}

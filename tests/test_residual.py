@@ -1,8 +1,6 @@
 """Residual PPO: its base's policy before any update, the value warm-up, save/load/eval, refusals."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +22,6 @@ REPO = Path(__file__).resolve().parent.parent
 SMALL = {"n_steps": 128, "batch_size": 64, "n_epochs": 2}
 SMALL_ARGS = ["--n-steps", "128", "--batch-size", "64", "--n-epochs", "2", "--n-envs", "1", "--eval-freq", "256",
               "--eval-episodes", "4", "--checkpoint-freq", "256"]
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True)
 
 
 @pytest.fixture(scope="module")
@@ -117,8 +111,8 @@ def test_the_value_warmup_trains_the_critic_and_freezes_the_actor():
 
 def test_residual_runs_save_load_and_evaluate(bc_runs, tmp_path, run_cli):
     out = tmp_path / "res"
-    r = _cli("finetune", "--task", "reach-valve", "--residual", "bc", "--init", str(bc_runs[False]), "--timesteps",
-             "256", "--value-warmup", "100000", "--out", str(out), *SMALL_ARGS)
+    r = run_cli("finetune", "--task", "reach-valve", "--residual", "bc", "--init", str(bc_runs[False]), "--timesteps",
+                "256", "--value-warmup", "100000", "--out", str(out), *SMALL_ARGS)
     assert r.returncode == 0, r.stderr[-3000:]
     config = json.loads((out / "config.json").read_text())
     assert config["residual"]["base"] == "bc" and config["stabilisers"]["critic_warmup_steps"] == 100_000
@@ -130,7 +124,7 @@ def test_residual_runs_save_load_and_evaluate(bc_runs, tmp_path, run_cli):
     mine = evaluate(loaded.policy, "reach-valve", {}, 10, modes=("deterministic",), wrap=loaded.wrap)
     base = evaluate(load_bc(bc_runs[False])[0], "reach-valve", {}, 10, modes=("deterministic",))
     assert outcomes(mine) == outcomes(base)  # still the base: the actor never moved
-    r = run_cli("eval", str(out), "--episodes", "10", "--video", str(tmp_path / "res.mp4"))  # in this process
+    r = run_cli("eval", str(out), "--episodes", "10", "--video", str(tmp_path / "res.mp4"))
     assert r.returncode == 0, r.stderr[-3000:]
     line = next(x for x in r.stdout.splitlines() if "deterministic" in x)
     assert f"{mine['deterministic']['success_rate']:.1%}" in line and "RESIDUAL" in r.stdout
@@ -147,7 +141,7 @@ def test_residual_runs_save_load_and_evaluate(bc_runs, tmp_path, run_cli):
 def test_bad_residual_runs_are_refused_in_one_line(args, message, bc_runs, tmp_path, run_cli):
     args = [str(bc_runs[False]) if a == "BC" else a for a in args]
     task = [] if "--task" in args else ["--task", "reach-valve"]
-    r = run_cli("finetune", *task, *args, "--out", str(tmp_path / "x"), "--timesteps", "128")  # in this process
+    r = run_cli("finetune", *task, *args, "--out", str(tmp_path / "x"), "--timesteps", "128")
     assert r.returncode == 2, r.stdout
     assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "x").exists()

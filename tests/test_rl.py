@@ -204,7 +204,7 @@ def test_the_critic_is_pretrained_on_the_trained_envs_reward_not_the_datasets(bc
 
 def test_finetune_cli_with_the_warm_start_preparations(bc_run, tmp_path, run_cli):
     ft = run_cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--timesteps", "256", "--target-entropy",
-                 "0.4", "--value-pretrain", "3", "--out", str(tmp_path / "ft"), *SMALL_ARGS)  # in this process
+                 "0.4", "--value-pretrain", "3", "--out", str(tmp_path / "ft"), *SMALL_ARGS)
     assert ft.returncode == 0, ft.stderr[-3000:]
     config = json.loads((tmp_path / "ft" / "config.json").read_text())
     assert config["warm_start"] == {"target_entropy": 0.4, "value_pretrain_epochs": 3}
@@ -310,19 +310,15 @@ def test_the_default_bc_term_finishes_only_a_cut_short_bc_run(bc_run, expert_dat
         assert ("warmstart/bc_loss" in (out / "progress.csv").read_text().splitlines()[0]) == on
 
 
-def _cli(*args, **kw):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, **kw)
-
-
 SMALL_ARGS = ["--n-steps", "128", "--batch-size", "64", "--n-epochs", "2", "--n-envs", "2", "--eval-freq", "256",
               "--eval-episodes", "5", "--checkpoint-freq", "256"]
 
 
 def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path, run_cli):
-    ft = _cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--timesteps", "512",
-              "--out", str(tmp_path / "ft"), *SMALL_ARGS)
+    ft = run_cli("finetune", "--task", "reach-valve", "--init", str(bc_run), "--timesteps", "512",
+                 "--out", str(tmp_path / "ft"), *SMALL_ARGS)
     assert ft.returncode == 0, ft.stderr[-3000:]
-    # train in this process (cli.py's entry point): test_ctrl_c_saves_the_model runs it in its own
+    # test_ctrl_c_saves_the_model runs train in a process of its own
     tr = run_cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
     assert tr.returncode == 0, tr.stderr[-3000:]
     for run in ("ft", "ppo"):

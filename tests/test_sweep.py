@@ -4,27 +4,19 @@ import csv
 import json
 import re
 import shlex
-import subprocess
-import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
 TINY = ["--task", "reach-valve", "--variant", "thesis", "--timesteps", "256", "--eval-freq", "128", "--eval-episodes",
         "3", "--heldout-episodes", "4"]
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO)
-
-
 def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path, run_cli):
     out = tmp_path / "sweep"
-    r = _cli("sweep", *TINY, "--trials", "2", "--out", str(out))
+    r = run_cli("sweep", *TINY, "--trials", "2", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "optuna.journal").exists()
     first = list(csv.DictReader((out / "trials.csv").open()))
     assert [row["trial"] for row in first] == ["0", "1"] and all(row["state"] == "COMPLETE" for row in first)
-    r = run_cli("sweep", *TINY, "--trials", "3", "--out", str(out))  # one more trial, the first two kept (in this process)
+    r = run_cli("sweep", *TINY, "--trials", "3", "--out", str(out))  # one more trial, the first two kept
     assert r.returncode == 0, r.stderr[-2000:]
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 3 and rows[:2] == first
@@ -35,7 +27,7 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path, run
     cmd = shlex.split(best["command"])
     assert cmd[:3] == ["python", "cli.py", "train"] and repr(best["params"]["learning_rate"]) in cmd
     cmd[cmd.index("--out") + 1] = str(tmp_path / "best")
-    rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
+    rerun = run_cli(*cmd[2:])  # as `python cli.py ...` runs it
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
     assert all(config["ppo"][k] == best["params"][k] for k in ("learning_rate", "ent_coef", "clip_range", "n_steps",
@@ -56,7 +48,7 @@ def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_the
     cmd = shlex.split(best["command"])
     assert cmd[:5] == ["python", "cli.py", "finetune", "--task", "reach-valve"] and cmd[5:7] == ["--residual", "expert"]
     cmd[cmd.index("--out") + 1] = str(tmp_path / "best")
-    rerun = subprocess.run([sys.executable, *cmd[1:]], capture_output=True, text=True, cwd=REPO)
+    rerun = run_cli(*cmd[2:])  # as `python cli.py ...` runs it
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     config = json.loads((tmp_path / "best" / "config.json").read_text())
     curve = [row["mean_return"] for row in csv.DictReader((tmp_path / "best" / "curve.csv").open())]
@@ -66,7 +58,6 @@ def test_a_residual_sweep_draws_the_residual_settings_and_its_command_reruns_the
 
 
 def test_bad_sweeps_are_refused_in_one_line(tmp_path, run_cli):
-    # in this process (the same entry point as cli.py's): the first test runs a sweep in a process of its own
     out = tmp_path / "sweep"
     assert run_cli("sweep", *TINY, "--trials", "1", "--out", str(out)).returncode == 0
     cases = [([*TINY[:-6], "--timesteps", "512", "--trials", "1", "--out", str(out)], "holds a sweep with other settings"),
