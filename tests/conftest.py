@@ -1,5 +1,7 @@
 """Test-wide settings: headless, offline; under pytest-xdist, one thread per worker."""
 
+import functools
+import inspect
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -79,6 +81,24 @@ def expert_dataset(tmp_path_factory):
         return cache[key]
 
     return _dataset
+
+
+@pytest.fixture
+def fast_draccus(monkeypatch):
+    """LeRobot's scripts in this process, their arguments parsed faster: draccus (LeRobot's parser)
+    reads every config field's help from its class's source, and inspect.getsource parses the whole
+    module again for each field (~8 s of CPU per script's arguments); here each class's source is
+    read once. The parsed config is the same."""
+    import types
+
+    from draccus.wrappers import docstring
+
+    monkeypatch.setattr(docstring, "inspect", types.SimpleNamespace(getsource=_class_source, getmro=inspect.getmro))
+
+
+@functools.cache
+def _class_source(cls) -> str:
+    return inspect.getsource(cls)
 
 
 @pytest.fixture

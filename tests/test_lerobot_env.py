@@ -2,7 +2,6 @@
 policies trained with lerobot-train evaluated by bc2rl."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -11,7 +10,6 @@ import pytest
 
 from bc2rl.envs import TASKS
 
-REPO = Path(__file__).resolve().parents[1]
 #: A Diffusion policy small enough to train for a few steps in seconds.
 TINY_DIFFUSION = {"steps": 4, "batch_size": 8, "down_dims": [16, 32], "diffusion_step_embed_dim": 16,
                   "num_inference_steps": 2, "horizon": 8, "n_action_steps": 4}
@@ -92,15 +90,16 @@ def tiny_diffusion(expert_dataset, tmp_path_factory):
 
 
 @SHARES_TINY_DIFFUSION
-def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_diffusion, tmp_path):
+def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_diffusion, tmp_path, monkeypatch,
+                                                                         fast_draccus):
+    from lerobot.scripts import lerobot_eval
+
     out = tmp_path / "eval"
-    proc = subprocess.run(
-        [sys.executable, "-m", "lerobot.scripts.lerobot_eval",
-         f"--policy.path={tiny_diffusion / 'checkpoints' / 'last' / 'pretrained_model'}",
-         "--env.type=bc2rl_reach_valve", "--env.discover_packages_path=bc2rl.lerobot_env", "--env.episode_length=10",
-         "--eval.n_episodes=2", "--eval.batch_size=2", "--policy.device=cpu", "--seed=1000000", f"--output_dir={out}"],
-        capture_output=True, text=True, cwd=REPO, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    monkeypatch.setattr(sys, "argv", [
+        "lerobot-eval", f"--policy.path={tiny_diffusion / 'checkpoints' / 'last' / 'pretrained_model'}",
+        "--env.type=bc2rl_reach_valve", "--env.discover_packages_path=bc2rl.lerobot_env", "--env.episode_length=10",
+        "--eval.n_episodes=2", "--eval.batch_size=2", "--policy.device=cpu", "--seed=1000000", f"--output_dir={out}"])
+    lerobot_eval.main()  # in this process, as lerobot-eval's entry point calls it
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2 and 0.0 <= info["overall"]["pc_success"] <= 100.0
     assert len(list((out / "videos").rglob("*.mp4"))) == 2
@@ -108,12 +107,11 @@ def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_dif
 
 @SHARES_TINY_DIFFUSION
 def test_cli_eval_runs_a_lerobot_policy_on_the_held_out_episodes(tiny_diffusion, run_cli):
-    proc = subprocess.run([sys.executable, str(REPO / "cli.py"), "eval", str(tiny_diffusion), "--episodes", "2"],
-                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    proc = run_cli("eval", tiny_diffusion, "--episodes", "2")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "LEROBOT-DIFFUSION" in proc.stdout and "reach-valve" in proc.stdout
     assert "seeds 1,000,000–1,000,001" in proc.stdout
-    wrong = run_cli("eval", tiny_diffusion, "--task", "push-valve")  # in this process (cli.py's entry point)
+    wrong = run_cli("eval", tiny_diffusion, "--task", "push-valve")
     assert wrong.returncode != 0 and "trained on reach-valve demonstrations" in wrong.stderr + wrong.stdout
 
 
