@@ -28,25 +28,14 @@ def _shut_ray_down_at_the_end():
     ray.shutdown()
 
 
-@pytest.fixture
-def embedded_ray(_shut_ray_down_at_the_end):
-    """One embedded Ray of 2 CPUs (as run_jobs starts one here) for the tests that run on it: run_jobs
-    joins it instead of starting and stopping its own (~7 s each), and its workers stay warm."""
-    _embedded_ray()
-
-
-def _embedded_ray() -> None:
-    if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-
-
 def test_both_backends_run_every_job_in_order(_shut_ray_down_at_the_end):
     ray.shutdown()  # the first Ray run starts its own, and stops it
     for backend in ("local", "ray"):  # jobs are pickled by reference: a function workers can import
         jobs = run_jobs(pow, [(k, 2) for k in range(4)], backend=backend, workers=2)
         assert [j.value for j in jobs] == [0, 1, 4, 9] and [j.index for j in jobs] == [0, 1, 2, 3]
     assert not ray.is_initialized()
-    _embedded_ray()  # one running already: run_jobs joins it, and leaves it running
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    # one running already: run_jobs joins it, and leaves it running
     assert all(j.node != "local" for j in run_jobs(pow, [(1, 2)], backend="ray", workers=1))
     assert ray.is_initialized()
     with pytest.raises(BackendError, match="unknown backend 'spark'"):
@@ -55,33 +44,29 @@ def test_both_backends_run_every_job_in_order(_shut_ray_down_at_the_end):
         check_backend("local", "127.0.0.1:6379")
 
 
-def test_a_compare_on_ray_matches_local_and_a_rerun_submits_nothing(tmp_path, monkeypatch, embedded_ray):
-    cfg = dict(TINY)  # the default preset: Ray's workers import the package afresh
-    local = run_compare(CompareConfig(**cfg, workers=1), tmp_path / "local")
-    on_ray = run_compare(CompareConfig(**cfg, backend="ray", workers=2), tmp_path / "ray")
-    assert on_ray["jobs"]["backend"] == "ray" and on_ray["jobs"]["submitted"] == [0, 1]
-    assert set(on_ray) == set(local) and set(on_ray["methods"]["ppo"]) == set(local["methods"]["ppo"])
-    assert on_ray["methods"]["ppo"]["heldout"]["per_seed"] == local["methods"]["ppo"]["heldout"]["per_seed"]
-    again = run_compare(CompareConfig(**cfg, backend="ray"), tmp_path / "ray")
-    assert again["jobs"]["submitted"] == [] and again["methods"] == on_ray["methods"]
-
-
-def test_a_two_node_cluster_runs_a_compare_on_both_nodes(tmp_path):
+def test_a_compare_on_a_two_node_cluster_matches_local_and_a_rerun_submits_nothing(tmp_path):
     from ray.cluster_utils import Cluster
 
+    cfg = dict(TINY)  # the default preset: Ray's workers import the package afresh
+    local = run_compare(CompareConfig(**cfg, workers=1), tmp_path / "local")
     ray.shutdown()  # no embedded Ray: run_jobs joins the cluster at its address
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     cluster.add_node(num_cpus=1)
     cluster.wait_for_nodes()
     try:
-        results = run_compare(CompareConfig(**TINY, backend="ray", ray_address=cluster.address),
-                              tmp_path / "cmp")
+        on_ray = run_compare(CompareConfig(**cfg, backend="ray", ray_address=cluster.address), tmp_path / "cmp")
+        saved = json.loads((tmp_path / "cmp" / "results.json").read_text())
+        again = run_compare(CompareConfig(**cfg, backend="ray", ray_address=cluster.address), tmp_path / "cmp")
     finally:
+        ray.shutdown()
         cluster.shutdown()
-    nodes = results["jobs"]["nodes"]
+    assert on_ray["jobs"]["backend"] == "ray" and on_ray["jobs"]["submitted"] == [0, 1]
+    nodes = on_ray["jobs"]["nodes"]
     assert sorted(nodes) == ["0", "1"] and len(set(nodes.values())) == 2  # one seed on each node
-    saved = json.loads((tmp_path / "cmp" / "results.json").read_text())
     assert saved["jobs"]["nodes"] == nodes
+    assert set(on_ray) == set(local) and set(on_ray["methods"]["ppo"]) == set(local["methods"]["ppo"])
+    assert on_ray["methods"]["ppo"]["heldout"]["per_seed"] == local["methods"]["ppo"]["heldout"]["per_seed"]
+    assert again["jobs"]["submitted"] == [] and again["methods"] == on_ray["methods"]
 
 
 def test_bad_backends_are_refused_in_one_line(tmp_path, run_cli):
