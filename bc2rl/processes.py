@@ -8,8 +8,11 @@ rest of their jobs, and write into the folder a resumed compare is writing into.
 from __future__ import annotations
 
 import ctypes
+import os
+import select
 import signal
 import sys
+import threading
 
 _PR_SET_PDEATHSIG = 1
 
@@ -19,3 +22,21 @@ def die_with_parent() -> None:
     Use as a pool initializer or a subprocess's ``preexec_fn``."""
     if sys.platform.startswith("linux"):
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def die_with(pid: int) -> None:
+    """Send this process SIGTERM when process ``pid`` ends, whoever its parent is (a forkserver's
+    children: their parent outlives the process that asked for them). A daemon thread waits on the
+    process's pidfd (Linux ≥ 5.3; elsewhere, or if ``pid`` is gone already, :func:`die_with_parent`'s
+    rule alone). Use as a pool initializer (``initargs=(os.getpid(),)``)."""
+    die_with_parent()
+    try:
+        fd = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        return
+
+    def wait() -> None:
+        select.select([fd], [], [])  # readable once the process has ended
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=wait, name=f"die-with-{pid}", daemon=True).start()

@@ -200,24 +200,29 @@ def _outcomes(summary: dict) -> str:
                       sort_keys=True)
 
 
-def test_pipeline_end_to_end_runs_its_stages_side_by_side_with_the_sequential_results(tmp_path, monkeypatch):
-    """The CLI runs BC→PPO and PPO from scratch (each then evaluated) and BC's evaluation in two
-    processes on one torch thread each, and says so; a two-thread process running every stage one
-    after the other (as the pipeline did before) gets the same results to the bit. (BC for one
-    epoch: cheap on two threads, and BC→PPO then trains with the BC term too; one rollout of the default
-    preset's 256 steps, and its update.)"""
-    import os
-
+def test_pipeline_end_to_end_runs_its_stages_side_by_side_with_the_sequential_results(tmp_path, monkeypatch,
+                                                                                      run_cli):
+    """The CLI, in a process on two torch threads, runs BC→PPO and PPO from scratch (each then
+    evaluated) and BC's evaluation in two processes on one torch thread each, and says so; running
+    every stage one after the other on two threads (as the pipeline did before) gets the same results
+    to the bit. (BC for one epoch: cheap on two threads, and BC→PPO then trains with the BC term too;
+    one rollout of the default preset's 256 steps, and its update.)"""
     import torch as th
 
     from bc2rl.experiments.pipeline import run_pipeline
 
+    monkeypatch.undo()  # as `python cli.py pipeline` runs: the real PPO preset and bootstrap, not this module's
     out = tmp_path / "pipe"
-    r = subprocess.run([sys.executable, str(REPO / "cli.py"), "pipeline", "--task", "reach-valve", "--out", str(out),
-                        "--timesteps", "256", "--demos", "5", "--eval-episodes", "3", "--n-envs", "1", "--bc-epochs", "1",
-                        "--workers", "2"],
-                       capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"})
-    assert r.returncode == 0, r.stderr[-3000:]
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        r = run_cli("pipeline", "--task", "reach-valve", "--out", out, "--timesteps", "256", "--demos", "5",
+                    "--eval-episodes", "3", "--n-envs", "1", "--bc-epochs", "1", "--workers", "2")
+        assert r.returncode == 0, r.stderr[-3000:]
+        sequential = run_pipeline("reach-valve", tmp_path / "seq", dataset=out / "dataset", timesteps=256,
+                                  eval_episodes=3, n_envs=1, bc_epochs=1, workers=1, progress_bar=False)
+    finally:
+        th.set_num_threads(before)
     for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
         assert stage in r.stdout
     text = " ".join(r.stdout.split())
@@ -232,14 +237,6 @@ def test_pipeline_end_to_end_runs_its_stages_side_by_side_with_the_sequential_re
     for sub in ("dataset/meta/info.json", "bc/bc_policy.pth", "finetune/ppo.zip", "ppo/ppo.zip"):
         assert (out / sub).exists(), sub
     assert re.search(r"BC→PPO", r.stdout)
-    monkeypatch.undo()  # the reference runs as the CLI did: the real PPO preset and bootstrap, not this module's
-    before = th.get_num_threads()
-    th.set_num_threads(2)
-    try:
-        sequential = run_pipeline("reach-valve", tmp_path / "seq", dataset=out / "dataset", timesteps=256,
-                                  eval_episodes=3, n_envs=1, bc_epochs=1, workers=1, progress_bar=False)
-    finally:
-        th.set_num_threads(before)
     assert sequential["parallel"] is None
     assert _outcomes(sequential) == _outcomes(summary)
     assert (tmp_path / "seq" / "curves.png").read_bytes() == (out / "curves.png").read_bytes()

@@ -1,8 +1,9 @@
 """Where an experiment's independent jobs run: a local process pool (the default) or Ray.
 
 One job function serves both: ``run_jobs(fn, jobs)`` calls ``fn(*args)`` for each job's args, one
-CPU and one torch thread each, and hands each result over as it finishes. ``local`` spawns up to
-``workers`` processes on this machine (or runs the jobs in this process when ``workers`` is 1);
+CPU and one torch thread each, and hands each result over as it finishes. ``local`` starts up to
+``workers`` processes on this machine (or runs the jobs in this process when ``workers`` is 1), each
+a fork of a server process that imported the heavy libraries once (multiprocessing's forkserver);
 ``ray`` joins the cluster at ``address`` (or ``RAY_ADDRESS``), or starts an embedded Ray on this
 machine when there is none: nothing to start by hand. Ray is imported only here, with its usage
 statistics and dashboard off and its workers' output kept out of the terminal. The jobs must make
@@ -19,12 +20,16 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 
-from bc2rl.processes import die_with_parent
+from bc2rl.processes import die_with
 
 BACKENDS = ("local", "ray")
 #: Seconds a Ray cluster's address has to accept a TCP connection before it counts as unreachable:
 #: ray.init would otherwise retry an unreachable GCS about 20 times, some 35 s each, without a word.
 RAY_CONNECT_TIMEOUT = 3.0
+#: What the local workers' forkserver imports once, so that each worker starts as a fork of it rather
+#: than importing them afresh (~10 s of CPU a worker). The forkserver computes nothing, so no thread
+#: pool is forked. torch's optimisers import torch._dynamo on their first use.
+FORKSERVER_PRELOAD = ("torch", "torch._dynamo", "stable_baselines3", "pybullet", "bc2rl.envs", "bc2rl.rl.training")
 
 
 class BackendError(Exception):
@@ -89,6 +94,23 @@ def _local_cluster(flag: str) -> str | None:
                            f"`ray start --head`, or drop {flag} for an embedded Ray") from None
 
 
+def pool_context():
+    """The multiprocessing context of the local workers: forkserver, with :data:`FORKSERVER_PRELOAD`
+    (forking this process instead could fork its torch thread pools mid-use: a hang)."""
+    ctx = get_context("forkserver")
+    ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))  # no effect once the forkserver runs
+    return ctx
+
+
+def warm_local_workers() -> None:
+    """Start the local workers' forkserver now, so its imports run beside this process's work
+    (a pipeline's recording and BC) instead of after it."""
+    from multiprocessing import forkserver
+
+    pool_context()
+    forkserver.ensure_running()
+
+
 def _one_thread(fn: Callable, args: tuple):
     import torch
 
@@ -124,8 +146,8 @@ def run_jobs(fn: Callable, jobs: Sequence[tuple], backend: str = "local", worker
             for i, args in enumerate(jobs):
                 done(JobResult(i, _one_thread(fn, args), "local"))
         else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                     initializer=die_with_parent) as pool:  # no orphans if this process is killed
+            with ProcessPoolExecutor(max_workers=workers, mp_context=pool_context(), initializer=die_with,
+                                     initargs=(os.getpid(),)) as pool:  # no orphans if this process is killed
                 futures = {pool.submit(_one_thread, fn, args): i for i, args in enumerate(jobs)}
                 for fut in as_completed(futures):
                     done(JobResult(futures[fut], fut.result(), "local"))

@@ -133,8 +133,7 @@ def run_map(model: str, task: str, env_kwargs: dict, axes: list[Axis], episodes_
             on_cell: Callable[[dict], None] | None = None, backend: str = "local",
             ray_address: str | None = None) -> list[dict]:
     """Every cell's row, in grid order (the first axis varies slowest); ``on_cell`` after each one.
-    Each cell is one job (:mod:`bc2rl.experiments.backends`); torch does not survive fork, so
-    local workers are spawned."""
+    Each cell is one job (:mod:`bc2rl.experiments.backends`)."""
     if not 1 <= len(axes) <= 2 or len({a.param for a in axes}) != len(axes):
         raise MapError("pass one axis (--x) for a curve or two different ones (--x and --y) for a map")
     grid = np.meshgrid(*(a.values() for a in axes), indexing="ij")

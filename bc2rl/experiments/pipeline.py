@@ -21,7 +21,7 @@ from pathlib import Path
 
 from bc2rl.bc.trainer import load_bc, load_demonstrations, run_bc
 from bc2rl.envs import get_task
-from bc2rl.experiments.backends import run_jobs
+from bc2rl.experiments.backends import run_jobs, warm_local_workers
 from bc2rl.experiments.compare import LABELS, bc_run_config
 from bc2rl.experiments.demos import record_demos
 from bc2rl.experiments.plots import plot_curves
@@ -47,7 +47,7 @@ def _evaluate(out: Path, name: str, task: str, eval_episodes: int) -> dict:
 
 
 def stage_job(name: str, cfg: RunConfig | None, out: str, task: str, eval_episodes: int) -> dict:
-    """One of :data:`PARALLEL_JOBS` (at module level: spawned workers import it): train ``cfg`` into
+    """One of :data:`PARALLEL_JOBS` (at module level: workers import it): train ``cfg`` into
     ``out/name`` (BC: no ``cfg``, nothing to train), then evaluate the policy on the held-out
     episodes. Returns the run's summary, the metrics and the seconds of each part."""
     out = Path(out)
@@ -80,6 +80,9 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
         load_demonstrations(dataset, task)[1].close()
     prepare_out(out, overwrite)
     t0 = time.perf_counter()
+    processes = pipeline_processes(workers)
+    if processes > 1:  # the workers' imports beside the recording and BC
+        warm_local_workers()
     times = {}
     if dataset is None:
         say("record", f"recording {demos} expert demonstrations into {out / 'dataset'}")
@@ -98,7 +101,6 @@ def run_pipeline(task: str, out: Path | str, dataset: Path | str | None = None, 
                                    warm_start=dict(prep), init=init, n_envs=n_envs, seed=seed,
                                    eval_deterministic=get_task(task).evaluates_greedily(kwargs))
     evaluating = f"evaluating BC, BC→PPO and PPO on the same {eval_episodes} held-out episodes"
-    processes = pipeline_processes(workers)
     runs, metrics, parallel = {}, {}, None
     if processes > 1:
         for stage, cfg in configs.items():
