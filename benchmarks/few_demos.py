@@ -4,8 +4,9 @@ demonstrations and from 20 human-like ones, every demonstration-augmented method
     python benchmarks/few_demos.py --settings 20-expert 5-expert 20-human --seeds 5 --timesteps 100000
 
 Each (setting, group) pair is one ``cli.py compare`` folder (``runs/few/<setting>/<group>``): a
-group is the methods that share one BC configuration (today's MSE as recorded, or the
-class-weighted BC of ``--bc-class-weighting inverse``) and any options of their own. PPO from
+group is the methods that share one BC configuration (today's MSE as recorded, the class-weighted
+BC of ``--bc-class-weighting inverse``, or the negative log-likelihood on every demonstration of
+``--bc-loss nll --bc-val-fraction 0``) and any options of their own. PPO from
 scratch uses no demonstrations and runs once (``runs/few/scratch``). Resumable: rerun the same
 command and finished runs are kept. The table goes into docs/RESULTS.md between this script's
 markers, with every row's command, and the issue's targets checked: from 20 demonstrations ≥ 95 %
@@ -34,6 +35,8 @@ SETTINGS: dict[str, dict] = {
 #: The groups of methods: compare options beyond the demonstrations, and the methods they run.
 GROUPS: dict[str, dict] = {
     "today": {"options": {}, "methods": ["bc", "bc_ppo", "residual_bc"]},
+    # the demonstrated key's log-likelihood, every demonstration trained on: what the peers' BC does
+    "nll": {"options": {"bc_loss": "nll", "bc_val_fraction": 0}, "methods": ["bc", "bc_ppo"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
     # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget;
@@ -50,6 +53,14 @@ SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: quality"), with the off-policy learner (its default reward, shaped: reach's sparse and shaped agree on success).
 REACH3 = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "timesteps": 50_000,
                       "offpolicy_kwargs": {"dqn": {"batch_size": 128}}}, "methods": ["dqn_demo"]}
+REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "bc_loss": "nll", "bc_val_fraction": 0},
+              "methods": ["bc"]}
+#: How a group's BC is named in the table.
+BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
+
+
+def bc_text(options: dict) -> str:
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key))
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:
@@ -87,6 +98,8 @@ def target(setting: str, res: dict, method: str) -> str:
         return f"not judged ({len(rates)} seed{'s' if len(rates) > 1 else ''} of the 5 it needs)"
     if setting == "5-expert":
         return f"{'met' if iqm >= 0.90 - 1e-9 else 'missed'} (≥ 90 %)"
+    if setting == "reach-3":
+        return f"{'met' if iqm >= 0.95 - 1e-9 else 'missed'} (≥ 95 %)"
     if setting == "20-expert":
         met = iqm >= 0.95 - 1e-9 and min(rates) >= 0.90 - 1e-9
         return f"{'met' if met else 'missed'} (≥ 95 %, every seed ≥ 90 %)"
@@ -142,13 +155,14 @@ def main() -> None:
     jobs += [(setting, args.out / setting / group, GROUPS[group], setting)
              for setting in args.settings for group in args.groups]
     if args.reach:
-        jobs.append(("reach-valve random, 3 expert", args.out / "reach-3", REACH3, None))
+        jobs.append(("reach-valve random, 3 expert", args.out / "reach-3", REACH3, "reach-3"))
+        jobs.append(("reach-valve random, 3 expert", args.out / "reach-3-nll", REACH3_NLL, "reach-3"))
     for label, folder, group, setting in jobs:
         if args.methods:
             group = {**group, "methods": [m for m in group["methods"] if m in args.methods or m == "bc"]}
             if not group["methods"] or (group["methods"] == ["bc"] and "bc" not in args.methods):
                 continue
-        options = {**(SETTINGS[setting] if setting else {}), **group["options"]}
+        options = {**SETTINGS.get(setting, {}), **group["options"]}
         # each method with the seeds it finished (BC with the warm starts': they start from it), or all at once
         parts = [group["methods"]] if not args.finished_only else [
             [m] if m == "bc" or "bc" not in group["methods"] else ["bc", m] for m in group["methods"]]
@@ -162,7 +176,7 @@ def main() -> None:
             res = run_compare(cmd, args)
             for method in methods if not args.finished_only else methods[-1:]:
                 m = res["methods"][method]
-                name = m["label"] + (" (class-weighted BC)" if group["options"].get("bc_class_weighting") else "")
+                name = m["label"] + bc_text(group["options"])
                 check = "met (≤ 20 %)" if method == "ppo" and m["heldout"]["iqm"]["iqm"] <= 0.20 + 1e-9 else (
                     "missed (≤ 20 %)" if method == "ppo" else target(setting, res, method))
                 lines.append(row(label, name, res, method, check))

@@ -183,3 +183,20 @@ def test_class_weighting_weighs_rare_actions_up_and_refuses_box_actions(make):
         train_policy(demos, env, BCConfig(class_weighting="focal"))
     with pytest.raises(ValueError, match="unknown --bc-class-weighting 'focal'"):
         CompareConfig(task="reach-valve", bc_class_weighting="focal")
+
+
+def test_compare_trains_its_bc_runs_with_its_bc_options_and_refuses_bad_ones():
+    from dataclasses import asdict
+
+    from bc2rl.experiments.compare import CompareConfig, _bc_training, bc_options, bc_run_config
+
+    nll = bc_run_config(3, None, **bc_options(CompareConfig(task="reach-valve", bc_loss="nll", bc_val_fraction=0.0)))
+    assert (nll.seed, nll.loss, nll.val_fraction, nll.class_weighting, nll.eval_episodes) == (3, "nll", 0.0, "none", 0)
+    default = bc_run_config(3, None, **bc_options(CompareConfig(task="reach-valve")))
+    assert (default.loss, default.val_fraction) == (BCConfig.loss, BCConfig.val_fraction)  # BC's own defaults
+    theirs, mine = _bc_training(asdict(default), 20), _bc_training(asdict(nll), 20)  # what a resume compares
+    assert theirs[1] == "2 validation episodes" and mine[1] == "0 validation episodes" and "nll" in mine
+    for kw, says in ((dict(bc_loss="focal"), "unknown --bc-loss 'focal': choose mse or nll"),
+                     (dict(bc_val_fraction=1.0), r"--bc-val-fraction 1.0 is outside \[0, 0.9\]")):
+        with pytest.raises(ValueError, match=says):
+            CompareConfig(task="reach-valve", **kw)

@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
+from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
                               EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
                               TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
                               overlay_env_kwargs, parse_env_kwargs, warm_start_options, app, console)
@@ -131,6 +131,10 @@ def compare(
     demo_style: str = typer.Option("precise", help=DEMO_STYLE_HELP),
     bc_epochs: int | None = typer.Option(None, min=1, help=BC_EPOCHS_HELP),
     bc_class_weighting: str = typer.Option("none", help="BC: " + CLASS_WEIGHTING_HELP),
+    bc_loss: str | None = typer.Option(None, help="BC: " + BC_LOSS_HELP + " (default: bc's)."),
+    bc_val_fraction: float | None = typer.Option(None, help="BC: the share of episodes held out for validation and "
+                                                 "early stopping (0: none, BC trains its whole budget on them all; "
+                                                 "default: bc's)."),
     target_entropy: float | None = typer.Option(None, help="BC→PPO: temper the loaded logits to this mean entropy, "
                                                 "nats (0: off). " + WARM_START_HELP),
     value_pretrain: int | None = typer.Option(None, help="BC→PPO: epochs of critic regression on the demonstrations' "
@@ -184,7 +188,8 @@ def compare(
                             seeds=seeds,
                             timesteps=timesteps, demos=demos,
                             demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs,
-                            bc_class_weighting=bc_class_weighting, preset=preset,
+                            bc_class_weighting=bc_class_weighting, bc_loss=bc_loss, bc_val_fraction=bc_val_fraction,
+                            preset=preset,
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,
                             eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()), warm_start=warm_start,

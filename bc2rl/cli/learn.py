@@ -10,7 +10,7 @@ from rich.table import Table
 
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, MIN_VAL_EPISODES
 from bc2rl.cli.robot import load, real_env_factory, robot_faults
-from bc2rl.cli.common import (BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
+from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
                               EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP, UserError,
                               VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task, overlay_env_kwargs,
@@ -41,7 +41,7 @@ def bc(
     batch_size: int = typer.Option(32, help="Minibatch size."),
     lr: float = typer.Option(3e-3, help="Adam learning rate."),
     seed: int = typer.Option(0, help="Seed of the weights, the split and the shuffling."),
-    loss: str = typer.Option("mse", help="mse (the thesis: on action probabilities or Gaussian means) | nll."),
+    loss: str = typer.Option("mse", help=BC_LOSS_HELP + "."),
     class_weighting: str = typer.Option("none", help=CLASS_WEIGHTING_HELP),
     val_fraction: float = typer.Option(0.1, min=0.0, max=0.9, help="Share of episodes held out for validation "
                                        f"(none when that is fewer than {MIN_VAL_EPISODES}: BC then trains its whole budget)."),

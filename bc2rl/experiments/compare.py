@@ -85,6 +85,8 @@ class CompareConfig:
     demo_style: str = "precise"  # precise | human (bc2rl.envs.experts.HumanLikeOperator)
     bc_epochs: int | None = None  # None: BC's default budget (bc2rl.bc.budget)
     bc_class_weighting: str = "none"  # BC's weighing of rare demonstrated actions (bc2rl.bc.trainer.CLASS_WEIGHTINGS)
+    bc_loss: str | None = None  # BC's loss (bc2rl.bc.trainer.LOSSES); None: BCConfig's
+    bc_val_fraction: float | None = None  # BC's validation share of the episodes (0: none); None: BCConfig's
     preset: str = "default"
     eval_freq: int = 2_000
     eval_episodes: int = 50  # curve episodes per evaluation
@@ -115,10 +117,14 @@ class CompareConfig:
             raise ValueError("the BC→PPO and residual-over-BC methods start from BC's runs: add bc to --methods")
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
-        from bc2rl.bc.trainer import CLASS_WEIGHTINGS
+        from bc2rl.bc.trainer import CLASS_WEIGHTINGS, LOSSES
 
         if self.bc_class_weighting not in CLASS_WEIGHTINGS:
             raise ValueError(f"unknown --bc-class-weighting {self.bc_class_weighting!r}: choose {', '.join(CLASS_WEIGHTINGS)}")
+        if self.bc_loss is not None and self.bc_loss not in LOSSES:
+            raise ValueError(f"unknown --bc-loss {self.bc_loss!r}: choose {' or '.join(LOSSES)}")
+        if self.bc_val_fraction is not None and not 0 <= self.bc_val_fraction <= 0.9:
+            raise ValueError(f"--bc-val-fraction {self.bc_val_fraction} is outside [0, 0.9]")
         check_env_options(self.task, self.env_options())  # before compare.json, the dataset or any run
         try:
             check_backend(self.backend, self.ray_address)
@@ -240,15 +246,21 @@ def offpolicy_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs:
                      algo=algo, offpolicy=resolve_offpolicy(algo, cfg.offpolicy.get(algo)), demos=[str(dataset)])
 
 
-def bc_run_config(seed: int, epochs: int | None = None, class_weighting: str = "none"):
+def bc_run_config(seed: int, epochs: int | None = None, **options):
     """The BCConfig of an experiment's BC run: BC's defaults (``epochs`` None: BC's default budget,
-    :mod:`bc2rl.bc.budget`), no evaluation of its own (the experiment evaluates)."""
+    :mod:`bc2rl.bc.budget`) but for ``options`` (BCConfig fields; None: BC's default), no evaluation
+    of its own (the experiment evaluates)."""
     from bc2rl.bc.trainer import BCConfig
 
-    cfg = BCConfig(seed=seed, eval_episodes=0, class_weighting=class_weighting)
+    cfg = BCConfig(seed=seed, eval_episodes=0, **{k: v for k, v in options.items() if v is not None})
     if epochs is not None:
         cfg.epochs = epochs
     return cfg
+
+
+def bc_options(cfg: CompareConfig) -> dict:
+    """The BCConfig fields a compare sets for its BC runs (None: BC's default)."""
+    return {"class_weighting": cfg.bc_class_weighting, "loss": cfg.bc_loss, "val_fraction": cfg.bc_val_fraction}
 
 
 def _curve_point(metrics: dict, steps: int = 0) -> dict:
@@ -276,7 +288,8 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
         return done
     if not trained:
         if method == "bc":
-            report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs, cfg.bc_class_weighting), overwrite=True, tensorboard=False)
+            report = run_bc(dataset, cfg.task, folder, bc_run_config(seed, cfg.bc_epochs, **bc_options(cfg)),
+                            overwrite=True, tensorboard=False)
             policy, env, wall = load_bc(folder)[0], make_env(cfg.task, **env_kwargs), report["train_seconds"]
         elif method in LEROBOT_METHODS:  # lerobot-train on the same demonstrations, then the same measurements
             from bc2rl.lerobot_env.train import train_policy
@@ -489,7 +502,8 @@ def _recorded_env_options(theirs: dict, out: Path) -> dict | None:
 
 #: Settings only some methods use: a compare whose finished runs used none of those methods may
 #: be resumed with other values for them.
-DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "bc_epochs", "bc_class_weighting")
+BC_SETTINGS = ("bc_epochs", "bc_class_weighting", "bc_loss", "bc_val_fraction")
+DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", *BC_SETTINGS)
 WARM_SETTINGS = ("warm_start", "stabilisers")
 RESIDUAL_SETTINGS = ("residual",)
 LEROBOT_SETTINGS = ("lerobot",)
@@ -519,7 +533,7 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
         if not ran & set(OFFPOLICY_METHODS):
             unused |= set(OFFPOLICY_SETTINGS)
         if any(out.glob("seed_*/bc/bc_meta.json")):
-            unused |= {"bc_epochs", "bc_class_weighting"}  # judged from the BC runs themselves (check_bc_runs)
+            unused |= set(BC_SETTINGS)  # judged from the BC runs themselves (check_bc_runs)
         if _bc_term_unused(theirs.get("stabilisers", {}), mine["stabilisers"], out, cfg.seeds):
             unused.add("stabilisers")
         # a setting older compares did not record: today's default, but for the stabilisers, which
@@ -581,13 +595,13 @@ def check_bc_runs(cfg: CompareConfig, out: Path) -> None:
     if not metas or "bc" not in cfg.methods:
         return
     theirs = _bc_training(json.loads(metas[0].read_text())["config"], cfg.demos)
-    mine = _bc_training(asdict(bc_run_config(0, cfg.bc_epochs, cfg.bc_class_weighting)), cfg.demos)
+    mine = _bc_training(asdict(bc_run_config(0, cfg.bc_epochs, **bc_options(cfg))), cfg.demos)
     differ = "; ".join(f"{a}, not {b}" for a, b in zip(theirs, mine, strict=True) if a != b)
     if not differ:
         return
     fix = "another --out, or resume it with the bc2rl version that trained them"
     epochs = theirs[0].removeprefix("at most ").removesuffix(" epochs")
-    same = asdict(bc_run_config(0, int(epochs), cfg.bc_class_weighting)) if epochs.isdigit() else None
+    same = asdict(bc_run_config(0, int(epochs), **bc_options(cfg))) if epochs.isdigit() else None
     if same is not None and _bc_training(same, cfg.demos) == theirs:
         fix = f"--bc-epochs {epochs} to resume them, or another --out"
     raise ValueError(f"{out} holds BC runs trained otherwise ({differ}; BC's defaults may have changed since): pass {fix}")
