@@ -1,11 +1,8 @@
 """Working with recorded datasets: replay, robomimic HDF5 round trip, and LeRobot's own tools on them."""
 
 import json
-import os
 import shutil
-import subprocess
 import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -16,9 +13,6 @@ from bc2rl.datasets.lerobot_io import (EPISODE_LOG, DatasetError, _log_text, _pa
                                       read_sidecar)
 from bc2rl.datasets.replay import replay_episode
 from bc2rl.envs import get_task
-
-REPO = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
 
 
 @pytest.mark.parametrize("variant", ["thesis", "random"])
@@ -175,20 +169,24 @@ def test_hdf5_refusals(expert_dataset, tmp_path):
     assert not (tmp_path / "y").exists() and not any(p.name.startswith(".y") for p in tmp_path.iterdir())
 
 
-def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path):
+def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path, monkeypatch, capfd, fast_draccus):
+    """lerobot-dataset-viz and lerobot-edit-dataset, run in this process as their entry points run them."""
+    from lerobot.scripts import lerobot_dataset_viz, lerobot_edit_dataset
+
     root = expert_dataset("reach-valve", 3, noise=0.2)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    viz = subprocess.run([str(BIN / "lerobot-dataset-viz"), "--repo-id", "local/x", "--root", str(root),
-                          "--episode-index", "0", "--save", "1", "--output-dir", str(tmp_path / "out"),
-                          "--num-workers", "0"], capture_output=True, text=True, env=env)
-    assert viz.returncode == 0, viz.stderr[-2000:]
+    monkeypatch.setattr(sys, "argv", ["lerobot-dataset-viz", "--repo-id", "local/x", "--root", str(root),
+                                      "--episode-index", "0", "--save", "1", "--output-dir", str(tmp_path / "out"),
+                                      "--num-workers", "0"])
+    lerobot_dataset_viz.main()
     rrd = list((tmp_path / "out").glob("*.rrd"))
     assert len(rrd) == 1 and rrd[0].stat().st_size > 1000
-    info = subprocess.run([str(BIN / "lerobot-edit-dataset"), "--repo_id", "local/x", "--root", str(root),
-                           "--operation.type", "info"], capture_output=True, text=True, env=env)
-    assert info.returncode == 0, info.stderr[-2000:]
+    monkeypatch.setattr(sys, "argv", ["lerobot-edit-dataset", "--repo_id", "local/x", "--root", str(root),
+                                      "--operation.type", "info"])
+    capfd.readouterr()
+    lerobot_edit_dataset.main()
+    said = "".join(capfd.readouterr())
     frames = len(load_arrays(open_dataset(root))["index"])
-    assert "Total episode: 3" in info.stdout + info.stderr and f"{frames}({frames})" in info.stdout + info.stderr
+    assert "Total episode: 3" in said and f"{frames}({frames})" in said
 
 
 def test_viz_command_on_a_camera_dataset(expert_dataset, tmp_path, run_cli):

@@ -2,7 +2,6 @@
 keys, and the way from a keyboard recording to a fine-tuned policy."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +13,6 @@ from bc2rl.envs.robot import GRIPPER_OPEN
 from bc2rl.envs.tasks import GripMonitor, ReachTurnTask, TurnTask
 from bc2rl.teleop.keys import FileKeySource, KeyMap
 from bc2rl.teleop.recorder import KeyboardCommands, record
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def test_gripper_actions_encode_open_and_close():

@@ -1,7 +1,6 @@
 """Residual PPO: its base's policy before any update, the value warm-up, save/load/eval, refusals."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +17,6 @@ from bc2rl.rl.models import load_model
 from bc2rl.rl.residual import EXPERT_CONFIDENCE, ResidualObservation, ResidualSpec
 from bc2rl.rl.training import NO_STABILISERS, RunConfig, build_model, make_run_env, resolve_ppo
 
-REPO = Path(__file__).resolve().parent.parent
 SMALL = {"n_steps": 128, "batch_size": 64, "n_epochs": 2}
 SMALL_ARGS = ["--n-steps", "128", "--batch-size", "64", "--n-epochs", "2", "--n-envs", "1", "--eval-freq", "256",
               "--eval-episodes", "4", "--checkpoint-freq", "256"]
