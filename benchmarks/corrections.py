@@ -1,16 +1,19 @@
 """Learning from corrections: BC after rounds of the stand-in operator's takeovers (HG-DAgger)
 against BC from 20, 50 and 100 full demonstrations, by operator-labelled frames.
 
-    python benchmarks/corrections.py [--tasks reach-valve reach-turn-valve] [--seeds 5] [--rounds 4]
+    python benchmarks/corrections.py [--tasks reach-valve reach-turn-valve] [--seeds 5] [--rounds 4] [--bc mse|nll-noval]
 
 On each task's random variant and seeds 0 … S−1: BC from 20 expert demonstrations (recorded as
 ``cli.py compare`` records them), then ``cli.py dagger``'s loop from it (the scripted expert
 correcting, 5 episodes a round), and BC from 20, 50 and 100 demonstrations. Every BC is greedy on
 the same held-out episodes (200 per seed); the table gives the IQM over seeds with its 95 %
 interval, the operator-labelled frames (a demonstration's every frame, a correction's takeovers)
-and the takeover rate of each round. Resumable: finished runs under ``runs/corrections`` are kept.
-The table goes into docs/RESULTS.md between this script's markers, the takeover-rate plot into
-docs/results/corrections_takeovers.png.
+and the takeover rate of each round. ``--bc`` chooses every BC's loss (:data:`BC_VARIANTS`: the
+thesis's MSE with BC's validation split, or the negative log-likelihood on every frame); DAgger's
+rounds retrain with their first BC's. Resumable: finished runs under ``runs/corrections`` (MSE) or
+``runs/corrections-<variant>`` are kept. The table goes into docs/RESULTS.md between this script's
+markers (``corrections``, or ``corrections-<variant>``), the takeover-rate plot into
+docs/results/corrections_takeovers[-<variant>].png.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ DOC = REPO / "docs" / "RESULTS.md"
 PLOT = REPO / "docs" / "results" / "corrections_takeovers.png"
 DEMOS = (20, 50, 100)
 EPISODES_PER_ROUND = 5
+#: BC's settings per variant (BCConfig fields).
+BC_VARIANTS = {"mse": {}, "nll-noval": {"loss": "nll", "val_fraction": 0.0}}
+BC_TEXT = {"mse": "MSE, 10 % of the episodes held out for early stopping",
+           "nll-noval": "the demonstrated key's negative log-likelihood, every episode trained on"}
 
 
 def main() -> None:
@@ -34,8 +41,12 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=["reach-valve", "reach-turn-valve"])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=4)
-    ap.add_argument("--out", type=Path, default=Path("runs/corrections"))
+    ap.add_argument("--bc", default="mse", choices=BC_VARIANTS, help="BC's loss (BC_VARIANTS)")
+    ap.add_argument("--out", type=Path, default=None, help="default: runs/corrections[-<variant>]")
     args = ap.parse_args()
+    suffix = "" if args.bc == "mse" else f"-{args.bc}"
+    args.out = args.out or Path(f"runs/corrections{suffix}")
+    plot = PLOT.with_name(f"{PLOT.stem}{suffix}{PLOT.suffix}")
 
     from bc2rl.bc.trainer import BCConfig, run_bc
     from bc2rl.envs import get_task
@@ -46,14 +57,15 @@ def main() -> None:
     from bc2rl.policy.evaluation import HELDOUT_EPISODES
 
     cmd = (f"python benchmarks/corrections.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
-           f"--rounds {args.rounds}")
+           f"--rounds {args.rounds}" + (f" --bc {args.bc}" if suffix else ""))
     lines = [f"Command: `{cmd}`. Machine: {machine()}.", "",
              f"Greedy held-out success of BC ({HELDOUT_EPISODES} episodes per seed, IQM over {args.seeds} seeds with "
              "95 % interval) against the frames an operator labelled: every frame of a full demonstration, only the "
              f"takeovers of a correction. DAgger: from BC on 20 expert demonstrations, {EPISODES_PER_ROUND} episodes "
              "a round corrected by the scripted expert (`cli.py dagger`; it takes over after two consecutive "
              "departures), BC retrained on the demonstrations and every round's takeovers (the policy's own frames "
-             "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames (mean over seeds).", ""]
+             "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames (mean over seeds). "
+             f"Every BC: {BC_TEXT[args.bc]}.", ""]
     curves = {}
     for task in args.tasks:
         env_kwargs = get_task(task).env_kwargs("random")
@@ -64,7 +76,8 @@ def main() -> None:
             for seed in range(args.seeds):
                 folder = args.out / task / f"{n}_expert" / f"bc_seed_{seed}"
                 if not (folder / "bc_report.json").exists():
-                    run_bc(dataset, task, folder, BCConfig(seed=seed), overwrite=True, tensorboard=False)
+                    run_bc(dataset, task, folder, BCConfig(seed=seed, **BC_VARIANTS[args.bc]), overwrite=True,
+                           tensorboard=False)
                 report = json.loads((folder / "bc_report.json").read_text())
                 rates.append(report["deterministic"]["success_rate"])
                 frames.append(json.loads((folder / "bc_meta.json").read_text())["dataset"]["frames"])
@@ -88,13 +101,13 @@ def main() -> None:
             i = iqm_interval(rates)
             lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} |")
         lines.append("")
-    _plot(curves)
-    lines.append(f"![takeover rate per round](results/{PLOT.name})")
-    write_section("corrections", "\n".join(lines), doc=DOC)
+    _plot(curves, plot)
+    lines.append(f"![takeover rate per round](results/{plot.name})")
+    write_section(f"corrections{suffix}", "\n".join(lines), doc=DOC)
     print("wrote", DOC)
 
 
-def _plot(curves: dict[str, list[float]]) -> None:
+def _plot(curves: dict[str, list[float]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
@@ -105,8 +118,8 @@ def _plot(curves: dict[str, list[float]]) -> None:
     ax.set_title("The stand-in operator's takeovers per round")
     ax.legend()
     fig.tight_layout()
-    PLOT.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(PLOT, dpi=120)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
 
 
 if __name__ == "__main__":

@@ -94,6 +94,9 @@ def main() -> None:
         files[test.split("::")[0]] += s
         counts[test.split("::")[0]] += 1
     print(f"{outcome} in {pytest_s:.0f} s (wall {wall:.0f} s, CPU {cpu:.0f} s); summed test time {total:.0f} s")
+    for line in output.splitlines():  # pytest's short summary (-ra): what failed or errored, and why
+        if line.startswith(("FAILED ", "ERROR ")):
+            print(line)
     shown = " ".join(["python", "-m", "pytest", *cmd[3:]])
     rerun = "python benchmarks/suite_time.py" + (f" --top {args.top}" if args.top != 15 else "") + (
         f" --numprocesses {args.numprocesses}" if args.numprocesses is not None else "")
