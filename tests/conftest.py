@@ -84,16 +84,24 @@ def expert_dataset(tmp_path_factory):
 
 
 @pytest.fixture
-def fast_draccus(monkeypatch):
-    """LeRobot's scripts in this process, their arguments parsed faster: draccus (LeRobot's parser)
-    reads every config field's help from its class's source, and inspect.getsource parses the whole
-    module again for each field (~8 s of CPU per script's arguments); here each class's source is
-    read once. The parsed config is the same."""
+def lerobot_scripts(monkeypatch):
+    """For running LeRobot's scripts in this process (``script.main()`` with ``sys.argv`` set), as
+    their entry points run them: the logging handlers they install (on streams the test's capture
+    closes) are removed afterwards, and their arguments are parsed faster. draccus (LeRobot's
+    parser) reads every config field's help from its class's source, and inspect.getsource parses
+    the whole module again for each field (~8 s of CPU per script's arguments); here each class's
+    source is read once. The parsed config is the same."""
+    import logging
     import types
 
     from draccus.wrappers import docstring
 
     monkeypatch.setattr(docstring, "inspect", types.SimpleNamespace(getsource=_class_source, getmro=inspect.getmro))
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 @functools.cache
@@ -113,12 +121,18 @@ def run_cli():
     from typer.testing import CliRunner
 
     from bc2rl.cli import main
+    from bc2rl.cli.common import console, err_console
 
     def _run(*args, env: dict | None = None) -> subprocess.CompletedProcess:
         """``env``: environment variables to set (or, as None, unset) while it runs."""
         argv = [str(a) for a in args]
-        # 80 columns, as rich gives a command whose output is not a terminal, unless env says otherwise
-        with CliRunner().isolation(env={"COLUMNS": "80", **(env or {})}) as (out, err, _):
+        # 80 columns, as rich gives a command whose output is not a terminal, unless env says otherwise;
+        # the command line's consoles read COLUMNS once, when bc2rl.cli.common is imported
+        env = {"COLUMNS": "80", **(env or {})}
+        widths = [c.width for c in (console, err_console)]
+        for c in (console, err_console):
+            c.width = int(env["COLUMNS"])
+        with CliRunner().isolation(env=env) as (out, err, _):
             try:
                 main(argv)
                 code = 0
@@ -127,6 +141,8 @@ def run_cli():
             finally:
                 sys.stdout.flush()
                 sys.stderr.flush()
+                for c, width in zip((console, err_console), widths):
+                    c.width = width
             stdout, stderr = out.getvalue().decode(), err.getvalue().decode()  # closed on leaving
         return subprocess.CompletedProcess(["cli.py", *argv], code, stdout, stderr)
 

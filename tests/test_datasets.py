@@ -169,7 +169,7 @@ def test_hdf5_refusals(expert_dataset, tmp_path):
     assert not (tmp_path / "y").exists() and not any(p.name.startswith(".y") for p in tmp_path.iterdir())
 
 
-def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path, monkeypatch, capfd, fast_draccus):
+def test_lerobot_tools_open_our_datasets(expert_dataset, tmp_path, monkeypatch, capfd, lerobot_scripts):
     """lerobot-dataset-viz and lerobot-edit-dataset, run in this process as their entry points run them."""
     from lerobot.scripts import lerobot_dataset_viz, lerobot_edit_dataset
 

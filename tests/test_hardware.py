@@ -371,7 +371,7 @@ def test_ctrl_c_mid_episode_keeps_the_dataset(rig, tmp_path):
     assert rig["emu"].servo("joint2").get("Torque_Enable") == 1  # interrupted, the arm holds
 
 
-def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch, fast_draccus):
+def test_lerobot_scripts_drive_the_emulated_arm(rig, tmp_path, monkeypatch, lerobot_scripts):
     """LeRobot's own calibrate, teleoperate, record and replay find bc2rl's robot and keyboard (the
     plugin make installs) and drive the arm; the keys' increments start from the present pose."""
     import builtins

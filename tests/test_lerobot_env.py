@@ -91,7 +91,7 @@ def tiny_diffusion(expert_dataset, tmp_path_factory):
 
 @SHARES_TINY_DIFFUSION
 def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_diffusion, tmp_path, monkeypatch,
-                                                                         fast_draccus):
+                                                                         lerobot_scripts):
     from lerobot.scripts import lerobot_eval
 
     out = tmp_path / "eval"
