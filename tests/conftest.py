@@ -47,11 +47,23 @@ def fast_bootstrap(monkeypatch):
     bands) for the tests that run whole compares: they check what the tables, files and plots hold
     and how compares resume, not the intervals' precision (tests/test_evaluation.py checks the
     statistics at the full count). Saves ~7 s per compare."""
+    _fewer_bootstrap_replications(monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def fast_bootstrap_module():
+    """:func:`fast_bootstrap` for a module's fixtures that run a compare."""
+    with pytest.MonkeyPatch.context() as mp:
+        _fewer_bootstrap_replications(mp)
+        yield
+
+
+def _fewer_bootstrap_replications(mp: pytest.MonkeyPatch) -> None:
     from bc2rl.experiments import stats
 
-    monkeypatch.setattr(stats, "BOOTSTRAP_REPS", 200)
+    mp.setattr(stats, "BOOTSTRAP_REPS", 200)
     curve = stats.iqm_curve
-    monkeypatch.setattr(stats, "iqm_curve", lambda values, reps=50: curve(values, reps))
+    mp.setattr(stats, "iqm_curve", lambda values, reps=50: curve(values, reps))
 
 
 @pytest.fixture(scope="session")

@@ -74,19 +74,27 @@ def test_a_config_refuses_a_task_that_is_not_its_own_and_unknown_options():
         CONFIGS["push-valve"](variant="wild")
 
 
-#: Under pytest-xdist the tests of ``tiny_diffusion`` share one worker, so it trains once.
+#: Under pytest-xdist the tests of ``diffusion_compare`` share one worker, so it trains once.
 SHARES_TINY_DIFFUSION = pytest.mark.xdist_group("tiny_diffusion")
+#: The compare that trains it: BC and LeRobot's Diffusion on the same 3 reach-valve demonstrations.
+DIFFUSION_COMPARE = dict(task="reach-valve", seeds=1, demos=3, eval_episodes=2, heldout_episodes=3, workers=1,
+                         methods=("bc", "lerobot_diffusion"), lerobot={"diffusion": TINY_DIFFUSION})
 
 
 @pytest.fixture(scope="module")
-def tiny_diffusion(expert_dataset, tmp_path_factory):
-    """A Diffusion policy trained by lerobot-train for a few steps on 3 reach-valve demonstrations."""
-    from bc2rl.lerobot_env.train import train_policy
+def diffusion_compare(tmp_path_factory, fast_bootstrap_module):
+    """The compare of :data:`DIFFUSION_COMPARE` (lerobot-train trains Diffusion for a few steps):
+    its results and folder."""
+    from bc2rl.experiments.compare import CompareConfig, run_compare
 
-    out = tmp_path_factory.mktemp("lerobot") / "diffusion"
-    wall = train_policy(expert_dataset("reach-valve", 3), out, "diffusion", settings=TINY_DIFFUSION)
-    assert wall > 0
-    return out
+    out = tmp_path_factory.mktemp("lerobot") / "cmp"
+    return run_compare(CompareConfig(**DIFFUSION_COMPARE), out), out
+
+
+@pytest.fixture(scope="module")
+def tiny_diffusion(diffusion_compare):
+    """The Diffusion policy's lerobot-train output folder."""
+    return diffusion_compare[1] / "seed_0" / "lerobot_diffusion" / "train"
 
 
 @SHARES_TINY_DIFFUSION
@@ -97,7 +105,8 @@ def test_lerobot_eval_runs_a_policy_lerobot_train_wrote_on_a_bc2rl_task(tiny_dif
     out = tmp_path / "eval"
     monkeypatch.setattr(sys, "argv", [
         "lerobot-eval", f"--policy.path={tiny_diffusion / 'checkpoints' / 'last' / 'pretrained_model'}",
-        "--env.type=bc2rl_reach_valve", "--env.discover_packages_path=bc2rl.lerobot_env", "--env.episode_length=10",
+        "--env.type=bc2rl_reach_valve", "--env.variant=random", "--env.discover_packages_path=bc2rl.lerobot_env",
+        "--env.episode_length=10",
         "--eval.n_episodes=2", "--eval.batch_size=2", "--policy.device=cpu", "--seed=1000000", f"--output_dir={out}"])
     lerobot_eval.main()  # in this process, as lerobot-eval's entry point calls it
     info = json.loads((out / "eval_info.json").read_text())
@@ -133,14 +142,12 @@ def test_a_lerobot_policy_starts_each_episode_afresh(tiny_diffusion):
     assert a["stochastic"]["policy_ms_per_step"] > 0
 
 
-@pytest.mark.usefixtures("fast_bootstrap")
-def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(tmp_path):
+@SHARES_TINY_DIFFUSION
+def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(diffusion_compare):
     from bc2rl.experiments.compare import CompareConfig, markdown_table, run_compare
 
-    cfg = dict(task="reach-valve", seeds=1, demos=3, eval_episodes=2, heldout_episodes=3, workers=1,
-               methods=("bc", "lerobot_diffusion"), lerobot={"diffusion": TINY_DIFFUSION})
-    out = tmp_path / "cmp"
-    results = run_compare(CompareConfig(**cfg), out)
+    cfg = DIFFUSION_COMPARE
+    results, out = diffusion_compare
     m = results["methods"]["lerobot_diffusion"]
     assert m["label"] == "LeRobot Diffusion" and m["heldout"]["episodes_per_seed"] == 3
     assert m["wall_time"]["mean"] > 0 and m["policy_ms_per_step"]["mean"] > 0

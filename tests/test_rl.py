@@ -374,7 +374,8 @@ def test_ctrl_c_saves_the_model(tmp_path):
     out = tmp_path / "ppo"
     log = (tmp_path / "stderr.txt").open("w")  # a file, not a pipe: the progress bar must never block on a full pipe
     proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "train", "--task", "reach-valve", "--timesteps",
-                             "1000000", "--out", str(out), "--n-envs", "1", *SMALL_ARGS[:6]],
+                             "1000000", "--out", str(out), "--n-envs", "1", *SMALL_ARGS[:6], "--eval-freq", "256",
+                             "--eval-episodes", "2"],
                             stdout=subprocess.DEVNULL, stderr=log, start_new_session=True,
                             # a background shell (nohup, `&`) starts children with SIGINT ignored
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
