@@ -91,7 +91,8 @@ ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"rewar
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 BC_REG_WHEN_HELP = ("always | unfinished (only over a BC run cut short while its loss still fell, e.g. --epochs 1 "
                     "of bc: the term then finishes its training on the demonstrations).")
-BC_LOSS_HELP = "mse (the thesis: on action probabilities or Gaussian means) | nll (the demonstrated action's negative log-likelihood)"
+BC_LOSS_HELP = ("mse (the thesis: on action probabilities or Gaussian means) | nll (the demonstrated action's "
+                "negative log-likelihood)")
 CLASS_WEIGHTING_HELP = ("Discrete actions: none (as demonstrated) | sqrt | inverse: each frame weighed by its "
                         "demonstrated action's frequency to that power, so rare keys (the gripper's) count.")
 BC_TERM_HELP = "(default: bc2rl.rl.training.STABILISER_DEFAULTS, BC's loss on the demonstrations; docs/RESULTS.md says why)"

@@ -8,9 +8,9 @@ import typer
 from rich.table import Table
 
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
-from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
-                              EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, RESIDUAL_STD_HELP, RESIDUAL_TEMPERATURE_HELP,
-                              TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
+from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP,
+                              ENV_KWARGS_HELP, EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, RESIDUAL_STD_HELP,
+                              RESIDUAL_TEMPERATURE_HELP, TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
                               overlay_env_kwargs, parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS, RESIDUAL_VALUE_WARMUP

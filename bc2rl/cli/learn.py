@@ -10,8 +10,8 @@ from rich.table import Table
 
 from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS, MIN_VAL_EPISODES
 from bc2rl.cli.robot import load, real_env_factory, robot_faults
-from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP, ENV_KWARGS_HELP,
-                              EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
+from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP,
+                              ENV_KWARGS_HELP, EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP, UserError,
                               VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task, overlay_env_kwargs,
                               parse_env_kwargs, warm_start_options, app, console)
