@@ -107,6 +107,17 @@ def run_seed(task: str, env_kwargs: dict, dataset: Path, folder: Path, seed: int
         venv.close()
 
 
+def _bc2rl_bc(corrections: Path, tasks: list[str]) -> str:
+    """How ``corrections``' BC runs trained: their loss, and whether episodes were held out."""
+    for task in tasks:
+        meta = corrections / task / f"{DEMOS}_expert" / "bc_seed_0" / "bc_meta.json"
+        if meta.exists():
+            config = json.loads(meta.read_text())["config"]
+            split = f"{config['val_fraction']:.0%} of the episodes held out" if config["val_fraction"] else "every episode trained on"
+            return f"{config['loss'].upper()}, {split}"
+    return "not run yet"
+
+
 def _bc2rl_rounds(corrections: Path, task: str, seeds: int, rounds: int) -> list[list[dict]] | None:
     """benchmarks/corrections.py's HG-DAgger rounds of ``task`` (a list per seed), if all are there."""
     runs = [corrections / task / f"dagger_seed_{s}" / "rounds.json" for s in range(seeds)]
@@ -156,7 +167,8 @@ def main() -> None:
              "visits (beta 0: the learner, sampling from its policy, acts in every step) and trains on it all with its "
              "own BC loss (negative log-likelihood plus 10⁻³ × entropy, Adam 10⁻³, batch 32), going on from the "
              "last round's weights for bc2rl's default epoch budget; bc2rl's labels only the takeovers (the expert "
-             "takes over after two consecutive departures) and retrains its MSE BC from scratch each round. Both "
+             f"takes over after two consecutive departures) and retrains its BC ({_bc2rl_bc(args.corrections, args.tasks)}) "
+             "from scratch each round. Both "
              "train bc2rl's policy network (2 × 400 tanh). Disagreement: the share of a round's visited states where "
              "the learner's greedy action was not the expert's label.", ""]
     for task in args.tasks:
