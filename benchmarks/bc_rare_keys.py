@@ -19,7 +19,7 @@ import shlex
 from pathlib import Path
 
 import numpy as np
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
+from report import NLL_BC, REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 #: BC's settings per variant, as compare options (a variant named as a class weighting: MSE with it).
@@ -27,8 +27,8 @@ VARIANTS = {
     "none": ["--bc-class-weighting", "none"],
     "sqrt": ["--bc-class-weighting", "sqrt"],
     "inverse": ["--bc-class-weighting", "inverse"],
-    "nll": ["--bc-loss", "nll"],
-    "nll-noval": ["--bc-loss", "nll", "--bc-val-fraction", "0"],
+    "nll": ["--bc-loss", NLL_BC["loss"]],
+    "nll-noval": ["--bc-loss", NLL_BC["loss"], "--bc-val-fraction", str(NLL_BC["val_fraction"])],
 }
 VARIANT_TEXT = {"none": "MSE", "sqrt": "MSE, class weighting sqrt", "inverse": "MSE, class weighting inverse",
                 "nll": "NLL", "nll-noval": "NLL, no validation split"}

@@ -20,20 +20,19 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from report import REPO, machine, write_section
+from report import NLL_BC, REPO, bc_text, machine, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 PLOT = REPO / "docs" / "results" / "corrections_takeovers.png"
 DEMOS = (20, 50, 100)
 EPISODES_PER_ROUND = 5
 #: BC's settings per variant (BCConfig fields).
-BC_VARIANTS = {"mse": {}, "nll-noval": {"loss": "nll", "val_fraction": 0.0}}
-BC_TEXT = {"mse": "MSE, 10 % of the episodes held out for early stopping",
-           "nll-noval": "the demonstrated key's negative log-likelihood, every episode trained on"}
+BC_VARIANTS = {"mse": {}, "nll-noval": NLL_BC}
 
 
 def main() -> None:
@@ -65,7 +64,7 @@ def main() -> None:
              "a round corrected by the scripted expert (`cli.py dagger`; it takes over after two consecutive "
              "departures), BC retrained on the demonstrations and every round's takeovers (the policy's own frames "
              "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames (mean over seeds). "
-             f"Every BC: {BC_TEXT[args.bc]}.", ""]
+             f"Every BC: {bc_text(asdict(BCConfig(**BC_VARIANTS[args.bc])))}.", ""]
     curves = {}
     for task in args.tasks:
         env_kwargs = get_task(task).env_kwargs("random")

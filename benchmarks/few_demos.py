@@ -21,7 +21,7 @@ import json
 import shlex
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
+from report import NLL_BC, REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 TASK = "reach-turn-valve"
@@ -36,7 +36,7 @@ SETTINGS: dict[str, dict] = {
 GROUPS: dict[str, dict] = {
     "today": {"options": {}, "methods": ["bc", "bc_ppo", "residual_bc"]},
     # the demonstrated key's log-likelihood, every demonstration trained on: what the peers' BC does
-    "nll": {"options": {"bc_loss": "nll", "bc_val_fraction": 0}, "methods": ["bc", "bc_ppo"]},
+    "nll": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "bc_ppo"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
     # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget;
@@ -53,7 +53,7 @@ SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: quality"), with the off-policy learner (its default reward, shaped: reach's sparse and shaped agree on success).
 REACH3 = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "timesteps": 50_000,
                       "offpolicy_kwargs": {"dqn": {"batch_size": 128}}}, "methods": ["dqn_demo"]}
-REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "bc_loss": "nll", "bc_val_fraction": 0},
+REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, **GROUPS["nll"]["options"]},
               "methods": ["bc"]}
 #: How a group's BC is named in the table.
 BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from peers import ExpertPolicy, LastObservation, demo_trajectories, expert_frames, require_imitation
-from report import REPO, machine, rerun_command, write_section
+from report import REPO, bc_text, machine, rerun_command, write_section
 
 DOC = REPO / "docs" / "RESULTS.md"
 DEMOS = 20
@@ -112,9 +112,7 @@ def _bc2rl_bc(corrections: Path, tasks: list[str]) -> str:
     for task in tasks:
         meta = corrections / task / f"{DEMOS}_expert" / "bc_seed_0" / "bc_meta.json"
         if meta.exists():
-            config = json.loads(meta.read_text())["config"]
-            split = f"{config['val_fraction']:.0%} of the episodes held out" if config["val_fraction"] else "every episode trained on"
-            return f"{config['loss'].upper()}, {split}"
+            return bc_text(json.loads(meta.read_text())["config"])
     return "not run yet"
 
 

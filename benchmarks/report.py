@@ -16,6 +16,16 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "BENCHMARKS.md"
 HEADER = "# Benchmarks\n\nEach section is written by the script it names; rerun the command beside it to refresh it.\n"
+#: BC where a rare key decides (docs/RESULTS.md, "BC that keeps the rare keys"), as BCConfig fields:
+#: the demonstrated key's log-likelihood, every demonstration trained on (no validation split).
+NLL_BC = {"loss": "nll", "val_fraction": 0}
+
+
+def bc_text(config: dict) -> str:
+    """How a BC run trained, from its BCConfig fields: the loss, and the episodes held out."""
+    split = (f"{config['val_fraction']:.0%} of the episodes held out" if config["val_fraction"]
+             else "every episode trained on")
+    return f"{config['loss'].upper()}, {split}"
 
 
 def machine() -> str:
