@@ -53,7 +53,7 @@ def main() -> None:
     from bc2rl.experiments.dagger import run_dagger
     from bc2rl.experiments.demos import record_demos
     from bc2rl.experiments.stats import iqm_interval
-    from bc2rl.policy.evaluation import HELDOUT_EPISODES
+    from bc2rl.policy.evaluation import HELDOUT_EPISODES, PROBE_EPISODES
 
     cmd = (f"python benchmarks/corrections.py --tasks {' '.join(args.tasks)} --seeds {args.seeds} "
            f"--rounds {args.rounds}" + (f" --bc {args.bc}" if suffix else ""))
@@ -63,12 +63,15 @@ def main() -> None:
              f"takeovers of a correction. DAgger: from BC on 20 expert demonstrations, {EPISODES_PER_ROUND} episodes "
              "a round corrected by the scripted expert (`cli.py dagger`; it takes over after two consecutive "
              "departures), BC retrained on the demonstrations and every round's takeovers (the policy's own frames "
-             "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames (mean over seeds). "
+             "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames, in the episodes it "
+             "corrected (the previous round's policy; mean over seeds). Probed: the share of steps the same stand-in "
+             f"takes over when it watches the row's policy on the first {PROBE_EPISODES} held-out episodes, the same "
+             "episodes every round, nothing recorded (mean over seeds, with the lowest and highest seed's). "
              f"Every BC: {bc_text(asdict(BCConfig(**BC_VARIANTS[args.bc])))}.", ""]
     curves = {}
     for task in args.tasks:
         env_kwargs = get_task(task).env_kwargs("random")
-        rows: dict[str, tuple[list[float], list[int], str]] = {}
+        rows: dict[str, tuple[list[float], list[int], str, str]] = {}
         for n in DEMOS:
             dataset = record_demos(task, env_kwargs, args.out / task / f"{n}_expert" / "dataset", n)
             rates, frames = [], []
@@ -80,7 +83,7 @@ def main() -> None:
                 report = json.loads((folder / "bc_report.json").read_text())
                 rates.append(report["deterministic"]["success_rate"])
                 frames.append(json.loads((folder / "bc_meta.json").read_text())["dataset"]["frames"])
-            rows[f"BC, {n} demonstrations"] = (rates, frames, "–")
+            rows[f"BC, {n} demonstrations"] = (rates, frames, "–", "–")
             print(task, n, np.mean(rates), flush=True)
         per_round = [[] for _ in range(args.rounds + 1)]
         for seed in range(args.seeds):
@@ -89,16 +92,22 @@ def main() -> None:
                                 seed=seed):
                 per_round[r.round].append(r)
             print(task, "dagger seed", seed, [round(r.success_rate, 3) for r in per_round[-1][-1:]], flush=True)
+        def probed(rs) -> str:
+            p = [x.probe_takeover_rate for x in rs]
+            return f"{np.mean(p):.1%} ({min(p):.1%}–{max(p):.1%})"
+
+        rows["BC, 20 demonstrations"] = (*rows["BC, 20 demonstrations"][:3], probed(per_round[0]))
         for r in range(1, args.rounds + 1):
             rs = per_round[r]
             rows[f"DAgger, round {r}"] = ([x.success_rate for x in rs], [x.labelled_frames for x in rs],
-                                          f"{np.mean([x.takeover_rate for x in rs]):.1%}")
-        curves[task] = [float(np.mean([x.takeover_rate for x in per_round[r]])) for r in range(1, args.rounds + 1)]
-        lines += [f"**{task}** (random variant)", "", "| method | success | labelled frames | takeover rate |",
-                  "|---|---:|---:|---:|"]
-        for name, (rates, frames, takeover) in rows.items():
+                                          f"{np.mean([x.takeover_rate for x in rs]):.1%}", probed(rs))
+        curves[task] = {"session": [float(np.mean([x.takeover_rate for x in per_round[r]])) for r in range(1, args.rounds + 1)],
+                        "probe": [float(np.mean([x.probe_takeover_rate for x in per_round[r]])) for r in range(args.rounds + 1)]}
+        lines += [f"**{task}** (random variant)", "",
+                  "| method | success | labelled frames | takeover rate | probed takeover rate |", "|---|---:|---:|---:|---:|"]
+        for name, (rates, frames, takeover, probe) in rows.items():
             i = iqm_interval(rates)
-            lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} |")
+            lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} | {probe} |")
         lines.append("")
     _plot(curves, plot)
     lines.append(f"![takeover rate per round](results/{plot.name})")
@@ -106,16 +115,21 @@ def main() -> None:
     print("wrote", DOC)
 
 
-def _plot(curves: dict[str, list[float]], path: Path) -> None:
+def _plot(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
+    """Each task's takeover rate against the policy watched (round r's: the BC retrained after round r):
+    in the next round's corrected episodes, and on the fixed probe episodes."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    for task, rates in curves.items():
-        ax.plot(range(1, len(rates) + 1), [100 * r for r in rates], marker="o", label=task)
-    ax.set_xlabel("round")
-    ax.set_ylabel("takeover rate (% of frames)")
-    ax.set_title("The stand-in operator's takeovers per round")
-    ax.legend()
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    for (task, rates), colour in zip(curves.items(), ("tab:blue", "tab:orange")):
+        ax.plot(range(len(rates["session"])), [100 * r for r in rates["session"]], marker="o", color=colour,
+                label=f"{task}: the next round's corrections")
+        ax.plot(range(len(rates["probe"])), [100 * r for r in rates["probe"]], marker="s", ls="--", color=colour,
+                label=f"{task}: probed, fixed held-out episodes")
+    ax.set_xlabel("policy watched (BC after round r; 0: from the demonstrations)")
+    ax.set_ylabel("takeover rate (% of steps)")
+    ax.set_title("The stand-in operator's takeovers")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -65,6 +65,14 @@ def test_the_stand_in_operator_is_deterministic(tmp_path, bc_run):
     departs = ~np.all(np.isclose(runs[0]["action"], runs[0]["policy_action"]), axis=1)
     assert took.any() and not departs[~took].any()  # it took over; where the policy drove, its command was applied
     assert bool(runs[0]["next.success"][-1])  # the expert's corrections carry the episode to the goal
+    from bc2rl.envs import make_env
+    from bc2rl.rl.models import load_model
+    from bc2rl.teleop.corrections import ExpertCorrections, PolicyProposer, watch
+
+    env = make_env("reach-valve")  # watching the same episode, nothing recorded: the session's takeovers
+    assert watch(env, ExpertCorrections(PolicyProposer(load_model(bc_run, "reach-valve"), env), env), [3]) == (
+        int(took.sum()), len(took))
+    env.close()
 
 
 def test_a_policy_for_another_task_is_refused_in_one_line(tmp_path, bc_run):
@@ -111,13 +119,14 @@ def test_one_dagger_round_end_to_end(tmp_path, bc_run):
     import json
 
     result = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
-                                 "--episodes-per-round", "2", "--eval-episodes", "3"])
+                                 "--episodes-per-round", "2", "--eval-episodes", "3", "--probe-episodes", "2"])
     assert result.exit_code == 0, result.output
     rows = json.loads((tmp_path / "dagger" / "rounds.json").read_text())
     assert [r["round"] for r in rows] == [0, 1]
+    assert [r["probe_episodes"] for r in rows] == [2, 2] and rows[0]["probe_takeover_rate"] > 0  # the tiny BC strays
     assert rows[1]["labelled_frames"] == rows[0]["labelled_frames"] + rows[1]["takeover_frames"]
     assert 0 < rows[1]["takeover_frames"] <= rows[1]["frames"]
     assert (tmp_path / "dagger" / "round_1" / "bc" / "bc_meta.json").exists()
     again = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
-                                "--episodes-per-round", "2", "--eval-episodes", "3"])  # resumes: nothing is redone
+                                "--episodes-per-round", "2", "--eval-episodes", "3", "--probe-episodes", "2"])  # resumes
     assert again.exit_code == 0 and json.loads((tmp_path / "dagger" / "rounds.json").read_text()) == rows

@@ -15,7 +15,7 @@ from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP, UserError,
                               VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task, overlay_env_kwargs,
                               parse_env_kwargs, warm_start_options, app, console)
-from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES
 
 
 def _parse_hidden(hidden: str) -> list[int]:
@@ -422,6 +422,9 @@ def dagger(
     episodes_per_round: int = typer.Option(5, min=1, help="Corrected episodes per round."),
     seed: int = typer.Option(0, help="Seed of every retraining."),
     eval_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out episodes of each round's evaluation."),
+    probe_episodes: int = typer.Option(PROBE_EPISODES, min=0, help="Held-out episodes on which the stand-in operator "
+                                       "watches each round's policy, nothing recorded: its takeover rate on episodes "
+                                       "that stay the same from round to round (0: none)."),
 ) -> None:
     """HG-DAgger, headless: the scripted expert corrects the policy, BC retrains on the demonstrations and every
     round's takeovers, the held-out success is measured; one row per round."""
@@ -430,17 +433,19 @@ def dagger(
     from bc2rl.policy.evaluation import ModelError
 
     table = Table(title=f"HG-DAgger from {init} ({episodes_per_round} corrected episodes a round)")
-    for col in ("round", "takeover rate", "labelled frames", "success", "95 % CI"):
+    for col in ("round", "takeover rate", "probed takeover rate", "labelled frames", "success", "95 % CI"):
         table.add_column(col, justify="right")
 
     def row(r) -> None:
         lo, hi = r.success_ci95
         rate = f"{r.takeover_rate:.1%} ({r.takeover_frames} of {r.frames})" if r.round else "–"
-        table.add_row(str(r.round), rate, str(r.labelled_frames), f"{r.success_rate:.1%}", f"{lo:.1%}–{hi:.1%}")
+        probe = "–" if r.probe_takeover_rate is None else f"{r.probe_takeover_rate:.1%} ({r.probe_episodes} episodes)"
+        table.add_row(str(r.round), rate, probe, str(r.labelled_frames), f"{r.success_rate:.1%}", f"{lo:.1%}–{hi:.1%}")
         console.print(f"round {r.round}: success {r.success_rate:.1%} on {r.episodes} held-out episodes", highlight=False)
 
     try:
-        run_dagger(init, out, rounds, episodes_per_round, seed=seed, eval_episodes=eval_episodes, on_round=row)
+        run_dagger(init, out, rounds, episodes_per_round, seed=seed, eval_episodes=eval_episodes, on_round=row,
+                   probe_episodes=probe_episodes)
     except (BCError, ModelError, ValueError) as e:
         raise UserError(str(e)) from None
     console.print(table)

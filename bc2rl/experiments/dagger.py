@@ -1,6 +1,9 @@
 """The correction loop, headless (HG-DAgger with the scripted expert standing in for the operator):
 correct the present policy for a round of episodes, retrain BC on the demonstrations and every
-round's corrections, evaluate on the held-out episodes, repeat; one row per round.
+round's corrections, evaluate on the held-out episodes, repeat; one row per round. Each round's
+policy is also probed: the stand-in operator watches it on the first held-out episodes without
+recording, and the share of steps it takes over is the policy's takeover rate on episodes that are
+the same for every round (a round's own rate is of its few new episodes).
 
 Every round's folder (``round_<r>/corrections``, ``round_<r>/bc``) is kept, and a round whose BC
 run is complete is not run again, so an interrupted loop resumes where it stopped.
@@ -16,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
-from bc2rl.policy.evaluation import HELDOUT_EPISODES, evaluate
+from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES, evaluate
 
 #: First seed of the corrected episodes (inside the demonstrations' range, above any recording's default).
 CORRECTION_SEED_BASE = 50_000
@@ -33,6 +36,8 @@ class DaggerRound:
     success_rate: float
     success_ci95: tuple[float, float]
     episodes: int  # held-out episodes of the evaluation
+    probe_takeover_rate: float | None = None  # the stand-in's takeover steps / steps, watching the policy evaluated here
+    probe_episodes: int = 0  # on the first held-out episodes
 
 
 def _labelled(fingerprint: dict) -> int:
@@ -42,12 +47,12 @@ def _labelled(fingerprint: dict) -> int:
 
 def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_round: int, seed: int = 0,
                eval_episodes: int = HELDOUT_EPISODES, bc: BCConfig | None = None,
-               on_round=None) -> list[DaggerRound]:
+               on_round=None, probe_episodes: int = PROBE_EPISODES) -> list[DaggerRound]:
     """Run (or resume) the loop from the BC run ``init``; returns a row per round (round 0: ``init``)."""
     from bc2rl.datasets.lerobot_io import DatasetWriter, load_arrays, open_dataset
     from bc2rl.envs import make_env
     from bc2rl.rl.models import load_model
-    from bc2rl.teleop.corrections import ExpertCorrections, PolicyProposer
+    from bc2rl.teleop.corrections import ExpertCorrections, PolicyProposer, watch
     from bc2rl.teleop.recorder import record
 
     out = Path(out)
@@ -63,8 +68,20 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
         policy, _ = load_bc(policy_dir)
         return evaluate(policy, task, env_kwargs, eval_episodes, modes=("deterministic",))["deterministic"]
 
+    def probed(policy_dir: Path) -> dict:
+        if not probe_episodes:
+            return {}
+        env = make_env(task, **env_kwargs)
+        try:
+            took, steps = watch(env, ExpertCorrections(PolicyProposer(load_model(policy_dir, task), env), env),
+                                range(HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + probe_episodes))
+        finally:
+            env.close()
+        return {"probe_takeover_rate": took / steps, "probe_episodes": probe_episodes}
+
     m = evaluated(Path(init))
-    rows = [DaggerRound(0, 0, 0, 0, 0.0, labelled, m["success_rate"], tuple(m["success_ci95"]), eval_episodes)]
+    rows = [DaggerRound(0, 0, 0, 0, 0.0, labelled, m["success_rate"], tuple(m["success_ci95"]), eval_episodes,
+                        **probed(Path(init)))]
     if on_round:
         on_round(rows[-1])
     corrections: list[str] = []
@@ -88,7 +105,7 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
         labelled += int(took.sum())
         m = evaluated(bc_dir)
         rows.append(DaggerRound(r, episodes_per_round, int(took.sum()), len(took), float(took.mean()), labelled,
-                                m["success_rate"], tuple(m["success_ci95"]), eval_episodes))
+                                m["success_rate"], tuple(m["success_ci95"]), eval_episodes, **probed(bc_dir)))
         if on_round:
             on_round(rows[-1])
         policy_dir = bc_dir

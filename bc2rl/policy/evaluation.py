@@ -32,6 +32,9 @@ CURVE_SEED_BASE = 100_000
 HELDOUT_SEED_BASE = 1_000_000
 #: Episodes of a final figure (at least 200).
 HELDOUT_EPISODES = 200
+#: Held-out episodes on which the stand-in operator watches a policy to measure its takeover rate
+#: (``bc2rl.experiments.dagger``): the first ones, the same for every round.
+PROBE_EPISODES = 50
 #: (first, last) seed of each range, inclusive.
 SEED_RANGES: dict[str, tuple[tuple[int, int], ...]] = {
     "demonstrations": ((0, CURVE_SEED_BASE - 1),),

@@ -138,3 +138,22 @@ class ExpertCorrections(_Corrections):
                 self._left = 1
             return self._step(own, True)
         return self._step(self.proposed, False)
+
+
+def watch(env, operator: ExpertCorrections, seeds) -> tuple[int, int]:
+    """The stand-in operator watching the policy on the episodes ``env.reset(seed=s)`` for ``s`` in
+    ``seeds``, taking over as it does in a session, nothing recorded: (takeover steps, steps).
+
+    A session's takeover rate measures a few episodes that change every round; this measures a policy
+    on fixed episodes (``bc2rl.experiments.dagger`` probes each round's policy on held-out ones)."""
+    u = env.unwrapped
+    took, steps = operator.takeovers, 0
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        operator.start_episode()
+        while True:
+            obs, _, terminated, truncated, info = env.step(u.action_for(operator.next(obs, info)))
+            steps += 1
+            if terminated or truncated:
+                break
+    return operator.takeovers - took, steps
