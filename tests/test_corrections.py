@@ -115,8 +115,10 @@ def test_bc_on_demonstrations_and_corrections(tmp_path, bc_run, expert_dataset):
     assert isinstance(other.exception, UserError) and "push-valve" in str(other.exception)
 
 
-def test_one_dagger_round_end_to_end(tmp_path, bc_run):
+def test_one_dagger_round_end_to_end(tmp_path, bc_run, monkeypatch):
     import json
+
+    import bc2rl.experiments.dagger as dagger
 
     result = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
                                  "--episodes-per-round", "2", "--eval-episodes", "3", "--probe-episodes", "2"])
@@ -127,6 +129,10 @@ def test_one_dagger_round_end_to_end(tmp_path, bc_run):
     assert rows[1]["labelled_frames"] == rows[0]["labelled_frames"] + rows[1]["takeover_frames"]
     assert 0 < rows[1]["takeover_frames"] <= rows[1]["frames"]
     assert (tmp_path / "dagger" / "round_1" / "bc" / "bc_meta.json").exists()
+    import bc2rl.teleop.corrections as corrections
+
+    monkeypatch.setattr(dagger, "evaluate", None)  # a resumed loop measures nothing again
+    monkeypatch.setattr(corrections, "watch", None)
     again = runner.invoke(app, ["dagger", "--init", str(bc_run), "--out", str(tmp_path / "dagger"), "--rounds", "1",
                                 "--episodes-per-round", "2", "--eval-episodes", "3", "--probe-episodes", "2"])  # resumes
     assert again.exit_code == 0 and json.loads((tmp_path / "dagger" / "rounds.json").read_text()) == rows

@@ -5,8 +5,9 @@ policy is also probed: the stand-in operator watches it on the first held-out ep
 recording, and the share of steps it takes over is the policy's takeover rate on episodes that are
 the same for every round (a round's own rate is of its few new episodes).
 
-Every round's folder (``round_<r>/corrections``, ``round_<r>/bc``) is kept, and a round whose BC
-run is complete is not run again, so an interrupted loop resumes where it stopped.
+Every round's folder (``round_<r>/corrections``, ``round_<r>/bc``, ``round_<r>/evaluation.json``;
+``round_0`` holds the first policy's evaluation) is kept, and a round whose BC run is complete is
+not run again, nor its evaluation, so an interrupted loop resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -79,9 +80,21 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
             env.close()
         return {"probe_takeover_rate": took / steps, "probe_episodes": probe_episodes}
 
-    m = evaluated(Path(init))
+    def measured(policy_dir: Path, folder: Path) -> tuple[dict, dict]:
+        """The held-out success and the probe of a round's policy, kept in its folder (a resumed loop
+        measures again only what has changed)."""
+        settings = {"policy": str(policy_dir), "eval_episodes": eval_episodes, "probe_episodes": probe_episodes}
+        file = folder / "evaluation.json"
+        if file.exists() and (kept := json.loads(file.read_text()))["settings"] == settings:
+            return kept["success"], kept["probe"]
+        success, probe = evaluated(policy_dir), probed(policy_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        file.write_text(json.dumps({"settings": settings, "success": success, "probe": probe}, indent=1))
+        return success, probe
+
+    m, probe = measured(Path(init), out / "round_0")
     rows = [DaggerRound(0, 0, 0, 0, 0.0, labelled, m["success_rate"], tuple(m["success_ci95"]), eval_episodes,
-                        **probed(Path(init)))]
+                        **probe)]
     if on_round:
         on_round(rows[-1])
     corrections: list[str] = []
@@ -90,6 +103,7 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
         folder = out / f"round_{r}"
         data, bc_dir = folder / "corrections", folder / "bc"
         if not (bc_dir / "bc_meta.json").exists():
+            (folder / "evaluation.json").unlink(missing_ok=True)  # of a policy about to be replaced
             env = make_env(task, **env_kwargs)
             try:
                 proposer = PolicyProposer(load_model(policy_dir, task), env)
@@ -103,9 +117,9 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
         corrections.append(str(data))
         took = np.asarray(load_arrays(open_dataset(data))["is_intervention"], bool).reshape(-1)
         labelled += int(took.sum())
-        m = evaluated(bc_dir)
+        m, probe = measured(bc_dir, folder)
         rows.append(DaggerRound(r, episodes_per_round, int(took.sum()), len(took), float(took.mean()), labelled,
-                                m["success_rate"], tuple(m["success_ci95"]), eval_episodes, **probed(bc_dir)))
+                                m["success_rate"], tuple(m["success_ci95"]), eval_episodes, **probe))
         if on_round:
             on_round(rows[-1])
         policy_dir = bc_dir
