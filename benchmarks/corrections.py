@@ -48,6 +48,7 @@ def main() -> None:
     plot = PLOT.with_name(f"{PLOT.stem}{suffix}{PLOT.suffix}")
 
     from bc2rl.bc.trainer import BCConfig, run_bc
+    from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
     from bc2rl.envs import get_task
     from bc2rl.experiments.compare import fmt_interval
     from bc2rl.experiments.dagger import run_dagger
@@ -64,14 +65,15 @@ def main() -> None:
              "a round corrected by the scripted expert (`cli.py dagger`; it takes over after two consecutive "
              "departures), BC retrained on the demonstrations and every round's takeovers (the policy's own frames "
              "left out, as HG-DAgger). Takeover rate: the round's takeover frames over its frames, in the episodes it "
-             "corrected (the previous round's policy; mean over seeds). Probed: the share of steps the same stand-in "
+             "corrected (the previous round's policy; mean over seeds); episodes taken over: the share of those episodes "
+             "in which it took over at least once. Probed: the share of steps the same stand-in "
              f"takes over when it watches the row's policy on the first {PROBE_EPISODES} held-out episodes, the same "
              "episodes every round, nothing recorded (mean over seeds, with the lowest and highest seed's). "
              f"Every BC: {bc_text(asdict(BCConfig(**BC_VARIANTS[args.bc])))}.", ""]
     curves = {}
     for task in args.tasks:
         env_kwargs = get_task(task).env_kwargs("random")
-        rows: dict[str, tuple[list[float], list[int], str, str]] = {}
+        rows: dict[str, tuple[list[float], list[int], str, str, str]] = {}
         for n in DEMOS:
             dataset = record_demos(task, env_kwargs, args.out / task / f"{n}_expert" / "dataset", n)
             rates, frames = [], []
@@ -83,7 +85,7 @@ def main() -> None:
                 report = json.loads((folder / "bc_report.json").read_text())
                 rates.append(report["deterministic"]["success_rate"])
                 frames.append(json.loads((folder / "bc_meta.json").read_text())["dataset"]["frames"])
-            rows[f"BC, {n} demonstrations"] = (rates, frames, "–", "–")
+            rows[f"BC, {n} demonstrations"] = (rates, frames, "–", "–", "–")
             print(task, n, np.mean(rates), flush=True)
         per_round = [[] for _ in range(args.rounds + 1)]
         for seed in range(args.seeds):
@@ -92,22 +94,34 @@ def main() -> None:
                                 seed=seed):
                 per_round[r.round].append(r)
             print(task, "dagger seed", seed, [round(r.success_rate, 3) for r in per_round[-1][-1:]], flush=True)
+        def taken_over(r: int) -> str:
+            """The share of round r's corrected episodes in which the stand-in took over at least once."""
+            shares = []
+            for seed in range(args.seeds):
+                a = load_arrays(open_dataset(args.out / task / f"dagger_seed_{seed}" / f"round_{r}" / "corrections"))
+                took = np.asarray(a["is_intervention"], bool).reshape(-1)
+                episodes = np.asarray(a["episode_index"]).reshape(-1)
+                shares.append(np.mean([took[episodes == e].any() for e in np.unique(episodes)]))
+            return f"{np.mean(shares):.0%}"
+
         def probed(rs) -> str:
             p = [x.probe_takeover_rate for x in rs]
             return f"{np.mean(p):.1%} ({min(p):.1%}–{max(p):.1%})"
 
-        rows["BC, 20 demonstrations"] = (*rows["BC, 20 demonstrations"][:3], probed(per_round[0]))
+        rows["BC, 20 demonstrations"] = (*rows["BC, 20 demonstrations"][:3], "–", probed(per_round[0]))
         for r in range(1, args.rounds + 1):
             rs = per_round[r]
             rows[f"DAgger, round {r}"] = ([x.success_rate for x in rs], [x.labelled_frames for x in rs],
-                                          f"{np.mean([x.takeover_rate for x in rs]):.1%}", probed(rs))
+                                          f"{np.mean([x.takeover_rate for x in rs]):.1%}", taken_over(r), probed(rs))
         curves[task] = {"session": [float(np.mean([x.takeover_rate for x in per_round[r]])) for r in range(1, args.rounds + 1)],
                         "probe": [float(np.mean([x.probe_takeover_rate for x in per_round[r]])) for r in range(args.rounds + 1)]}
         lines += [f"**{task}** (random variant)", "",
-                  "| method | success | labelled frames | takeover rate | probed takeover rate |", "|---|---:|---:|---:|---:|"]
-        for name, (rates, frames, takeover, probe) in rows.items():
+                  "| method | success | labelled frames | takeover rate | episodes taken over | probed takeover rate |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for name, (rates, frames, takeover, episodes, probe) in rows.items():
             i = iqm_interval(rates)
-            lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} | {probe} |")
+            lines.append(f"| {name} | {fmt_interval(i['iqm'], i['ci95'])} | {np.mean(frames):,.0f} | {takeover} | "
+                         f"{episodes} | {probe} |")
         lines.append("")
     _plot(curves, plot)
     lines.append(f"![takeover rate per round](results/{plot.name})")
