@@ -90,9 +90,11 @@ def dataset(expert_dataset):
 
 def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
-    r = run_cli("finetune", "--task", "reach-valve", "--algo", "dqn", "--dataset", str(dataset), "--timesteps", "200",
-                "--out", str(out), *SMALL)
+    # no --algo: a sparse reward, Discrete actions and demonstrations make DQN finetune's default
+    r = run_cli("finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset",
+                str(dataset), "--timesteps", "200", "--out", str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "--algo dqn: the reward is sparse" in r.stdout
     config = json.loads((out / "config.json").read_text())
     assert config["algo"] == "dqn" and config["demos"] == [str(dataset)]
     assert config["offpolicy"]["batch_size"] == 32 and config["offpolicy"]["n_step"] == 3
@@ -131,7 +133,8 @@ def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     (["--algo", "sac"], "sac learns Box actions but this env's are Discrete"),
     (["--algo", "dqn", "--demo-share", "1"], "--demo-share 1.0 is outside [0, 1)"),
     (["--algo", "dqn", "--ent-coef", "0.01"], "--ent-coef is PPO's"),
-    (["--n-step", "3"], "--n-step, --dataset are for --algo dqn or sac"),
+    (["--n-step", "3"], "--n-step, --dataset are for --algo dqn or sac"),  # the shaped reward: PPO by default
+    (["--env-kwargs", '{"reward_mode": "sparse"}', "--ent-coef", "0.01"], "--dataset is for --algo dqn or sac"),
     (["--algo", "dqn", "--task", "push-valve"], "holds reach-valve episodes, not push-valve"),
 ])
 def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path, run_cli):

@@ -141,17 +141,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         ppo = resolve_ppo(preset, overrides if algo == "ppo" else None)
     except RunError as e:
         raise UserError(str(e)) from None
-    if init is not None:
-        from bc2rl.bc.trainer import BCError, load_bc
-
-        try:
-            _, meta = load_bc(init)
-        except BCError as e:
-            raise UserError(str(e)) from None
-        env_kwargs = check_task(task, variant) if variant else meta["env_kwargs"]
-    else:
-        env_kwargs = check_task(task, variant or "thesis")
-    env_kwargs = {**env_kwargs, **parse_env_kwargs(env_options, task, variant or "thesis")}
+    env_kwargs = _trained_env_kwargs(task, init, variant, env_options)
     cfg = RunConfig(task=task, timesteps=timesteps, env_kwargs=env_kwargs, preset=preset, ppo=ppo,
                     stabilisers=stabilisers, warm_start=warm_start,
                     init=None if init is None or residual else str(init), residual=residual,
@@ -185,6 +175,21 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
     console.print(f"saved {final}, {out / 'best_model.zip'}, {out / 'curve.csv'}")
 
 
+def _trained_env_kwargs(task: str, init: Path | None, variant: str | None, env_options: str | None) -> dict:
+    """The env options of the env a run trains in: the variant's, else the BC run's, then --env-kwargs."""
+    if init is not None:
+        from bc2rl.bc.trainer import BCError, load_bc
+
+        try:
+            _, meta = load_bc(init)
+        except BCError as e:
+            raise UserError(str(e)) from None
+        env_kwargs = check_task(task, variant) if variant else meta["env_kwargs"]
+    else:
+        env_kwargs = check_task(task, variant or "thesis")
+    return {**env_kwargs, **parse_env_kwargs(env_options, task, variant or "thesis")}
+
+
 def _flags(names: list[str]) -> str:
     return ", ".join("--" + n.replace("_", "-") for n in names)
 
@@ -199,9 +204,11 @@ def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, c
 @app.command()
 def finetune(
     task: str = typer.Option(..., help=TASK_HELP),
-    algo: str = typer.Option("ppo", help="ppo (the BC actor warm-starts PPO) | dqn (Discrete actions: DQN with the "
-                             "demonstrations in every batch, DQfD's margin loss, pre-training) | sac (Box actions: "
-                             "SAC with the demonstrations in every batch, LayerNorm critic ensemble, as RLPD)."),
+    algo: str | None = typer.Option(None, help="ppo (the BC actor warm-starts PPO) | dqn (Discrete actions: DQN with "
+                                    "the demonstrations in every batch, DQfD's margin loss, pre-training) | sac (Box "
+                                    "actions: SAC with the demonstrations in every batch, LayerNorm critic ensemble, as "
+                                    "RLPD). Default: dqn where the reward is sparse, the actions Discrete and there are "
+                                    "demonstrations (--init or --dataset) and no PPO-only option is given; ppo otherwise."),
     init: Path | None = typer.Option(None, help="BC run folder (from `cli.py bc`) whose actor starts PPO "
                                      "(with --residual bc: the frozen base; with --algo dqn|sac: its datasets "
                                      "are the demonstrations and its architecture the networks')."),
@@ -292,9 +299,25 @@ def finetune(
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), learn a residual
     correction to the expert or to a frozen BC policy (--residual), or learn off-policy with the
     demonstrations kept in every batch (--algo dqn|sac)."""
-    from bc2rl.rl.offpolicy import ALGOS
+    from bc2rl.rl.offpolicy import ALGOS, default_algo
     from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, STABILISER_DEFAULTS
 
+    ppo_only = {"residual": residual, "critic_warmup": critic_warmup, "actor_lr_ramp": actor_lr_ramp,
+                "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss,
+                "bc_reg_target": bc_reg_target, "bc_reg_when": bc_reg_when, "actor_lr_scale": actor_lr_scale,
+                "target_entropy": target_entropy, "value_pretrain": value_pretrain, "ent_coef": ent_coef,
+                "clip_range": clip_range, "clip_range_end": clip_range_end, "clip_decay_steps": clip_decay_steps,
+                "n_epochs": n_epochs, "n_steps": n_steps, "gae_lambda": gae_lambda,
+                "preset": None if preset == "default" else preset, "demo_resets": demo_resets or None,
+                "jsrl": jsrl or None}
+    ppo_given = [k for k, v in ppo_only.items() if v is not None]
+    if algo is None:
+        algo = "ppo" if ppo_given else default_algo(_trained_env_kwargs(task, init, variant, env_kwargs),
+                                                   bool(init or dataset))
+        if algo != "ppo":
+            console.print(f"--algo {algo}: the reward is sparse and the actions Discrete, where DQN with the "
+                          "demonstrations kept measured best (docs/RESULTS.md, \"Few demonstrations\"); "
+                          "--algo ppo for PPO", highlight=False)
     if algo not in ALGOS:
         raise UserError(f"unknown --algo {algo!r}: choose {', '.join(ALGOS)}")
     off = {"demo_share": demo_share, "n_step": n_step, "pretrain_steps": pretrain_steps, "margin": margin,
@@ -309,17 +332,8 @@ def finetune(
                         "pass --algo dqn|sac, or drop them")
     if algo != "ppo":
         shared = {"learning_rate": learning_rate, "gamma": gamma, "batch_size": batch_size}
-        ppo_only = {"residual": residual, "critic_warmup": critic_warmup, "actor_lr_ramp": actor_lr_ramp,
-                    "bc_reg_weight": bc_reg_weight, "bc_reg_steps": bc_reg_steps, "bc_reg_loss": bc_reg_loss,
-                    "bc_reg_target": bc_reg_target, "bc_reg_when": bc_reg_when, "actor_lr_scale": actor_lr_scale,
-                    "target_entropy": target_entropy, "value_pretrain": value_pretrain, "ent_coef": ent_coef,
-                    "clip_range": clip_range, "clip_range_end": clip_range_end, "clip_decay_steps": clip_decay_steps,
-                    "n_epochs": n_epochs, "n_steps": n_steps, "gae_lambda": gae_lambda,
-                    "preset": None if preset == "default" else preset, "demo_resets": demo_resets or None,
-                    "jsrl": jsrl or None}
-        given = [k for k, v in ppo_only.items() if v is not None]
-        if given:
-            raise UserError(f"{_flags(given)} {'is' if len(given) == 1 else 'are'} PPO's: --algo {algo} takes none "
+        if ppo_given:
+            raise UserError(f"{_flags(ppo_given)} {'is' if len(ppo_given) == 1 else 'are'} PPO's: --algo {algo} takes none "
                             "(drop them)")
         if init is None and not dataset:
             raise UserError(f"--algo {algo} needs demonstrations: pass --dataset DIR (or --init BC_RUN, its datasets)")

@@ -39,10 +39,10 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: batch drawn from the demonstrations; ``n_step``: the returns' horizon; ``pretrain_steps``:
 #: gradient steps on the demonstrations alone before the first env step; DQN's ``margin`` and
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
-#: ensemble). One gradient step of batch 256 per env step keeps a run of 100,000 steps on one core
-#: short; the lead's benchmarks decide the rest.
+#: ensemble). One gradient step per env step, of batch 128 for DQN: the settings measured in
+#: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy group).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
-    "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
+    "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 128, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1, "tau": 0.005, "n_step": 3,
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
@@ -54,6 +54,17 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 ALGOS = ("ppo", *OFFPOLICY_DEFAULTS)
 #: The action space each off-policy algorithm learns.
 ACTION_SPACE_OF = {"dqn": "Discrete", "sac": "Box"}
+
+
+def default_algo(env_kwargs: dict, demonstrations: bool) -> str:
+    """The learner ``finetune`` uses when none is named: ``dqn`` where the trained env's reward is
+    sparse, its actions Discrete and there are demonstrations to keep in every batch (there PPO
+    lowered the BC policy it started from and DQN with the demonstrations held it: docs/RESULTS.md,
+    "Few demonstrations"); ``ppo`` otherwise (the thesis's learner, and every shaped-reward figure's)."""
+    from bc2rl.envs.options import with_defaults
+
+    options = with_defaults(env_kwargs)
+    return "dqn" if demonstrations and options["reward_mode"] == "sparse" and not options["continuous"] else "ppo"
 
 
 def model_file(algo: str) -> str:
