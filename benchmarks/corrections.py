@@ -140,10 +140,11 @@ def _plot(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
                 label=f"{task}: the next round's corrections")
         ax.plot(range(len(rates["probe"])), [100 * r for r in rates["probe"]], marker="s", ls="--", color=colour,
                 label=f"{task}: probed, fixed held-out episodes")
+    ax.set_xticks(range(max(len(r["probe"]) for r in curves.values())))
     ax.set_xlabel("policy watched (BC after round r; 0: from the demonstrations)")
     ax.set_ylabel("takeover rate (% of steps)")
     ax.set_title("The stand-in operator's takeovers")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
