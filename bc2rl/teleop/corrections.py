@@ -146,14 +146,17 @@ def watch(env, operator: ExpertCorrections, seeds) -> tuple[int, int]:
 
     A session's takeover rate measures a few episodes that change every round; this measures a policy
     on fixed episodes (``bc2rl.experiments.dagger`` probes each round's policy on held-out ones)."""
+    from bc2rl.envs.rollout import run_episodes
+
     u = env.unwrapped
-    took, steps = operator.takeovers, 0
-    for seed in seeds:
-        obs, info = env.reset(seed=int(seed))
-        operator.start_episode()
-        while True:
-            obs, _, terminated, truncated, info = env.step(u.action_for(operator.next(obs, info)))
-            steps += 1
-            if terminated or truncated:
-                break
+
+    class Driving:  # the operator as a policy of bc2rl's one rollout loop
+        def reset(self) -> None:
+            operator.start_episode()
+
+        def __call__(self, obs, info):
+            return u.action_for(operator.next(obs, info))
+
+    took = operator.takeovers
+    steps = sum(r.length for r in run_episodes(env, Driving(), (int(s) for s in seeds)))
     return operator.takeovers - took, steps
