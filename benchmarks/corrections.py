@@ -94,6 +94,7 @@ def main() -> None:
                                 seed=seed):
                 per_round[r.round].append(r)
             print(task, "dagger seed", seed, [round(r.success_rate, 3) for r in per_round[-1][-1:]], flush=True)
+
         def taken_over(r: int) -> str:
             """The share of round r's corrected episodes in which the stand-in took over at least once."""
             shares = []

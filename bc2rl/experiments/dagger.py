@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bc2rl.bc.trainer import BCConfig, load_bc, run_bc
+from bc2rl.bc.trainer import POLICY_FILE, BCConfig, load_bc, run_bc
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES, evaluate
 
 #: First seed of the corrected episodes (inside the demonstrations' range, above any recording's default).
@@ -83,7 +83,9 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
     def measured(policy_dir: Path, folder: Path) -> tuple[dict, dict]:
         """The held-out success and the probe of a round's policy, kept in its folder (a resumed loop
         measures again only what has changed)."""
-        settings = {"policy": str(policy_dir), "eval_episodes": eval_episodes, "probe_episodes": probe_episodes}
+        weights = (policy_dir.parent if policy_dir.is_file() else policy_dir) / POLICY_FILE  # a retrained policy is new
+        settings = {"policy": str(policy_dir), "weights_mtime_ns": weights.stat().st_mtime_ns,
+                    "eval_episodes": eval_episodes, "probe_episodes": probe_episodes}
         file = folder / "evaluation.json"
         if file.exists() and (kept := json.loads(file.read_text()))["settings"] == settings:
             return kept["success"], kept["probe"]
@@ -103,7 +105,6 @@ def run_dagger(init: Path | str, out: Path | str, rounds: int, episodes_per_roun
         folder = out / f"round_{r}"
         data, bc_dir = folder / "corrections", folder / "bc"
         if not (bc_dir / "bc_meta.json").exists():
-            (folder / "evaluation.json").unlink(missing_ok=True)  # of a policy about to be replaced
             env = make_env(task, **env_kwargs)
             try:
                 proposer = PolicyProposer(load_model(policy_dir, task), env)
