@@ -47,6 +47,10 @@ GROUPS: dict[str, dict] = {
     # gradient step per env step costs more than PPO's updates, so half the env steps, batch 128
     "offpolicy": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {"dqn": {"batch_size": 128}}},
                   "methods": ["dqn_demo"]},
+    # the same, its learning rate decaying linearly to 0 by the last env step: the late collapse above
+    "offpolicy-decay": {"options": {"timesteps": 50_000,
+                                    "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 0.0}}},
+                        "methods": ["dqn_demo"]},
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
@@ -60,7 +64,10 @@ BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
 
 
 def bc_text(options: dict) -> str:
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key))
+    """What a group changes, as its rows name it: its BC, or its learner's decaying rate."""
+    end = options.get("offpolicy_kwargs", {}).get("dqn", {}).get("learning_rate_end")
+    decay = "" if end is None else f" (learning rate decayed to {end:g})"
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:

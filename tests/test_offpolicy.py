@@ -3,6 +3,7 @@ fixed demonstration buffer and its share of every batch, training end to end wit
 and eval, compare's dqn_demo, and the refusals."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -92,7 +93,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
     # no --algo: a sparse reward, Discrete actions and demonstrations make DQN finetune's default
     r = run_cli("finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset",
-                str(dataset), "--timesteps", "200", "--out", str(out), *SMALL)
+                str(dataset), "--timesteps", "200", "--learning-rate-end", "0", "--out", str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "--algo dqn: the reward is sparse" in r.stdout
     config = json.loads((out / "config.json").read_text())
@@ -105,6 +106,10 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     for name in ("dqn.zip", "best_model.zip"):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
+    # the rate decayed linearly from 3e-4 toward 0 over the 200 steps
+    final = DQN.load(str(out / "dqn.zip"), device="cpu")
+    assert final.lr_schedule(1.0) == pytest.approx(3e-4) and final.lr_schedule(0.0) == 0.0
+    assert final.policy.optimizer.param_groups[0]["lr"] < 3e-4 / 10
     assert any((out / "checkpoints").iterdir()) and (out / "tensorboard").is_dir()
     r = run_cli("eval", str(out), "--episodes", "2")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -147,7 +152,7 @@ def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path,
 
 @pytest.mark.usefixtures("fast_bootstrap")
 def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
-    from bc2rl.experiments.compare import CompareConfig, run_compare
+    from bc2rl.experiments.compare import CompareConfig, check_resumable, run_compare
 
     cfg = CompareConfig(task="reach-valve", variant="thesis", seeds=1, timesteps=200, demos=2, eval_freq=100,
                         eval_episodes=2, heldout_episodes=3, workers=1, methods=("dqn_demo",),
@@ -159,5 +164,15 @@ def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
     assert run["algo"] == "dqn" and run["offpolicy"]["pretrain_steps"] == 10
     assert run["demos"] == [str(tmp_path / "cmp" / "dataset")]
     assert "| DQN with demonstrations" in (tmp_path / "cmp" / "results.md").read_text()
+    # a resume is judged on the settings the runs used, not on the overrides asked: a changed default
+    # (here a run recorded before learning_rate_end existed, i.e. at a constant rate) is caught
+    path = tmp_path / "cmp" / "seed_0" / "dqn_demo" / "config.json"
+    del run["offpolicy"]["learning_rate_end"]
+    path.write_text(json.dumps(run))
+    grown = replace(cfg, seeds=2, offpolicy={"dqn": {**cfg.offpolicy["dqn"], "learning_rate_end": 0.0}})
+    with pytest.raises(ValueError, match=r"dqn learning_rate_end: 0.0003 there, 0.0 asked\): pass them in --offpolicy"):
+        check_resumable(grown, tmp_path / "cmp")
+    constant = {"dqn": {**cfg.offpolicy["dqn"], "learning_rate_end": 3e-4}}
+    assert check_resumable(replace(cfg, offpolicy=constant), tmp_path / "cmp")["offpolicy"] == constant
     with pytest.raises(ValueError, match="--offpolicy-kwargs: margin is not sac's"):
         CompareConfig(task="reach-valve", methods=("sac_demo",), offpolicy={"sac": {"margin": 0.5}})

@@ -290,6 +290,8 @@ def finetune(
     exploration_eps: Annotated[float | None, typer.Option(help="dqn: ε at the start. " + OFF_HELP)] = None,
     exploration_final_eps: Annotated[float | None, typer.Option(help="dqn: ε at the end of its decay. " + OFF_HELP)] = None,
     exploration_fraction: Annotated[float | None, typer.Option(help="dqn: share of the run over which ε decays. " + OFF_HELP)] = None,
+    learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: decay the learning rate linearly to this "
+                                                            "at the last env step (default: constant). " + OFF_HELP)] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "
@@ -325,7 +327,8 @@ def finetune(
            "train_freq": train_freq, "buffer_size": buffer_size, "learning_starts": learning_starts,
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,
            "exploration_final_eps": exploration_final_eps, "exploration_fraction": exploration_fraction,
-           "n_critics": n_critics, "target_subset": target_subset, "takeover_penalty": takeover_penalty}
+           "n_critics": n_critics, "target_subset": target_subset, "takeover_penalty": takeover_penalty,
+           "learning_rate_end": learning_rate_end}
     off_given = [k for k, v in off.items() if v is not None] + (["dataset"] if dataset else [])
     if algo == "ppo" and off_given:
         raise UserError(f"{_flags(off_given)} {'is' if len(off_given) == 1 else 'are'} for --algo dqn or sac: "

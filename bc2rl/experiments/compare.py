@@ -511,6 +511,21 @@ CURRICULUM_SETTINGS = ("curriculum",)
 OFFPOLICY_SETTINGS = ("offpolicy",)
 
 
+def _offpolicy_changes(cfg: CompareConfig, out: Path) -> list[str] | None:
+    """How the off-policy settings ``cfg`` asks for differ from those the compare's runs used (each
+    method's first run's config.json); None if no off-policy run started."""
+    from bc2rl.rl.offpolicy import recorded_offpolicy, resolve_offpolicy
+
+    changes, started = [], False
+    for method, algo in OFFPOLICY_METHODS.items():
+        for path in sorted(out.glob(f"seed_*/{method}/config.json"))[:1]:
+            started = True
+            used = recorded_offpolicy(json.loads(path.read_text())["offpolicy"])
+            changes += [f"{algo} {k}: {used.get(k)} there, {v} asked"
+                        for k, v in resolve_offpolicy(algo, cfg.offpolicy.get(algo)).items() if used.get(k) != v]
+    return changes if started else None
+
+
 def check_resumable(cfg: CompareConfig, out: Path) -> dict:
     """The compare.json to write, or a ValueError if ``out`` holds a compare with other settings
     (other than those no run of it used: a PPO-from-scratch-only compare used no demonstrations)."""
@@ -534,6 +549,12 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(OFFPOLICY_SETTINGS)
         if any(out.glob("seed_*/bc/bc_meta.json")):
             unused |= set(BC_SETTINGS)  # judged from the BC runs themselves (check_bc_runs)
+        other = _offpolicy_changes(cfg, out)
+        if other is not None:  # judged from the runs' own settings: a default may have changed since they ran
+            unused.add("offpolicy")
+            if other:
+                raise ValueError(f"{out} holds off-policy runs made with other settings ({'; '.join(other)}): pass "
+                                 "them in --offpolicy-kwargs to resume, or another --out")
         if _bc_term_unused(theirs.get("stabilisers", {}), mine["stabilisers"], out, cfg.seeds):
             unused.add("stabilisers")
         # a setting older compares did not record: today's default, but for the stabilisers, which

@@ -30,7 +30,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
-from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.sac.policies import SACPolicy
 
 from bc2rl.policy.network import ACTIVATIONS, architecture
@@ -39,17 +39,19 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: batch drawn from the demonstrations; ``n_step``: the returns' horizon; ``pretrain_steps``:
 #: gradient steps on the demonstrations alone before the first env step; DQN's ``margin`` and
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
-#: ensemble). One gradient step per env step, of batch 128 for DQN: the settings measured in
+#: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
+#: keeps it constant). One gradient step per env step, of batch 128 for DQN: the settings measured in
 #: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy group).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 128, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1, "tau": 0.005, "n_step": 3,
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
-            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0},
+            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
-            "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0},
+            "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
+            "learning_rate_end": None},
 }
 ALGOS = ("ppo", *OFFPOLICY_DEFAULTS)
 #: The action space each off-policy algorithm learns.
@@ -95,10 +97,21 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None) -> dict:
             raise OffPolicyError(f"--{key.replace('_', '-')} must be at least 1, got {params[key]}")
     if params["pretrain_steps"] < 0 or params["gradient_steps"] < 1 or params["learning_starts"] < 1:
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
+    if params["learning_rate_end"] is None:  # constant: resolved, so a run's config.json says what it used
+        params["learning_rate_end"] = params["learning_rate"]
+    if not 0 <= params["learning_rate_end"] <= params["learning_rate"]:
+        raise OffPolicyError(f"--learning-rate-end {params['learning_rate_end']} must lie in 0..--learning-rate "
+                             f"({params['learning_rate']}): the rate decays to it")
     if algo == "sac" and not 1 <= params["target_subset"] <= params["n_critics"]:
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
     return params
+
+
+def recorded_offpolicy(recorded: dict) -> dict:
+    """The off-policy settings a run's config.json records, with those it predates filled as they
+    were then (a constant learning rate)."""
+    return {"learning_rate_end": recorded.get("learning_rate"), **recorded}
 
 
 def check_action_space(algo: str, action_space: spaces.Space) -> None:
@@ -395,7 +408,8 @@ def build_offpolicy(algo: str, params: dict, env, arch: dict | None, seed: int):
     check_action_space(algo, env.action_space)
     arch = architecture(**(arch or {}))
     p = params
-    common = dict(learning_rate=p["learning_rate"], buffer_size=p["buffer_size"], learning_starts=p["learning_starts"],
+    lr = LinearSchedule(p["learning_rate"], p["learning_rate_end"], 1.0)
+    common = dict(learning_rate=lr, buffer_size=p["buffer_size"], learning_starts=p["learning_starts"],
                   batch_size=p["batch_size"], tau=p["tau"], gamma=p["gamma"], train_freq=p["train_freq"],
                   gradient_steps=p["gradient_steps"], seed=seed, device="cpu", verbose=0,
                   **_buffer_kwargs(p["n_step"], p["gamma"]))
