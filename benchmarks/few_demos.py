@@ -45,9 +45,11 @@ GROUPS: dict[str, dict] = {
                                   "bc_reg_weight": 1.0, "bc_reg_steps": 100_000}, "methods": ["bc", "bc_ppo"]},
     # DQN with the demonstrations in every batch (RLPD's share, DQfD's margin, pre-training): one
     # gradient step per env step costs more than PPO's updates, so half the env steps, batch 128
-    "offpolicy": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {"dqn": {"batch_size": 128}}},
+    # at a constant learning rate (DQN's default until the decay below measured better)
+    "offpolicy": {"options": {"timesteps": 50_000,
+                              "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 3e-4}}},  # = its rate
                   "methods": ["dqn_demo"]},
-    # the same, its learning rate decaying linearly to 0 by the last env step: the late collapse above
+    # the same, its learning rate decaying linearly to 0 by the last env step (DQN's default now)
     "offpolicy-decay": {"options": {"timesteps": 50_000,
                                     "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 0.0}}},
                         "methods": ["dqn_demo"]},
@@ -56,7 +58,7 @@ SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
 #: quality"), with the off-policy learner (its default reward, shaped: reach's sparse and shaped agree on success).
 REACH3 = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "timesteps": 50_000,
-                      "offpolicy_kwargs": {"dqn": {"batch_size": 128}}}, "methods": ["dqn_demo"]}
+                      "offpolicy_kwargs": GROUPS["offpolicy"]["options"]["offpolicy_kwargs"]}, "methods": ["dqn_demo"]}
 REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, **GROUPS["nll"]["options"]},
               "methods": ["bc"]}
 #: How a group's BC is named in the table.
@@ -65,8 +67,11 @@ BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
 
 def bc_text(options: dict) -> str:
     """What a group changes, as its rows name it: its BC, or its learner's decaying rate."""
+    from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
+
     end = options.get("offpolicy_kwargs", {}).get("dqn", {}).get("learning_rate_end")
-    decay = "" if end is None else f" (learning rate decayed to {end:g})"
+    constant = end == OFFPOLICY_DEFAULTS["dqn"]["learning_rate"]
+    decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
     return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay
 
 

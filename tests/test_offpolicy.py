@@ -93,7 +93,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
     # no --algo: a sparse reward, Discrete actions and demonstrations make DQN finetune's default
     r = run_cli("finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset",
-                str(dataset), "--timesteps", "200", "--learning-rate-end", "0", "--out", str(out), *SMALL)
+                str(dataset), "--timesteps", "200", "--out", str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "--algo dqn: the reward is sparse" in r.stdout
     config = json.loads((out / "config.json").read_text())
@@ -106,7 +106,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     for name in ("dqn.zip", "best_model.zip"):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
-    # the rate decayed linearly from 3e-4 toward 0 over the 200 steps
+    # by default the rate decays linearly from 3e-4 toward 0 over the run
     final = DQN.load(str(out / "dqn.zip"), device="cpu")
     assert final.lr_schedule(1.0) == pytest.approx(3e-4) and final.lr_schedule(0.0) == 0.0
     assert final.policy.optimizer.param_groups[0]["lr"] < 3e-4 / 10

@@ -40,14 +40,15 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: gradient steps on the demonstrations alone before the first env step; DQN's ``margin`` and
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
 #: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
-#: keeps it constant). One gradient step per env step, of batch 128 for DQN: the settings measured in
-#: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy group).
+#: keeps it constant). One gradient step per env step, of batch 128 for DQN, its rate decaying to 0
+#: (at a constant rate the final model fell below its best checkpoints): the settings measured in
+#: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy-decay group).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 128, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1, "tau": 0.005, "n_step": 3,
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
-            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None},
+            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": 0.0},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
