@@ -290,8 +290,9 @@ def finetune(
     exploration_eps: Annotated[float | None, typer.Option(help="dqn: ε at the start. " + OFF_HELP)] = None,
     exploration_final_eps: Annotated[float | None, typer.Option(help="dqn: ε at the end of its decay. " + OFF_HELP)] = None,
     exploration_fraction: Annotated[float | None, typer.Option(help="dqn: share of the run over which ε decays. " + OFF_HELP)] = None,
-    learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: decay the learning rate linearly to this "
-                                                            "at the last env step (default: constant). " + OFF_HELP)] = None,
+    learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: the learning rate decays linearly to "
+                                                            "this by the last env step (equal to the rate: constant; "
+                                                            "dqn's default 0, sac's constant). " + OFF_HELP)] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "
