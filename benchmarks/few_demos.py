@@ -69,8 +69,9 @@ def bc_text(options: dict) -> str:
     """What a group changes, as its rows name it: its BC, or its learner's decaying rate."""
     from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
 
-    end = options.get("offpolicy_kwargs", {}).get("dqn", {}).get("learning_rate_end")
-    constant = end == OFFPOLICY_DEFAULTS["dqn"]["learning_rate"]
+    dqn = options.get("offpolicy_kwargs", {}).get("dqn", {})
+    end = dqn.get("learning_rate_end")
+    constant = end == dqn.get("learning_rate", OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])  # the group's own rate
     decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
     return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay
 
