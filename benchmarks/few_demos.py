@@ -53,6 +53,9 @@ GROUPS: dict[str, dict] = {
     "offpolicy-decay": {"options": {"timesteps": 50_000,
                                     "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 0.0}}},
                         "methods": ["dqn_demo"]},
+    # the same, its final Q network the average of its weights over the run's second half (SWA)
+    "offpolicy-average": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {
+        "dqn": {"batch_size": 128, "learning_rate_end": 0.0, "average_last": 0.5}}}, "methods": ["dqn_demo"]},
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
@@ -73,7 +76,8 @@ def bc_text(options: dict) -> str:
     end = dqn.get("learning_rate_end")
     constant = end == dqn.get("learning_rate", OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])  # the group's own rate
     decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay
+    average = f", weights averaged over the last {dqn['average_last']:.0%}" if dqn.get("average_last") else ""
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay + average
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:

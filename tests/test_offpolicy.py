@@ -13,8 +13,8 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from bc2rl.datasets.transitions import Transitions
-from bc2rl.rl.offpolicy import (DemoSAC, LayerNormCritic, attach_demonstrations, build_offpolicy, large_margin_loss,
-                                penalise_takeovers, resolve_offpolicy)
+from bc2rl.rl.offpolicy import (DemoSAC, LayerNormCritic, OffPolicyError, attach_demonstrations, build_offpolicy,
+                                large_margin_loss, penalise_takeovers, resolve_offpolicy)
 
 SMALL = ["--batch-size", "32", "--learning-starts", "100", "--pretrain-steps", "10", "--buffer-size", "1000",
          "--eval-freq", "100", "--eval-episodes", "1", "--checkpoint-freq", "100", "--torch-threads", "1"]
@@ -82,6 +82,38 @@ def test_the_demonstrations_stay_fixed_and_fill_their_share_of_every_batch(make)
     assert not (model.replay_buffer.observations == 7.0).any()  # no demonstration went to the online buffer
     with pytest.raises(RuntimeError, match="fixed"):
         demos.add(before["observations"][0], before["observations"][0], np.zeros(1), np.zeros(1), np.zeros(1), [{}])
+
+
+def test_weight_averaging_gives_the_final_model_the_mean_of_the_last_updates(make, tmp_path):
+    env = DummyVecEnv([lambda: make("reach-valve")])
+    params = resolve_offpolicy("dqn", {"batch_size": 16, "learning_starts": 20, "average_last": 0.5})
+    model = build_offpolicy("dqn", params, env, None, seed=0)
+    attach_demonstrations(model, _fake_transitions(40, env.observation_space.shape[0], 7.0), 0.5)
+    model.set_logger(Logger(None, []))
+    snapshots, step = [], model.policy.optimizer.step
+
+    def spy(*args, **kwargs):
+        out = step(*args, **kwargs)
+        if model._current_progress_remaining <= 0.5:
+            snapshots.append([p.detach().clone() for p in model.q_net.parameters()])
+        return out
+
+    model.policy.optimizer.step = spy
+    model.learn(120)
+    assert model.averaged_updates == len(snapshots) and 55 <= len(snapshots) <= 61  # the last half's updates
+    assert not th.equal(snapshots[0][0], snapshots[-1][0])
+    mean = [th.stack(ps).mean(dim=0) for ps in zip(*snapshots)]
+    for net in (model.q_net, model.q_net_target):
+        for p, m in zip(net.parameters(), mean):
+            th.testing.assert_close(p.detach(), m)
+    model.save(tmp_path / "dqn.zip")
+    loaded = DQN.load(str(tmp_path / "dqn.zip"), device="cpu")
+    for p, m in zip(loaded.q_net.parameters(), mean):
+        th.testing.assert_close(p.detach(), m)
+    with pytest.raises(OffPolicyError, match="--average-last 1.5 is outside"):
+        resolve_offpolicy("dqn", {"average_last": 1.5})
+    with pytest.raises(OffPolicyError, match="average_last is not sac's"):
+        resolve_offpolicy("sac", {"average_last": 0.5})
 
 
 @pytest.fixture(scope="module")

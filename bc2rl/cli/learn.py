@@ -293,6 +293,9 @@ def finetune(
     learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: the learning rate decays linearly to "
                                                             "this by the last env step (equal to the rate: constant; "
                                                             "dqn's default 0, sac's constant). " + OFF_HELP)] = None,
+    average_last: Annotated[float | None, typer.Option(help="dqn: the final model's Q network is the average of its "
+                                                       "weights over this last share of the run (0: off, the "
+                                                       "default). " + OFF_HELP)] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "
@@ -329,7 +332,7 @@ def finetune(
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,
            "exploration_final_eps": exploration_final_eps, "exploration_fraction": exploration_fraction,
            "n_critics": n_critics, "target_subset": target_subset, "takeover_penalty": takeover_penalty,
-           "learning_rate_end": learning_rate_end}
+           "learning_rate_end": learning_rate_end, "average_last": average_last}
     off_given = [k for k, v in off.items() if v is not None] + (["dataset"] if dataset else [])
     if algo == "ppo" and off_given:
         raise UserError(f"{_flags(off_given)} {'is' if len(off_given) == 1 else 'are'} for --algo dqn or sac: "

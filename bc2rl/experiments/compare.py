@@ -520,7 +520,7 @@ def _offpolicy_changes(cfg: CompareConfig, out: Path) -> list[str] | None:
     for method, algo in OFFPOLICY_METHODS.items():
         for path in sorted(out.glob(f"seed_*/{method}/config.json"))[:1]:
             started = True
-            used = recorded_offpolicy(json.loads(path.read_text())["offpolicy"])
+            used = recorded_offpolicy(algo, json.loads(path.read_text())["offpolicy"])
             changes += [f"{algo} {k}: {used.get(k)} there, {v} asked"
                         for k, v in resolve_offpolicy(algo, cfg.offpolicy.get(algo)).items() if used.get(k) != v]
     return changes if started else None

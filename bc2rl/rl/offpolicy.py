@@ -40,7 +40,8 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: gradient steps on the demonstrations alone before the first env step; DQN's ``margin`` and
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
 #: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
-#: keeps it constant). One gradient step per env step, of batch 128 for DQN, its rate decaying to 0
+#: keeps it constant; DQN's ``average_last``: the share of the run, at its end, over which the Q
+#: network's weights are averaged for the final model, 0 off). One gradient step per env step, of batch 128 for DQN, its rate decaying to 0
 #: (at a constant rate the final model fell below its best checkpoints): the settings measured in
 #: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy-decay group).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -48,7 +49,8 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
             "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1, "tau": 0.005, "n_step": 3,
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
-            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": 0.0},
+            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": 0.0,
+            "average_last": 0.0},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
@@ -103,16 +105,19 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None) -> dict:
     if not 0 <= params["learning_rate_end"] <= params["learning_rate"]:
         raise OffPolicyError(f"--learning-rate-end {params['learning_rate_end']} must lie in 0..--learning-rate "
                              f"({params['learning_rate']}): the rate decays to it")
+    if not 0.0 <= params.get("average_last", 0.0) <= 1.0:
+        raise OffPolicyError(f"--average-last {params['average_last']} is outside [0, 1]: it is a share of the run")
     if algo == "sac" and not 1 <= params["target_subset"] <= params["n_critics"]:
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
     return params
 
 
-def recorded_offpolicy(recorded: dict) -> dict:
+def recorded_offpolicy(algo: str, recorded: dict) -> dict:
     """The off-policy settings a run's config.json records, with those it predates filled as they
-    were then (a constant learning rate)."""
-    return {"learning_rate_end": recorded.get("learning_rate"), **recorded}
+    were then (a constant learning rate, no weight averaging)."""
+    legacy = {"learning_rate_end": recorded.get("learning_rate"), **({"average_last": 0.0} if algo == "dqn" else {})}
+    return {**legacy, **recorded}
 
 
 def check_action_space(algo: str, action_space: spaces.Space) -> None:
@@ -257,11 +262,48 @@ def _buffer_kwargs(n_step: int, gamma: float) -> dict:
 class DemoDQN(DQN):
     """SB3's DQN with a demonstration share of every batch (:class:`MixedReplayBuffer`), double Q,
     DQfD's large-margin loss (weight ``margin_weight``) on the labelled demonstration transitions,
-    and :meth:`pretrain` on the demonstrations alone."""
+    :meth:`pretrain` on the demonstrations alone, and with ``average_last`` > 0 the uniform average of
+    the Q network's weights after every online gradient step of the run's last ``average_last``
+    (stochastic weight averaging, as Nikishin et al. 2018 do for RL), which the Q network and its
+    target take when ``learn`` ends."""
 
-    def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True, **kwargs) -> None:
+    def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True,
+                 average_last: float = 0.0, **kwargs) -> None:
         self.margin, self.margin_weight, self.double_q = float(margin), float(margin_weight), bool(double_q)
+        self.average_last = float(average_last)
+        self._average: list[th.Tensor] | None = None
+        self.averaged_updates, self._averaging = 0, False
         super().__init__(*args, **kwargs)
+
+    def learn(self, *args, **kwargs):
+        self._average, self.averaged_updates, self._averaging = None, 0, True
+        try:
+            return super().learn(*args, **kwargs)
+        finally:  # an interrupted run keeps what it averaged too
+            self._averaging = False
+            self.use_average()
+
+    def _accumulate_average(self) -> None:
+        params = [p.detach() for p in self.q_net.parameters()]
+        self.averaged_updates += 1
+        if self._average is None:
+            self._average = [p.clone() for p in params]
+            return
+        for mean, p in zip(self._average, params):
+            mean.add_(p - mean, alpha=1.0 / self.averaged_updates)
+
+    def use_average(self) -> None:
+        """Load the averaged weights (if any were averaged) into the Q network and its target."""
+        if self._average is None:
+            return
+        with th.no_grad():
+            for net in (self.q_net, self.q_net_target):
+                for p, mean in zip(net.parameters(), self._average):
+                    p.copy_(mean)
+        self._average = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_average"]
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
@@ -295,6 +337,8 @@ class DemoDQN(DQN):
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
+            if self._averaging and self._current_progress_remaining <= self.average_last:
+                self._accumulate_average()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(td_losses)))
@@ -421,7 +465,7 @@ def build_offpolicy(algo: str, params: dict, env, arch: dict | None, seed: int):
                        exploration_initial_eps=p["exploration_initial_eps"],
                        exploration_final_eps=p["exploration_final_eps"], max_grad_norm=p["max_grad_norm"],
                        policy_kwargs=net, margin=p["margin"], margin_weight=p["margin_weight"],
-                       double_q=p["double_q"], **common)
+                       double_q=p["double_q"], average_last=p["average_last"], **common)
     return DemoSAC(LayerNormSACPolicy, env, ent_coef=p["ent_coef"], target_subset=p["target_subset"],
                    policy_kwargs={**net, "n_critics": p["n_critics"], "layer_norm": p["layer_norm"]}, **common)
 

@@ -704,6 +704,8 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
                    "gradient_steps": int(updates), "interrupted": interrupted, "curve": curve.rows}
         if schedule is not None:
             summary["curriculum"] = schedule.state()
+        if getattr(model, "average_last", 0):  # DemoDQN's weight averaging: how many updates the final model averages
+            summary["averaged_updates"] = model.averaged_updates
         config["result"] = {k: v for k, v in summary.items() if k != "curve"}
         (out / "config.json").write_text(json.dumps(config, indent=1))
         if interrupted:
