@@ -110,6 +110,9 @@ def test_weight_averaging_gives_the_final_model_the_mean_of_the_last_updates(mak
     loaded = DQN.load(str(tmp_path / "dqn.zip"), device="cpu")
     for p, m in zip(loaded.q_net.parameters(), mean):
         th.testing.assert_close(p.detach(), m)
+    # DQN's rate decays to 0 by default where the reward is sparse, and stays constant where it is shaped
+    assert resolve_offpolicy("dqn", {}, {"reward_mode": "sparse"})["learning_rate_end"] == 0.0
+    assert resolve_offpolicy("dqn", {}, {})["learning_rate_end"] == resolve_offpolicy("dqn")["learning_rate"]
     with pytest.raises(OffPolicyError, match="--average-last 1.5 is outside"):
         resolve_offpolicy("dqn", {"average_last": 1.5})
     with pytest.raises(OffPolicyError, match="average_last is not sac's"):

@@ -292,7 +292,8 @@ def finetune(
     exploration_fraction: Annotated[float | None, typer.Option(help="dqn: share of the run over which ε decays. " + OFF_HELP)] = None,
     learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: the learning rate decays linearly to "
                                                             "this by the last env step (equal to the rate: constant; "
-                                                            "dqn's default 0, sac's constant). " + OFF_HELP)] = None,
+                                                            "dqn's default 0 where the reward is sparse, constant "
+                                                            "where it is shaped; sac's constant). " + OFF_HELP)] = None,
     average_last: Annotated[float | None, typer.Option(help="dqn: the final model's Q network is the average of its "
                                                        "weights over this last share of the run (0: off, the "
                                                        "default). " + OFF_HELP)] = None,

@@ -148,7 +148,7 @@ class CompareConfig:
                              f"{' or '.join(OFFPOLICY_METHODS.values())} as keys")
         try:
             for algo, overrides in self.offpolicy.items():
-                resolve_offpolicy(algo, overrides)
+                resolve_offpolicy(algo, overrides, self.env_kwargs)
         except OffPolicyError as e:
             raise ValueError(f"--offpolicy-kwargs: {e}") from None
         try:
@@ -243,7 +243,7 @@ def offpolicy_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs:
     return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_kwargs, stabilisers=dict(NO_STABILISERS),
                      warm_start=dict(NO_WARM_START_PREP), n_envs=1, seed=seed, eval_freq=cfg.eval_freq,
                      eval_episodes=cfg.eval_episodes, eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9,
-                     algo=algo, offpolicy=resolve_offpolicy(algo, cfg.offpolicy.get(algo)), demos=[str(dataset)])
+                     algo=algo, offpolicy=resolve_offpolicy(algo, cfg.offpolicy.get(algo), env_kwargs), demos=[str(dataset)])
 
 
 def bc_run_config(seed: int, epochs: int | None = None, **options):
@@ -522,7 +522,8 @@ def _offpolicy_changes(cfg: CompareConfig, out: Path) -> list[str] | None:
             started = True
             used = recorded_offpolicy(algo, json.loads(path.read_text())["offpolicy"])
             changes += [f"{algo} {k}: {used.get(k)} there, {v} asked"
-                        for k, v in resolve_offpolicy(algo, cfg.offpolicy.get(algo)).items() if used.get(k) != v]
+                        for k, v in resolve_offpolicy(algo, cfg.offpolicy.get(algo), cfg.env_kwargs).items()
+                        if used.get(k) != v]
     return changes if started else None
 
 

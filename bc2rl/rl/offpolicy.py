@@ -40,16 +40,16 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: gradient steps on the demonstrations alone before the first env step; DQN's ``margin`` and
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
 #: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
-#: keeps it constant; DQN's ``average_last``: the share of the run, at its end, over which the Q
-#: network's weights are averaged for the final model, 0 off). One gradient step per env step, of batch 128 for DQN, its rate decaying to 0
-#: (at a constant rate the final model fell below its best checkpoints): the settings measured in
-#: docs/RESULTS.md, "Few demonstrations" (``benchmarks/few_demos.py``'s offpolicy-decay group).
+#: for :func:`resolve_offpolicy`'s choice; DQN's ``average_last``: the share of the run, at its
+#: end, over which the Q network's weights are averaged for the final model, 0 off). One gradient
+#: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
+#: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 128, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "target_update_interval": 1, "tau": 0.005, "n_step": 3,
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
-            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": 0.0,
+            "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None,
             "average_last": 0.0},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
@@ -81,8 +81,9 @@ class OffPolicyError(Exception):
     """Off-policy settings that cannot run; the message says why and what to do."""
 
 
-def resolve_offpolicy(algo: str, overrides: dict | None = None) -> dict:
-    """``algo``'s default hyper-parameters with the given (non-None) overrides, checked (one line each)."""
+def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict | None = None) -> dict:
+    """``algo``'s default hyper-parameters with the given (non-None) overrides, checked (one line each),
+    for an env of ``env_kwargs`` (its reward mode chooses DQN's default ``learning_rate_end``)."""
     if algo not in OFFPOLICY_DEFAULTS:
         raise OffPolicyError(f"unknown off-policy algorithm {algo!r}: choose {' or '.join(OFFPOLICY_DEFAULTS)}")
     params = dict(OFFPOLICY_DEFAULTS[algo])
@@ -100,8 +101,8 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None) -> dict:
             raise OffPolicyError(f"--{key.replace('_', '-')} must be at least 1, got {params[key]}")
     if params["pretrain_steps"] < 0 or params["gradient_steps"] < 1 or params["learning_starts"] < 1:
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
-    if params["learning_rate_end"] is None:  # constant: resolved, so a run's config.json says what it used
-        params["learning_rate_end"] = params["learning_rate"]
+    if params["learning_rate_end"] is None:  # resolved, so a run's config.json says what it used
+        params["learning_rate_end"] = 0.0 if algo == "dqn" and decays_by_default(env_kwargs) else params["learning_rate"]
     if not 0 <= params["learning_rate_end"] <= params["learning_rate"]:
         raise OffPolicyError(f"--learning-rate-end {params['learning_rate_end']} must lie in 0..--learning-rate "
                              f"({params['learning_rate']}): the rate decays to it")
@@ -111,6 +112,16 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None) -> dict:
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
     return params
+
+
+def decays_by_default(env_kwargs: dict | None) -> bool:
+    """Whether DQN's learning rate decays to 0 by default: where the trained reward is sparse (there
+    the final model held its level better than at a constant rate), not where it is shaped (on
+    reach-valve the decay stalled learning); docs/RESULTS.md, "Few demonstrations". SAC's stays
+    constant (the decay was not measured on it)."""
+    from bc2rl.envs.options import with_defaults
+
+    return with_defaults(env_kwargs or {})["reward_mode"] == "sparse"
 
 
 def recorded_offpolicy(algo: str, recorded: dict) -> dict:

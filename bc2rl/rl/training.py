@@ -503,7 +503,7 @@ def offpolicy_inputs(cfg: RunConfig):
         raise RunError(f"{', '.join(ppo_given)} {'is' if len(ppo_given) == 1 else 'are'} PPO's: --algo {algo} "
                        "takes none (drop them)")
     try:
-        params = resolve_offpolicy(algo, cfg.offpolicy)
+        params = resolve_offpolicy(algo, cfg.offpolicy, cfg.env_kwargs)
     except OffPolicyError as e:
         raise RunError(str(e)) from None
     probe = make_env(cfg.task, **cfg.env_kwargs)
