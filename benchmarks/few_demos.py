@@ -59,9 +59,12 @@ GROUPS: dict[str, dict] = {
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
-#: quality"), with the off-policy learner (its default reward, shaped: reach's sparse and shaped agree on success).
+#: quality"), with the off-policy learner (its default reward, shaped: reach's sparse and shaped agree on success),
+#: at a constant rate and with the decaying one.
 REACH3 = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "timesteps": 50_000,
                       "offpolicy_kwargs": GROUPS["offpolicy"]["options"]["offpolicy_kwargs"]}, "methods": ["dqn_demo"]}
+REACH3_DECAY = {"options": {**REACH3["options"], "offpolicy_kwargs": GROUPS["offpolicy-decay"]["options"]["offpolicy_kwargs"]},
+                "methods": ["dqn_demo"]}
 REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, **GROUPS["nll"]["options"]},
               "methods": ["bc"]}
 #: How a group's BC is named in the table.
@@ -69,7 +72,7 @@ BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
 
 
 def bc_text(options: dict) -> str:
-    """What a group changes, as its rows name it: its BC, or its learner's decaying rate."""
+    """What a group changes, as its rows name it: its BC, or its learner's rate and weight averaging."""
     from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
 
     dqn = options.get("offpolicy_kwargs", {}).get("dqn", {})
@@ -173,6 +176,7 @@ def main() -> None:
              for setting in args.settings for group in args.groups]
     if args.reach:
         jobs.append(("reach-valve random, 3 expert", args.out / "reach-3", REACH3, "reach-3"))
+        jobs.append(("reach-valve random, 3 expert", args.out / "reach-3-decay", REACH3_DECAY, "reach-3"))
         jobs.append(("reach-valve random, 3 expert", args.out / "reach-3-nll", REACH3_NLL, "reach-3"))
     for label, folder, group, setting in jobs:
         if args.methods:
@@ -184,12 +188,13 @@ def main() -> None:
         parts = [group["methods"]] if not args.finished_only else [
             [m] if m == "bc" or "bc" not in group["methods"] else ["bc", m] for m in group["methods"]]
         for methods in parts:
+            given = options  # each part its own seeds: one part's count must not cap the next's
             if args.finished_only:
                 done = finished_seeds(folder, methods, options.get("seeds", args.seeds))
                 if not done:
                     continue
-                options = {**options, "seeds": done}
-            cmd = compare_args(folder, options, methods, args)
+                given = {**options, "seeds": done}
+            cmd = compare_args(folder, given, methods, args)
             res = run_compare(cmd, args)
             for method in methods if not args.finished_only else methods[-1:]:
                 m = res["methods"][method]
