@@ -286,7 +286,7 @@ class DemoDQN(DQN):
         self.averaged_updates, self._averaging = 0, False
         super().__init__(*args, **kwargs)
 
-    def learn(self, *args, **kwargs):
+    def learn(self, *args: Any, **kwargs: Any) -> DemoDQN:
         self._average, self.averaged_updates, self._averaging = None, 0, True
         try:
             return super().learn(*args, **kwargs)
