@@ -49,11 +49,13 @@ GROUPS: dict[str, dict] = {
     "offpolicy": {"options": {"timesteps": 50_000,
                               "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 3e-4}}},  # = its rate
                   "methods": ["dqn_demo"]},
-    # the same, its learning rate decaying linearly to 0 by the last env step (DQN's default now)
-    "offpolicy-decay": {"options": {"timesteps": 50_000,
-                                    "offpolicy_kwargs": {"dqn": {"batch_size": 128, "learning_rate_end": 0.0}}},
+    # the same, its learning rate decaying linearly to 0 by the last env step (DQN's default where the
+    # reward is sparse), without the weight averaging that is DQN's default beside the decay now
+    "offpolicy-decay": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {
+        "dqn": {"batch_size": 128, "learning_rate_end": 0.0, "average_last": 0.0}}},
                         "methods": ["dqn_demo"]},
-    # the same, its final Q network the average of its weights over the run's second half (SWA)
+    # the same, its final Q network the average of its weights over the run's second half (SWA; DQN's
+    # default beside the decay)
     "offpolicy-average": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {
         "dqn": {"batch_size": 128, "learning_rate_end": 0.0, "average_last": 0.5}}}, "methods": ["dqn_demo"]},
 }

@@ -113,6 +113,11 @@ def test_weight_averaging_gives_the_final_model_the_mean_of_the_last_updates(mak
     # DQN's rate decays to 0 by default where the reward is sparse, and stays constant where it is shaped
     assert resolve_offpolicy("dqn", {}, {"reward_mode": "sparse"})["learning_rate_end"] == 0.0
     assert resolve_offpolicy("dqn", {}, {})["learning_rate_end"] == resolve_offpolicy("dqn")["learning_rate"]
+    # and its weights are averaged over the second half by default where the rate decays to 0, only
+    assert resolve_offpolicy("dqn", {}, {"reward_mode": "sparse"})["average_last"] == 0.5
+    assert resolve_offpolicy("dqn", {"learning_rate_end": 0.0})["average_last"] == 0.5
+    assert resolve_offpolicy("dqn", {}, {})["average_last"] == 0.0
+    assert resolve_offpolicy("dqn", {"average_last": 0.0}, {"reward_mode": "sparse"})["average_last"] == 0.0
     with pytest.raises(OffPolicyError, match="--average-last 1.5 is outside"):
         resolve_offpolicy("dqn", {"average_last": 1.5})
     with pytest.raises(OffPolicyError, match="average_last is not sac's"):
@@ -205,7 +210,9 @@ def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
     del run["offpolicy"]["learning_rate_end"]
     path.write_text(json.dumps(run))
     grown = replace(cfg, seeds=2, offpolicy={"dqn": {**cfg.offpolicy["dqn"], "learning_rate_end": 0.0}})
-    with pytest.raises(ValueError, match=r"dqn learning_rate_end: 0.0003 there, 0.0 asked\): pass them in --offpolicy"):
+    # (and with the decay asked, the weight averaging that is its default)
+    with pytest.raises(ValueError, match=r"dqn learning_rate_end: 0.0003 there, 0.0 asked; dqn average_last: 0.0 "
+                                         r"there, 0.5 asked\): pass them in --offpolicy"):
         check_resumable(grown, tmp_path / "cmp")
     constant = {"dqn": {**cfg.offpolicy["dqn"], "learning_rate_end": 3e-4}}
     assert check_resumable(replace(cfg, offpolicy=constant), tmp_path / "cmp")["offpolicy"] == constant

@@ -295,8 +295,9 @@ def finetune(
                                                             "dqn's default 0 where the reward is sparse, constant "
                                                             "where it is shaped; sac's constant). " + OFF_HELP)] = None,
     average_last: Annotated[float | None, typer.Option(help="dqn: the final model's Q network is the average of its "
-                                                       "weights over this last share of the run (0: off, the "
-                                                       "default). " + OFF_HELP)] = None,
+                                                       "weights over this last share of the run (0: off; default "
+                                                       "0.5 where the rate decays to 0, off where it is "
+                                                       "constant). " + OFF_HELP)] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "

@@ -41,7 +41,8 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: ``margin_weight``: DQfD's large-margin loss; SAC's ``n_critics`` and ``target_subset``: RLPD's
 #: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
 #: for :func:`resolve_offpolicy`'s choice; DQN's ``average_last``: the share of the run, at its
-#: end, over which the Q network's weights are averaged for the final model, 0 off). One gradient
+#: end, over which the Q network's weights are averaged for the final model, 0 off, None for
+#: :func:`resolve_offpolicy`'s choice). One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -50,7 +51,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
             "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None,
-            "average_last": 0.0},
+            "average_last": None},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
@@ -83,7 +84,8 @@ class OffPolicyError(Exception):
 
 def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict | None = None) -> dict:
     """``algo``'s default hyper-parameters with the given (non-None) overrides, checked (one line each),
-    for an env of ``env_kwargs`` (its reward mode chooses DQN's default ``learning_rate_end``)."""
+    for an env of ``env_kwargs`` (its reward mode chooses DQN's default ``learning_rate_end``, and
+    where that rate decays to 0 its weights are averaged over the run's second half by default)."""
     if algo not in OFFPOLICY_DEFAULTS:
         raise OffPolicyError(f"unknown off-policy algorithm {algo!r}: choose {' or '.join(OFFPOLICY_DEFAULTS)}")
     params = dict(OFFPOLICY_DEFAULTS[algo])
@@ -103,6 +105,8 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
     if params["learning_rate_end"] is None:  # resolved, so a run's config.json says what it used
         params["learning_rate_end"] = 0.0 if algo == "dqn" and decays_by_default(env_kwargs) else params["learning_rate"]
+    if algo == "dqn" and params["average_last"] is None:  # the setting measured beside the decay, on with it
+        params["average_last"] = AVERAGE_LAST if params["learning_rate_end"] == 0.0 else 0.0
     if not 0 <= params["learning_rate_end"] <= params["learning_rate"]:
         raise OffPolicyError(f"--learning-rate-end {params['learning_rate_end']} must lie in 0..--learning-rate "
                              f"({params['learning_rate']}): the rate decays to it")
@@ -112,6 +116,11 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
     return params
+
+
+#: DQN's default ``average_last`` where its rate decays to 0: the second half of the run
+#: (docs/RESULTS.md, "Every method on the same demonstrations and budget").
+AVERAGE_LAST = 0.5
 
 
 def decays_by_default(env_kwargs: dict | None) -> bool:
