@@ -73,8 +73,9 @@ REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, *
 BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
 
 
-def bc_text(options: dict) -> str:
-    """What a group changes, as its rows name it: its BC, or its learner's rate and weight averaging."""
+def bc_text(options: dict, method: str = "bc") -> str:
+    """What a group changes, as its ``method`` row names it: its BC, BC's loss kept in PPO's, or its
+    learner's rate and weight averaging."""
     from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
 
     dqn = options.get("offpolicy_kwargs", {}).get("dqn", {})
@@ -82,7 +83,8 @@ def bc_text(options: dict) -> str:
     constant = end == dqn.get("learning_rate", OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])  # the group's own rate
     decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
     average = f", weights averaged over the last {dqn['average_last']:.0%}" if dqn.get("average_last") else ""
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + decay + average
+    term = " + BC's loss kept in PPO's (DAPG's term)" if method != "bc" and options.get("bc_reg_when") == "always" else ""
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + decay + average
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:
@@ -200,7 +202,7 @@ def main() -> None:
             res = run_compare(cmd, args)
             for method in methods if not args.finished_only else methods[-1:]:
                 m = res["methods"][method]
-                name = m["label"] + bc_text(group["options"])
+                name = m["label"] + bc_text(group["options"], method)
                 check = "met (≤ 20 %)" if method == "ppo" and m["heldout"]["iqm"]["iqm"] <= 0.20 + 1e-9 else (
                     "missed (≤ 20 %)" if method == "ppo" else target(setting, res, method))
                 lines.append(row(label, name, res, method, check))
