@@ -73,8 +73,8 @@ def run_rows(folder: Path, method: str) -> list[dict]:
     results = json.loads((folder / "results.json").read_text())
     cfg = results["config"]
     rows = []
-    for seed_dir in sorted(folder.glob("seed_*"), key=lambda p: int(p.name.split("_")[1])):
-        run = seed_dir / method
+    for seed in sorted(int(p.name.split("_")[1]) for p in folder.glob("seed_*")):
+        run = folder / f"seed_{seed}" / method
         done_file = run / "done.json"
         if not done_file.exists():
             continue
@@ -88,7 +88,7 @@ def run_rows(folder: Path, method: str) -> list[dict]:
                 raise SystemExit(f"{run}: the {name} model replays at {got.mean():.3f}, the compare recorded "
                                  f"{recorded:.3f}; rerun the compare with this code, then this script")
         rows.append({"run": str(folder.relative_to(REPO) if folder.is_relative_to(REPO) else folder),
-                     "method": method, "seed": int(seed_dir.name.split("_")[1]), "episodes": n,
+                     "method": method, "seed": seed,
                      "final": 100 * final.mean(), "best": 100 * best.mean(), **paired(final, best)})
     return rows
 

@@ -4,7 +4,8 @@
 
 Records 5 expert demonstrations of ``--task`` (random variant, sparse reward; Box actions for SAC),
 builds each learner as ``finetune`` does (its defaults, the demonstrations attached, BC's network
-architecture), fills its buffer with ``learning_starts`` env steps, then times ``--updates`` of its
+architecture; no pre-training, which does not change an update's cost), fills its buffer with
+``learning_starts`` env steps, then times ``--updates`` of its
 own ``train`` (one gradient step each: a batch drawn half from the demonstrations, the loss, the
 backward pass, the target update). A run of few demonstrations makes one such step per env step
 (docs/RESULTS.md, "Few demonstrations"): the column "50,000 updates" is that run's training
@@ -64,17 +65,14 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)  # one core per run, as a compare's jobs train
     tmp = Path(tempfile.mkdtemp(prefix="update_cost_"))
+    root, options = tmp / "demos", {**get_task(args.task).env_kwargs("random"), "reward_mode": "sparse"}
     rows = []
     try:
+        env = make_env(args.task, **options)  # recorded with keys; SAC replays them as its Box actions
+        record(env, ExpertCommands(env, seed=0), DatasetWriter(root, args.task, env, options), 5)
+        env.close()
         for name, algo, overrides, extra in LEARNERS:
-            env_kwargs = {**get_task(args.task).env_kwargs("random"), "reward_mode": "sparse", **extra}
-            root = tmp / "demos"
-            if not root.exists():  # recorded with keys; SAC replays them as its Box actions
-                options = {k: v for k, v in env_kwargs.items() if k != "continuous"}
-                env = make_env(args.task, **options)
-                record(env, ExpertCommands(env, seed=0), DatasetWriter(root, args.task, env, options), 5)
-                env.close()
-            seconds = time_updates(args.task, algo, overrides, env_kwargs, root, args.updates)
+            seconds = time_updates(args.task, algo, overrides, {**options, **extra}, root, args.updates)
             rows.append((name, seconds))
             print(f"{name}: {1000 * seconds:.1f} ms per update")
     finally:
