@@ -39,9 +39,8 @@ GROUPS: dict[str, dict] = {
     "nll": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "bc_ppo"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
-    # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget;
-    # one seed: it ended below BC there, as plain BC→PPO did, and the machine's time went to the others
-    "weighted-term": {"options": {"seeds": 1, "bc_class_weighting": "inverse", "bc_reg_when": "always",
+    # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget
+    "weighted-term": {"options": {"bc_class_weighting": "inverse", "bc_reg_when": "always",
                                   "bc_reg_weight": 1.0, "bc_reg_steps": 100_000}, "methods": ["bc", "bc_ppo"]},
     # DQN with the demonstrations in every batch (RLPD's share, DQfD's margin, pre-training): one
     # gradient step per env step costs more than PPO's updates, so half the env steps, batch 128
@@ -58,6 +57,11 @@ GROUPS: dict[str, dict] = {
     # default beside the decay)
     "offpolicy-average": {"options": {"timesteps": 50_000, "offpolicy_kwargs": {
         "dqn": {"batch_size": 128, "learning_rate_end": 0.0, "average_last": 0.5}}}, "methods": ["dqn_demo"]},
+    # SAC on the Box actions with the demonstrations in every batch (RLPD: its LayerNorm critics of
+    # 256, 256 ReLU, 4 of them, the target's minimum over 2; no pre-training), the off-policy budget
+    "sac": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True}, "offpolicy_kwargs": {
+        "sac": {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2}}},
+            "methods": ["sac_demo"]},
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
@@ -84,7 +88,8 @@ def bc_text(options: dict, method: str = "bc") -> str:
     decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
     average = f", weights averaged over the last {dqn['average_last']:.0%}" if dqn.get("average_last") else ""
     term = " + BC's loss kept in PPO's (DAPG's term)" if method != "bc" and options.get("bc_reg_when") == "always" else ""
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + decay + average
+    box = ", Box actions" if options.get("env_kwargs", {}).get("continuous") else ""
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + decay + average + box
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:

@@ -32,8 +32,11 @@ from bc2rl.teleop.recorder import ExpertCommands, record
 #: The learners timed: name, algorithm, overrides of its defaults, env options beyond the variant's.
 LEARNERS = (
     ("DQN (DemoDQN, its defaults)", "dqn", {}, {}),
-    ("SAC (DemoSAC, its defaults: 4 LayerNorm critics)", "sac", {}, {"continuous": True}),
-    ("SAC with 2 critics", "sac", {"n_critics": 2, "target_subset": 2}, {"continuous": True}),
+    ("SAC (DemoSAC, its defaults: RLPD's critics, 4 LayerNorm ones of 256, 256 ReLU)", "sac", {}, {"continuous": True}),
+    ("SAC with BC's critics (4 LayerNorm ones of 400, 400 tanh, the actor's)", "sac",
+     {"critic_hidden": [400, 400], "critic_activation": "tanh"}, {"continuous": True}),
+    ("SAC with BC's critics, 2 of them", "sac",
+     {"critic_hidden": [400, 400], "critic_activation": "tanh", "n_critics": 2, "target_subset": 2}, {"continuous": True}),
 )
 RUN_UPDATES = 50_000
 

@@ -159,12 +159,22 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
 def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "sac"
     r = run_cli("finetune", "--task", "reach-valve", "--algo", "sac", "--dataset", str(dataset), "--env-kwargs",
-                '{"continuous": true}', "--timesteps", "200", "--n-critics", "3", "--out", str(out), *SMALL)
+                '{"continuous": true}', "--timesteps", "200", "--n-critics", "3", "--critic-hidden", "32,32", "--out",
+                str(out), *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     model = DemoSAC.load(str(out / "sac.zip"), device="cpu")
     critics = model.policy.critic
     assert isinstance(critics, LayerNormCritic) and len(critics.q_networks) == 3
-    assert any(isinstance(m, th.nn.LayerNorm) for m in critics.q_networks[0])
+    # critics of their own layers (ReLU, RLPD's, by default) beside the actor of BC's architecture, as saved
+    layers = critics.q_networks[0]
+    assert [m.out_features for m in layers if isinstance(m, th.nn.Linear)] == [32, 32, 1]
+    assert any(isinstance(m, th.nn.LayerNorm) for m in layers) and any(isinstance(m, th.nn.ReLU) for m in layers)
+    actor = [m for m in model.policy.actor.latent_pi if isinstance(m, th.nn.Linear)]
+    assert [m.out_features for m in actor] == [400, 400] and isinstance(model.policy.actor.latent_pi[1], th.nn.Tanh)
+    assert (resolve_offpolicy("sac")["critic_hidden"], resolve_offpolicy("sac")["critic_activation"]) == ([256, 256], "relu")
+    for bad, message in (({"critic_hidden": [256, 0]}, "--critic-hidden"), ({"critic_activation": "gelu"}, "choose")):
+        with pytest.raises(OffPolicyError, match=message):
+            resolve_offpolicy("sac", bad)
     assert model.critic_target.target_subset == 2
     obs, act = th.zeros(4, model.observation_space.shape[0]), th.zeros(4, model.action_space.shape[0])
     assert len(model.critic_target(obs, act)) == 2 and len(critics(obs, act)) == 3

@@ -18,11 +18,11 @@ from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES
 
 
-def _parse_hidden(hidden: str) -> list[int]:
+def _parse_hidden(hidden: str, flag: str = "--hidden") -> list[int]:
     try:
         return [int(h) for h in hidden.split(",")]
     except ValueError:
-        raise UserError(f"--hidden {hidden!r}: give layer sizes separated by commas, e.g. 400,400") from None
+        raise UserError(f"{flag} {hidden!r}: give layer sizes separated by commas, e.g. 400,400") from None
 
 
 @app.command()
@@ -300,6 +300,10 @@ def finetune(
                                                        "constant). " + OFF_HELP)] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
+    critic_hidden: Annotated[str | None, typer.Option(help="sac: the critics' hidden layer sizes, e.g. 256,256 "
+                                                      "(RLPD's, the default; the actor's are BC's). " + OFF_HELP)] = None,
+    critic_activation: Annotated[str | None, typer.Option(help="sac: the critics' activation (relu, RLPD's, the "
+                                                          "default; tanh or elu). " + OFF_HELP)] = None,
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "
                                                            "policy step an operator took over from. " + OFF_HELP)] = None,
     overwrite: Overwrite = False,
@@ -334,7 +338,9 @@ def finetune(
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,
            "exploration_final_eps": exploration_final_eps, "exploration_fraction": exploration_fraction,
            "n_critics": n_critics, "target_subset": target_subset, "takeover_penalty": takeover_penalty,
-           "learning_rate_end": learning_rate_end, "average_last": average_last}
+           "learning_rate_end": learning_rate_end, "average_last": average_last,
+           "critic_hidden": _parse_hidden(critic_hidden, "--critic-hidden") if critic_hidden else None,
+           "critic_activation": critic_activation}
     off_given = [k for k, v in off.items() if v is not None] + (["dataset"] if dataset else [])
     if algo == "ppo" and off_given:
         raise UserError(f"{_flags(off_given)} {'is' if len(off_given) == 1 else 'are'} for --algo dqn or sac: "

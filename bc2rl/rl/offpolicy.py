@@ -42,7 +42,9 @@ from bc2rl.policy.network import ACTIVATIONS, architecture
 #: ensemble; ``learning_rate_end``: the rate decays linearly to it by the run's last env step, None
 #: for :func:`resolve_offpolicy`'s choice; DQN's ``average_last``: the share of the run, at its
 #: end, over which the Q network's weights are averaged for the final model, 0 off, None for
-#: :func:`resolve_offpolicy`'s choice). One gradient
+#: :func:`resolve_offpolicy`'s choice; SAC's ``critic_hidden`` and ``critic_activation``: its critics'
+#: layers, RLPD's 256, 256 ReLU (about half the update time of BC's 400, 400 tanh: docs/BENCHMARKS.md,
+#: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture). One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -55,7 +57,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
-            "learning_rate_end": None},
+            "learning_rate_end": None, "critic_hidden": [256, 256], "critic_activation": "relu"},
 }
 ALGOS = ("ppo", *OFFPOLICY_DEFAULTS)
 #: The action space each off-policy algorithm learns.
@@ -115,6 +117,14 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
     if algo == "sac" and not 1 <= params["target_subset"] <= params["n_critics"]:
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
+    if algo == "sac" and params["critic_activation"] not in (None, *ACTIVATIONS):
+        raise OffPolicyError(f"--critic-activation {params['critic_activation']!r} is unknown: choose "
+                             f"{', '.join(ACTIVATIONS)}")
+    if algo == "sac" and params["critic_hidden"] is not None:
+        hidden = params["critic_hidden"]
+        if not hidden or not all(isinstance(h, int) and h > 0 for h in hidden):
+            raise OffPolicyError(f"--critic-hidden {hidden!r}: give positive layer sizes, e.g. 256,256")
+        params["critic_hidden"] = list(hidden)
     return params
 
 
@@ -136,7 +146,8 @@ def decays_by_default(env_kwargs: dict | None) -> bool:
 def recorded_offpolicy(algo: str, recorded: dict) -> dict:
     """The off-policy settings a run's config.json records, with those it predates filled as they
     were then (a constant learning rate, no weight averaging)."""
-    legacy = {"learning_rate_end": recorded.get("learning_rate"), **({"average_last": 0.0} if algo == "dqn" else {})}
+    legacy = {"learning_rate_end": recorded.get("learning_rate"),
+              **({"average_last": 0.0} if algo == "dqn" else {"critic_hidden": None, "critic_activation": None})}
     return {**legacy, **recorded}
 
 
@@ -430,18 +441,22 @@ class LayerNormCritic(ContinuousCritic):
 
 
 class LayerNormSACPolicy(SACPolicy):
-    """SB3's SAC policy whose critics are :class:`LayerNormCritic`."""
+    """SB3's SAC policy whose critics are :class:`LayerNormCritic`, of activation ``critic_activation``
+    (a name of :data:`bc2rl.policy.network.ACTIVATIONS`; None: the actor's)."""
 
-    def __init__(self, *args, layer_norm: bool = True, **kwargs) -> None:
-        self.layer_norm = layer_norm
+    def __init__(self, *args, layer_norm: bool = True, critic_activation: str | None = None, **kwargs) -> None:
+        self.layer_norm, self.critic_activation = layer_norm, critic_activation
         super().__init__(*args, **kwargs)
 
     def make_critic(self, features_extractor=None) -> LayerNormCritic:
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        if self.critic_activation is not None:
+            critic_kwargs = {**critic_kwargs, "activation_fn": ACTIVATIONS[self.critic_activation]}
         return LayerNormCritic(**critic_kwargs, layer_norm=self.layer_norm).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "layer_norm": self.layer_norm}
+        return {**super()._get_constructor_parameters(), "layer_norm": self.layer_norm,
+                "critic_activation": self.critic_activation}
 
 
 class DemoSAC(SAC):
@@ -486,8 +501,10 @@ def build_offpolicy(algo: str, params: dict, env, arch: dict | None, seed: int):
                        exploration_final_eps=p["exploration_final_eps"], max_grad_norm=p["max_grad_norm"],
                        policy_kwargs=net, margin=p["margin"], margin_weight=p["margin_weight"],
                        double_q=p["double_q"], average_last=p["average_last"], **common)
+    arch_of = {"pi": list(arch["hidden"]), "qf": list(p["critic_hidden"] or arch["hidden"])}
     return DemoSAC(LayerNormSACPolicy, env, ent_coef=p["ent_coef"], target_subset=p["target_subset"],
-                   policy_kwargs={**net, "n_critics": p["n_critics"], "layer_norm": p["layer_norm"]}, **common)
+                   policy_kwargs={**net, "net_arch": arch_of, "n_critics": p["n_critics"], "layer_norm": p["layer_norm"],
+                                  "critic_activation": p["critic_activation"]}, **common)
 
 
 #: The SB3 class that opens each algorithm's saved model.
