@@ -26,17 +26,18 @@ from report import machine, rerun_command, write_section
 from bc2rl.datasets.lerobot_io import DatasetWriter
 from bc2rl.datasets.transitions import demonstration_transitions
 from bc2rl.envs import get_task, make_env
+from bc2rl.policy.network import DEFAULT_ARCHITECTURE
 from bc2rl.rl.offpolicy import attach_demonstrations, build_offpolicy, resolve_offpolicy
 from bc2rl.teleop.recorder import ExpertCommands, record
 
+#: SAC's critics of BC's architecture, the actor's.
+BC_CRITICS = {"critic_hidden": DEFAULT_ARCHITECTURE["hidden"], "critic_activation": DEFAULT_ARCHITECTURE["activation"]}
 #: The learners timed: name, algorithm, overrides of its defaults, env options beyond the variant's.
 LEARNERS = (
     ("DQN (DemoDQN, its defaults)", "dqn", {}, {}),
     ("SAC (DemoSAC, its defaults: RLPD's critics, 4 LayerNorm ones of 256, 256 ReLU)", "sac", {}, {"continuous": True}),
-    ("SAC with BC's critics (4 LayerNorm ones of 400, 400 tanh, the actor's)", "sac",
-     {"critic_hidden": [400, 400], "critic_activation": "tanh"}, {"continuous": True}),
-    ("SAC with BC's critics, 2 of them", "sac",
-     {"critic_hidden": [400, 400], "critic_activation": "tanh", "n_critics": 2, "target_subset": 2}, {"continuous": True}),
+    ("SAC with BC's critics (4 LayerNorm ones of 400, 400 tanh, the actor's)", "sac", BC_CRITICS, {"continuous": True}),
+    ("SAC with BC's critics, 2 of them", "sac", {**BC_CRITICS, "n_critics": 2, "target_subset": 2}, {"continuous": True}),
 )
 RUN_UPDATES = 50_000
 
