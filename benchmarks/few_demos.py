@@ -8,8 +8,9 @@ group is the methods that share one BC configuration (today's MSE as recorded, t
 BC of ``--bc-class-weighting inverse``, or the negative log-likelihood on every demonstration of
 ``--bc-loss nll --bc-val-fraction 0``) and any options of their own. PPO from
 scratch uses no demonstrations and runs once (``runs/few/scratch``). Resumable: rerun the same
-command and finished runs are kept. The table goes into docs/RESULTS.md between this script's
-markers, with every row's command, and the issue's targets checked: from 20 demonstrations ≥ 95 %
+command and finished runs are kept. The whole table (every setting and group, with ``--reach``)
+goes into docs/RESULTS.md between this script's markers, a part of it into ``<out>/few_demos.md``,
+with every row's command, and the issue's targets checked: from 20 demonstrations ≥ 95 %
 held-out (IQM) with every seed ≥ 90 % within the budget; from 5, ≥ 90 %; the final model within
 3 points of its best checkpoint; PPO from scratch ≤ 20 %.
 """
@@ -37,6 +38,10 @@ GROUPS: dict[str, dict] = {
     "today": {"options": {}, "methods": ["bc", "bc_ppo", "residual_bc"]},
     # the demonstrated key's log-likelihood, every demonstration trained on: what the peers' BC does
     "nll": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "bc_ppo"]},
+    # the same BC→PPO, PPO's learning rate decaying linearly to 0 by the last env step and its final
+    # policy the average of its weights over the run's second half (what held DQN's final model near its best)
+    "nll-average": {"options": {**{f"bc_{k}": v for k, v in NLL_BC.items()},
+                                "ppo_kwargs": {"learning_rate_end": 0.0, "average_last": 0.5}}, "methods": ["bc", "bc_ppo"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
     # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget
@@ -77,19 +82,26 @@ REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, *
 BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
 
 
+def schedule_text(schedule: dict, rate: float) -> str:
+    """A learner's learning-rate schedule and weight averaging as a row names them (``rate``: its
+    rate unless ``schedule`` sets one)."""
+    end = schedule.get("learning_rate_end")
+    constant = end == schedule.get("learning_rate", rate)
+    decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
+    return decay + (f", weights averaged over the last {schedule['average_last']:.0%}" if schedule.get("average_last") else "")
+
+
 def bc_text(options: dict, method: str = "bc") -> str:
     """What a group changes, as its ``method`` row names it: its BC, BC's loss kept in PPO's, or its
     learner's rate and weight averaging."""
     from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
+    from bc2rl.rl.training import PRESETS
 
-    dqn = options.get("offpolicy_kwargs", {}).get("dqn", {})
-    end = dqn.get("learning_rate_end")
-    constant = end == dqn.get("learning_rate", OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])  # the group's own rate
-    decay = "" if end is None else ", constant learning rate" if constant else f", learning rate decayed to {end:g}"
-    average = f", weights averaged over the last {dqn['average_last']:.0%}" if dqn.get("average_last") else ""
+    dqn = schedule_text(options.get("offpolicy_kwargs", {}).get("dqn", {}), OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])
+    ppo = "" if method == "bc" else schedule_text(options.get("ppo_kwargs", {}), PRESETS["default"]["learning_rate"])
     term = " + BC's loss kept in PPO's (DAPG's term)" if method != "bc" and options.get("bc_reg_when") == "always" else ""
     box = ", Box actions" if options.get("env_kwargs", {}).get("continuous") else ""
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + decay + average + box
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + dqn + ppo + box
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:
@@ -213,8 +225,13 @@ def main() -> None:
                 lines.append(row(label, name, res, method, check))
             commands.append(f"- {label}, {', '.join(methods)}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", "Each compare's command:", "", *commands, ""]
-    write_section("few_demos", "\n".join(lines), doc=DOC)
-    print("wrote", DOC)
+    # only the whole table replaces RESULTS.md's: a run of some settings or groups would shrink it
+    whole = (set(args.settings) == set(SETTINGS) and set(args.groups) == set(GROUPS) and args.reach
+             and not args.methods)
+    doc = DOC if whole else args.out / "few_demos.md"
+    write_section("few_demos", "\n".join(lines), doc=doc)
+    print("wrote", doc, "" if whole else "(a part of the table: RESULTS.md takes the whole, every setting and "
+          "group with --reach, e.g. with --finished-only)")
 
 
 if __name__ == "__main__":

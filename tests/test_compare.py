@@ -188,6 +188,14 @@ def test_scratch_only_compare_records_no_demonstrations(tmp_path, monkeypatch):
         CompareConfig(**{**RESUMING, "methods": ("ppo", "bc_ppo")})
     with pytest.raises(ValueError, match="unknown methods"):
         CompareConfig(**{**RESUMING, "methods": ("ppo", "dqn")})
+    # every PPO method takes the compare's PPO settings over the preset's; bad ones are refused before any run
+    scheduled = CompareConfig(**{**RESUMING, "ppo": {"learning_rate_end": 0.0, "average_last": 0.5}})
+    run = compare_mod.ppo_run_config(scheduled, 0, {}, None, {})
+    assert run.ppo["learning_rate_end"] == 0.0 and run.ppo["average_last"] == 0.5 and run.ppo["n_steps"] == 64
+    for bad, said in (({"average_last": 2.0}, "--ppo-kwargs: --average-last 2.0 is outside"),
+                      ({"lr": 0.1}, "--ppo-kwargs: unknown hyper-parameters")):
+        with pytest.raises(ValueError, match=said):
+            CompareConfig(**{**RESUMING, "ppo": bad})
 
 
 def _outcomes(summary: dict) -> str:
@@ -251,7 +259,8 @@ def test_compare_cli_refuses_bad_options_in_one_line(tmp_path, run_cli):
                         (["--bc-reg-target", "expert"], "unknown BC term target 'expert'"),
                         (["--actor-lr-scale", "2"], "learning-rate scale must be in (0, 1]"),
                         (["--methods", ","], "--methods names no method"),
-                        (["--bc-class-weighting", "focal"], "unknown --bc-class-weighting 'focal'"))):
+                        (["--bc-class-weighting", "focal"], "unknown --bc-class-weighting 'focal'"),
+                        (["--ppo-kwargs", "[0.5]"], "--ppo-kwargs must be a JSON object, e.g."))):
         args = ["compare", "--task", "reach-valve", "--out", str(tmp_path / "c"), *flags]
         # the first through cli.py in a process of its own, the rest in this one (the same entry point)
         r = subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True) if i == 0 \

@@ -213,6 +213,32 @@ def test_finetune_cli_with_the_warm_start_preparations(bc_run, tmp_path, run_cli
     assert report["value_targets"] == {"reward_mode": "shaped", "how": "recorded"}
 
 
+def test_ppo_decays_its_rate_and_saves_the_mean_of_its_last_policies(make, tmp_path):
+    ppo = resolve_ppo("default", {**SMALL, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "learning_rate_end": 0.0,
+                                  "average_last": 0.5})
+    model = build_model(_cfg(ppo=ppo), make("reach-valve"))
+    snapshots, train, rates = [], model.train, []
+
+    def spy():
+        train()
+        rates.append(model.policy.optimizer.param_groups[0]["lr"])
+        if model._current_progress_remaining <= 0.5:
+            snapshots.append([p.detach().clone() for p in model.policy.parameters()])
+
+    model.train = spy
+    model.learn(256)  # 8 rollouts of 32
+    assert rates[0] == pytest.approx(3e-4 * (1 - 32 / 256)) and rates[-1] == 0.0  # linear to 0 by the last step
+    assert model.averaged_updates == len(snapshots) == 5 and not th.equal(snapshots[0][0], snapshots[-1][0])
+    mean = [th.stack(ps).mean(dim=0) for ps in zip(*snapshots)]
+    model.save(tmp_path / "ppo.zip")
+    for p, m in zip(PPO.load(str(tmp_path / "ppo.zip"), device="cpu").policy.parameters(), mean, strict=True):
+        th.testing.assert_close(p.detach(), m)
+    for bad, said in (({"learning_rate_end": 1.0}, "--learning-rate-end 1.0 must lie in 0..--learning-rate"),
+                      ({"average_last": -0.1}, "--average-last -0.1 is outside"), ({"lr": 1.0}, "unknown hyper")):
+        with pytest.raises(RunError, match=said):
+            resolve_ppo("default", bad)
+
+
 def test_stabiliser_schedules():
     s = Stabilisers(critic_warmup_steps=100, actor_lr_ramp_steps=100, bc_reg_weight=2.0, bc_reg_steps=200)
     assert s.actor_factor(50) == 0.0 and s.bc_weight(50) == 0.0
@@ -319,7 +345,8 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path, run_cli):
                  "--out", str(tmp_path / "ft"), *SMALL_ARGS)
     assert ft.returncode == 0, ft.stderr[-3000:]
     # test_ctrl_c_saves_the_model runs train in a process of its own
-    tr = run_cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
+    tr = run_cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"),
+                 "--learning-rate-end", "0", "--average-last", "0.5", *SMALL_ARGS)
     assert tr.returncode == 0, tr.stderr[-3000:]
     for run in ("ft", "ppo"):
         folder = tmp_path / run
@@ -339,6 +366,11 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path, run_cli):
         assert "warmstart/bc_loss" not in (folder / "progress.csv").read_text().splitlines()[0]
         if run == "ft":
             assert config["warm_start_report"]["bc_term"].startswith("off: the BC run finished")
+            # a constant rate (resolved to it) and no averaging unless asked
+            assert config["ppo"]["learning_rate_end"] == config["ppo"]["learning_rate"]
+            assert config["ppo"]["average_last"] == 0.0 and "averaged_updates" not in config["result"]
+        else:  # 2 rollouts of 2 × 128 steps: both updates come at or after the run's half
+            assert config["ppo"]["learning_rate_end"] == 0.0 and config["result"]["averaged_updates"] == 2
     again = run_cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"), *SMALL_ARGS)
     assert again.returncode == 2 and "already exists" in again.stderr
 

@@ -103,17 +103,19 @@ BC_EPOCHS_HELP = (f"BC epochs (default: BC's, at most {DEFAULT_EPOCHS} or {MIN_S
                   "with early stopping; the thesis warm-started from 1 and 10).")
 
 
-def _json_option(text: str | None, flag: str) -> dict:
+def _json_option(text: str | None, flag: str, nested: bool = True) -> dict:
+    """A JSON option's object: of objects keyed by algorithm (``nested``), or of values."""
     import json
 
+    example = '\'{"dqn": {"n_step": 10}}\'' if nested else '\'{"learning_rate_end": 0.0}\''
     if text is None:
         return {}
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:
-        raise UserError(f"{flag} is not JSON ({e.msg}): give an object, e.g. '{{\"dqn\": {{\"n_step\": 10}}}}'") from None
-    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
-        raise UserError(f"{flag} must be a JSON object of objects, e.g. '{{\"dqn\": {{\"n_step\": 10}}}}'")
+        raise UserError(f"{flag} is not JSON ({e.msg}): give an object, e.g. {example}") from None
+    if not isinstance(value, dict) or (nested and not all(isinstance(v, dict) for v in value.values())):
+        raise UserError(f"{flag} must be a JSON object{' of objects' if nested else ''}, e.g. {example}")
     return value
 
 
@@ -161,6 +163,9 @@ def compare(
                                                 "bc2rl.rl.offpolicy.OFFPOLICY_DEFAULTS, as JSON keyed by algorithm, "
                                                 "e.g. '{\"dqn\": {\"n_step\": 10}}'."),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
+    ppo_kwargs: str | None = typer.Option(None, help="Every PPO method's hyper-parameters over the preset's "
+                                          "(bc2rl.rl.training.PRESETS), as JSON, e.g. '{\"learning_rate_end\": 0.0, "
+                                          "\"average_last\": 0.5}'."),
     eval_freq: int = typer.Option(2_000, min=1, help="Env steps between curve evaluations."),
     eval_episodes: int = typer.Option(50, min=1, help="Curve episodes per evaluation (fixed seeds)."),
     heldout_episodes: int = typer.Option(HELDOUT_EPISODES, min=1, help="Held-out episodes per final policy and mode."),
@@ -200,6 +205,7 @@ def compare(
                             curriculum={k: v for k, v in (("threshold", curriculum_threshold),
                                                           ("task_share", task_start_share)) if v is not None},
                             offpolicy=_json_option(offpolicy_kwargs, "--offpolicy-kwargs"),
+                            ppo=_json_option(ppo_kwargs, "--ppo-kwargs", nested=False),
                             workers=workers, backend=backend, ray_address=ray_address)
         with Progress(console=console) as progress:
             bar = progress.add_task(f"compare {task} ({variant})", total=seeds)

@@ -195,10 +195,11 @@ def _flags(names: list[str]) -> str:
 
 
 def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps, n_epochs,
-                   batch_size, n_steps, gae_lambda) -> dict:
+                   batch_size, n_steps, gae_lambda, learning_rate_end=None, average_last=None) -> dict:
     return {"learning_rate": learning_rate, "gamma": gamma, "ent_coef": ent_coef, "clip_range": clip_range,
             "clip_range_end": clip_range_end, "clip_decay_steps": clip_decay_steps, "n_epochs": n_epochs,
-            "batch_size": batch_size, "n_steps": n_steps, "gae_lambda": gae_lambda}
+            "batch_size": batch_size, "n_steps": n_steps, "gae_lambda": gae_lambda,
+            "learning_rate_end": learning_rate_end, "average_last": average_last}
 
 
 @app.command()
@@ -290,14 +291,14 @@ def finetune(
     exploration_eps: Annotated[float | None, typer.Option(help="dqn: ε at the start. " + OFF_HELP)] = None,
     exploration_final_eps: Annotated[float | None, typer.Option(help="dqn: ε at the end of its decay. " + OFF_HELP)] = None,
     exploration_fraction: Annotated[float | None, typer.Option(help="dqn: share of the run over which ε decays. " + OFF_HELP)] = None,
-    learning_rate_end: Annotated[float | None, typer.Option(help="dqn, sac: the learning rate decays linearly to "
-                                                            "this by the last env step (equal to the rate: constant; "
-                                                            "dqn's default 0 where the reward is sparse, constant "
-                                                            "where it is shaped; sac's constant). " + OFF_HELP)] = None,
-    average_last: Annotated[float | None, typer.Option(help="dqn: the final model's Q network is the average of its "
-                                                       "weights over this last share of the run (0: off; default "
-                                                       "0.5 where the rate decays to 0, off where it is "
-                                                       "constant). " + OFF_HELP)] = None,
+    learning_rate_end: Annotated[float | None, typer.Option(help="The learning rate decays linearly to this by the "
+                                                            "last env step (equal to the rate: constant; dqn's "
+                                                            "default 0 where the reward is sparse, constant where "
+                                                            "it is shaped; ppo's and sac's constant).")] = None,
+    average_last: Annotated[float | None, typer.Option(help="ppo, dqn: the final model is the average of the weights "
+                                                       "(ppo: the policy's, dqn: the Q network's) over this last "
+                                                       "share of the run (0: off; dqn's default 0.5 where its rate "
+                                                       "decays to 0, off where it is constant; ppo's off).")] = None,
     n_critics: Annotated[int | None, typer.Option(help="sac: critics in the ensemble. " + OFF_HELP)] = None,
     target_subset: Annotated[int | None, typer.Option(help="sac: critics the target's minimum takes, drawn at random. " + OFF_HELP)] = None,
     critic_hidden: Annotated[str | None, typer.Option(help="sac: the critics' hidden layer sizes, e.g. 256,256 "
@@ -338,7 +339,6 @@ def finetune(
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,
            "exploration_final_eps": exploration_final_eps, "exploration_fraction": exploration_fraction,
            "n_critics": n_critics, "target_subset": target_subset, "takeover_penalty": takeover_penalty,
-           "learning_rate_end": learning_rate_end, "average_last": average_last,
            "critic_hidden": _parse_hidden(critic_hidden, "--critic-hidden") if critic_hidden else None,
            "critic_activation": critic_activation}
     off_given = [k for k, v in off.items() if v is not None] + (["dataset"] if dataset else [])
@@ -346,7 +346,8 @@ def finetune(
         raise UserError(f"{_flags(off_given)} {'is' if len(off_given) == 1 else 'are'} for --algo dqn or sac: "
                         "pass --algo dqn|sac, or drop them")
     if algo != "ppo":
-        shared = {"learning_rate": learning_rate, "gamma": gamma, "batch_size": batch_size}
+        shared = {"learning_rate": learning_rate, "gamma": gamma, "batch_size": batch_size,
+                  "learning_rate_end": learning_rate_end, "average_last": average_last}
         if ppo_given:
             raise UserError(f"{_flags(ppo_given)} {'is' if len(ppo_given) == 1 else 'are'} PPO's: --algo {algo} takes none "
                             "(drop them)")
@@ -380,7 +381,8 @@ def finetune(
                                    task_start_share, jsrl_horizon)
     _run_ppo(task, out, timesteps, init, variant, preset, n_envs or 2, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), stabilisers, warm_start, env_kwargs,
+                                       n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
+             stabilisers, warm_start, env_kwargs,
              residual=spec, vec_env=vec_env, torch_threads=torch_threads,
              demo_resets=explore if demo_resets else None, jsrl=explore if jsrl else None)
 
@@ -431,6 +433,10 @@ def train(
     batch_size: PPOInt = None,
     n_steps: PPOIntPerEnv = None,
     gae_lambda: PPOFloat = None,
+    learning_rate_end: Annotated[float | None, typer.Option(help="The learning rate decays linearly to this by the "
+                                                            "last env step (default: constant).")] = None,
+    average_last: Annotated[float | None, typer.Option(help="The final model is the average of the policy's weights "
+                                                       "over this last share of the run (default: 0, off).")] = None,
     overwrite: Overwrite = False,
 ) -> None:
     """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
@@ -438,7 +444,8 @@ def train(
 
     _run_ppo(task, out, timesteps, None, variant, preset, n_envs, seed, eval_freq, eval_episodes, stochastic_eval,
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
-                                       n_epochs, batch_size, n_steps, gae_lambda), dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
+                                       n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
+             dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
              env_kwargs, vec_env=vec_env, torch_threads=torch_threads)
 
 

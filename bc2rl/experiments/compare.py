@@ -102,6 +102,7 @@ class CompareConfig:
     #: (``horizon``: the JSRL method's only)
     curriculum: dict = field(default_factory=dict)
     offpolicy: dict = field(default_factory=dict)  # per algorithm ("dqn", "sac"): overrides of OFFPOLICY_DEFAULTS
+    ppo: dict = field(default_factory=dict)  # every PPO method's overrides of the preset (bc2rl.rl.training.PRESETS)
     workers: int = 0  # 0: one per core, at most one per seed
     backend: str = "local"  # local | ray (bc2rl.experiments.backends)
     ray_address: str | None = None  # a Ray cluster to join (None: RAY_ADDRESS, or an embedded Ray)
@@ -151,6 +152,12 @@ class CompareConfig:
                 resolve_offpolicy(algo, overrides, self.env_kwargs)
         except OffPolicyError as e:
             raise ValueError(f"--offpolicy-kwargs: {e}") from None
+        from bc2rl.rl.training import RunError, resolve_ppo
+
+        try:
+            resolve_ppo(self.preset, self.ppo)
+        except RunError as e:
+            raise ValueError(f"--ppo-kwargs: {e}") from None
         try:
             Stabilisers(**self.stabilisers)
         except TypeError as e:
@@ -216,7 +223,7 @@ def ppo_run_config(cfg: CompareConfig, seed: int, env_kwargs: dict, init: str | 
 
     prep = dict(NO_WARM_START_PREP) if init is None else dict(cfg.warm_start if warm_start is None else warm_start)
     return RunConfig(task=cfg.task, timesteps=timesteps or cfg.timesteps, env_kwargs=env_kwargs, preset=cfg.preset,
-                     ppo=resolve_ppo(cfg.preset), stabilisers=dict(stabilisers), warm_start=prep, init=init,
+                     ppo=resolve_ppo(cfg.preset, cfg.ppo), stabilisers=dict(stabilisers), warm_start=prep, init=init,
                      residual=residual, n_envs=1, seed=seed, eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
                      eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9, demo_resets=demo_resets,
                      jsrl=jsrl)
@@ -446,7 +453,7 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
     lerobot = [LABELS[m] for m in cfg.methods if m in LEROBOT_METHODS]
     demos += f"{' and '.join(lerobot)} trained by lerobot-train on them, " if lerobot else ""
     return (f"**{cfg.task}**, {cfg.variant} variant{options}: {first['seeds']} seeds, {ppo}"
-            f"{demos}preset `{cfg.preset}`; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
+            f"{demos}preset `{cfg.preset}`{f' with {json.dumps(cfg.ppo)}' if cfg.ppo else ''}; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
             f"steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed from seed {h['first_seed']:,}{configs}.")
 
 
@@ -509,6 +516,9 @@ RESIDUAL_SETTINGS = ("residual",)
 LEROBOT_SETTINGS = ("lerobot",)
 CURRICULUM_SETTINGS = ("curriculum",)
 OFFPOLICY_SETTINGS = ("offpolicy",)
+PPO_SETTINGS = ("ppo",)
+#: The methods that train with PPO (their hyper-parameters: the preset and ``ppo``).
+PPO_METHODS = ("ppo", *WARM_METHODS, *RESIDUAL_METHODS)
 
 
 def _offpolicy_changes(cfg: CompareConfig, out: Path) -> list[str] | None:
@@ -548,6 +558,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
             unused |= set(CURRICULUM_SETTINGS)
         if not ran & set(OFFPOLICY_METHODS):
             unused |= set(OFFPOLICY_SETTINGS)
+        if not ran & set(PPO_METHODS):
+            unused |= set(PPO_SETTINGS)
         if any(out.glob("seed_*/bc/bc_meta.json")):
             unused |= set(BC_SETTINGS)  # judged from the BC runs themselves (check_bc_runs)
         other = _offpolicy_changes(cfg, out)

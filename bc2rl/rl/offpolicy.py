@@ -34,6 +34,7 @@ from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.sac.policies import SACPolicy
 
 from bc2rl.policy.network import ACTIVATIONS, architecture
+from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 
 #: The off-policy algorithms and their default hyper-parameters (``demo_share``: the share of every
 #: batch drawn from the demonstrations; ``n_step``: the returns' horizon; ``pretrain_steps``:
@@ -109,11 +110,9 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
         params["learning_rate_end"] = 0.0 if algo == "dqn" and decays_by_default(env_kwargs) else params["learning_rate"]
     if algo == "dqn" and params["average_last"] is None:  # the setting measured beside the decay, on with it
         params["average_last"] = AVERAGE_LAST if params["learning_rate_end"] == 0.0 else 0.0
-    if not 0 <= params["learning_rate_end"] <= params["learning_rate"]:
-        raise OffPolicyError(f"--learning-rate-end {params['learning_rate_end']} must lie in 0..--learning-rate "
-                             f"({params['learning_rate']}): the rate decays to it")
-    if not 0.0 <= params.get("average_last", 0.0) <= 1.0:
-        raise OffPolicyError(f"--average-last {params['average_last']} is outside [0, 1]: it is a share of the run")
+    problem = schedule_problem(params["learning_rate"], params["learning_rate_end"], params.get("average_last", 0.0))
+    if problem:
+        raise OffPolicyError(problem)
     if algo == "sac" and not 1 <= params["target_subset"] <= params["n_critics"]:
         raise OffPolicyError(f"--target-subset {params['target_subset']} must lie in 1..--n-critics "
                              f"({params['n_critics']})")
@@ -290,51 +289,22 @@ def _buffer_kwargs(n_step: int, gamma: float) -> dict:
     return {"replay_buffer_class": MixedReplayBuffer, "replay_buffer_kwargs": {"n_steps": n_step, "gamma": gamma}}
 
 
-class DemoDQN(DQN):
+class DemoDQN(WeightAveraging, DQN):
     """SB3's DQN with a demonstration share of every batch (:class:`MixedReplayBuffer`), double Q,
     DQfD's large-margin loss (weight ``margin_weight``) on the labelled demonstration transitions,
     :meth:`pretrain` on the demonstrations alone, and with ``average_last`` > 0 the uniform average of
     the Q network's weights after every online gradient step of the run's last ``average_last``
-    (stochastic weight averaging, as Nikishin et al. 2018 do for RL), which the Q network and its
-    target take when ``learn`` ends."""
+    (:class:`~bc2rl.rl.averaging.WeightAveraging`), which the Q network and its target take when
+    ``learn`` ends."""
 
     def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True,
                  average_last: float = 0.0, **kwargs) -> None:
         self.margin, self.margin_weight, self.double_q = float(margin), float(margin_weight), bool(double_q)
-        self.average_last = float(average_last)
-        self._average: list[th.Tensor] | None = None
-        self.averaged_updates, self._averaging = 0, False
+        self._init_averaging(average_last)
         super().__init__(*args, **kwargs)
 
-    def learn(self, *args: Any, **kwargs: Any) -> DemoDQN:
-        self._average, self.averaged_updates, self._averaging = None, 0, True
-        try:
-            return super().learn(*args, **kwargs)
-        finally:  # an interrupted run keeps what it averaged too
-            self._averaging = False
-            self.use_average()
-
-    def _accumulate_average(self) -> None:
-        params = [p.detach() for p in self.q_net.parameters()]
-        self.averaged_updates += 1
-        if self._average is None:
-            self._average = [p.clone() for p in params]
-            return
-        for mean, p in zip(self._average, params):
-            mean.add_(p - mean, alpha=1.0 / self.averaged_updates)
-
-    def use_average(self) -> None:
-        """Load the averaged weights (if any were averaged) into the Q network and its target."""
-        if self._average is None:
-            return
-        with th.no_grad():
-            for net in (self.q_net, self.q_net_target):
-                for p, mean in zip(net.parameters(), self._average):
-                    p.copy_(mean)
-        self._average = None
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_average"]
+    def _averaged_networks(self):
+        return self.q_net, [self.q_net, self.q_net_target]
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
@@ -368,8 +338,7 @@ class DemoDQN(DQN):
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
-            if self._averaging and self._current_progress_remaining <= self.average_last:
-                self._accumulate_average()
+            self._after_update()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", float(np.mean(td_losses)))

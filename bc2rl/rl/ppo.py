@@ -24,6 +24,9 @@ actor, each driven by the env-step count:
 
 It hooks ``train()`` (freezing) and the policy optimiser's ``step`` (BC term and ramp), so the
 optimiser keeps SB3's single parameter group and a saved model opens with plain ``PPO.load``.
+With ``average_last`` > 0 the final model is the mean of the policy's weights (actor and critic)
+after each rollout's update over the run's last ``average_last`` share
+(:class:`~bc2rl.rl.averaging.WeightAveraging`).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import torch as th
 from stable_baselines3 import PPO
 
 from bc2rl.policy.network import ACTOR_PREFIXES, action_targets
+from bc2rl.rl.averaging import WeightAveraging
 
 
 @dataclass
@@ -110,12 +114,14 @@ def bc_divergence(policy, obs: th.Tensor, targets: th.Tensor, loss: str = "mse")
     return ((dist.mean - targets) ** 2 / (2 * dist.stddev ** 2)).sum(-1).mean()  # equal standard deviations
 
 
-class WarmStartPPO(PPO):
-    """SB3 PPO with the stabilisers above; with the defaults it is plain PPO."""
+class WarmStartPPO(WeightAveraging, PPO):
+    """SB3 PPO with the stabilisers above and weight averaging; with the defaults it is plain PPO."""
 
     def __init__(self, *args, stabilisers: Stabilisers | None = None, demo_obs: np.ndarray | None = None,
-                 demo_targets: np.ndarray | None = None, demo_weights: np.ndarray | None = None, **kwargs) -> None:
+                 demo_targets: np.ndarray | None = None, demo_weights: np.ndarray | None = None,
+                 average_last: float = 0.0, **kwargs) -> None:
         self.stabilisers = stabilisers or Stabilisers()
+        self._init_averaging(average_last)
         self._demo_obs = None if demo_obs is None else th.as_tensor(demo_obs, dtype=th.float32)
         self._demo_targets = None if demo_targets is None else th.as_tensor(demo_targets, dtype=th.float32)
         # the BC term's batches drawn in proportion to each frame's weight in BC's loss (None: uniformly)
@@ -134,6 +140,9 @@ class WarmStartPPO(PPO):
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["_demo_obs", "_demo_targets", "_demo_p", "_demo_rng", "_actor_params", "_sb3_step"]
 
+    def _averaged_networks(self):
+        return self.policy, [self.policy]
+
     def train(self) -> None:
         t = self.num_timesteps
         frozen = self.stabilisers.actor_factor(t) == 0.0
@@ -146,6 +155,7 @@ class WarmStartPPO(PPO):
         finally:
             for p in self._actor_params:
                 p.requires_grad_(True)
+        self._after_update()
 
     def _step(self, closure=None):
         t = self.num_timesteps

@@ -29,6 +29,7 @@ from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback,
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from bc2rl.envs import get_task, make_env
@@ -36,6 +37,7 @@ from bc2rl.envs.options import check_env_options
 from bc2rl.envs.rollout import wilson_interval
 from bc2rl.policy.evaluation import CURVE_SEED_BASE, SeedCycle, curve_seeds
 from bc2rl.policy.network import architecture, policy_kwargs
+from bc2rl.rl.averaging import schedule_problem
 from bc2rl.rl.exploration import (CurriculumCallback, DemoResets, ExplorationError, GuideRollIn, StageSchedule,
                                    curriculum_of, demonstration_episodes)
 from bc2rl.rl.offpolicy import (ALGOS, OffPolicyError, attach_demonstrations, build_offpolicy,
@@ -44,14 +46,17 @@ from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
 
 #: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
-#: (docs/RESULTS.md). ``n_steps`` is per env.
+#: (docs/RESULTS.md). ``n_steps`` is per env. ``learning_rate_end``: the rate decays linearly to it by
+#: the run's last env step (None: constant, resolved to the rate); ``average_last``: the final model
+#: is the mean of the policy's weights over this last share of the run (0: off).
+PPO_SCHEDULE = {"learning_rate_end": None, "average_last": 0.0}
 PRESETS: dict[str, dict] = {
     "thesis": {"learning_rate": 0.01, "gamma": 0.99, "ent_coef": 0.001, "clip_range": 0.1, "clip_range_end": 0.01,
                "clip_decay_steps": 10_000, "n_epochs": 10, "batch_size": 512, "n_steps": 512, "gae_lambda": 0.95,
-               "vf_coef": 0.5, "max_grad_norm": 0.5},
+               "vf_coef": 0.5, "max_grad_norm": 0.5, **PPO_SCHEDULE},
     "default": {"learning_rate": 3e-4, "gamma": 0.99, "ent_coef": 0.0, "clip_range": 0.2, "clip_range_end": 0.2,
                 "clip_decay_steps": 0, "n_epochs": 10, "batch_size": 128, "n_steps": 256, "gae_lambda": 0.95,
-                "vf_coef": 0.5, "max_grad_norm": 0.5},
+                "vf_coef": 0.5, "max_grad_norm": 0.5, **PPO_SCHEDULE},
 }
 
 #: The stabilised warm start that ``compare`` runs as "BC→PPO + stabilisers": critic warm-up 2,000
@@ -90,14 +95,20 @@ class RunError(Exception):
 
 
 def resolve_ppo(preset: str, overrides: dict | None = None) -> dict:
-    """A preset's hyper-parameters with the given (non-None) overrides applied."""
+    """A preset's hyper-parameters with the given (non-None) overrides applied, a constant rate's
+    ``learning_rate_end`` resolved to the rate (so config.json says what the run used)."""
     if preset not in PRESETS:
         raise RunError(f"unknown preset {preset!r}: choose {' or '.join(PRESETS)}")
     ppo = dict(PRESETS[preset])
     unknown = set(overrides or {}) - set(ppo)
     if unknown:
-        raise RunError(f"unknown hyper-parameters {sorted(unknown)}")
+        raise RunError(f"unknown hyper-parameters {sorted(unknown)}: choose from {', '.join(ppo)}")
     ppo.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    if ppo["learning_rate_end"] is None:
+        ppo["learning_rate_end"] = ppo["learning_rate"]
+    problem = schedule_problem(ppo["learning_rate"], ppo["learning_rate_end"], ppo["average_last"])
+    if problem:
+        raise RunError(problem)
     return ppo
 
 
@@ -336,12 +347,15 @@ def build_model(cfg: RunConfig, env, demo_obs=None, demo_targets=None, demo_weig
                   "base_size": base_size(env.action_space), "temperature": spec.temperature}
     clip = (StepDecay(ppo["clip_range"], ppo["clip_range_end"], ppo["clip_decay_steps"], cfg.timesteps)
             if ppo["clip_decay_steps"] > 0 else ppo["clip_range"])
+    # a run recorded before the schedule's settings had a constant rate and no averaging
+    lr_end, average_last = ppo.get("learning_rate_end", ppo["learning_rate"]), ppo.get("average_last", 0.0)
+    lr = ppo["learning_rate"] if lr_end == ppo["learning_rate"] else LinearSchedule(ppo["learning_rate"], lr_end, 1.0)
     return WarmStartPPO(
-        policy, env, learning_rate=ppo["learning_rate"], n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
+        policy, env, learning_rate=lr, n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
         n_epochs=ppo["n_epochs"], gamma=ppo["gamma"], gae_lambda=ppo["gae_lambda"], clip_range=clip,
         ent_coef=ppo["ent_coef"], vf_coef=ppo["vf_coef"], max_grad_norm=ppo["max_grad_norm"],
         policy_kwargs=kwargs, seed=cfg.seed, device="cpu", verbose=0,
-        stabilisers=Stabilisers(**cfg.stabilisers),
+        stabilisers=Stabilisers(**cfg.stabilisers), average_last=average_last,
         demo_obs=demo_obs, demo_targets=demo_targets, demo_weights=demo_weights,
     )
 
@@ -704,7 +718,7 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
                    "gradient_steps": int(updates), "interrupted": interrupted, "curve": curve.rows}
         if schedule is not None:
             summary["curriculum"] = schedule.state()
-        if getattr(model, "average_last", 0):  # DemoDQN's weight averaging: how many updates the final model averages
+        if getattr(model, "average_last", 0):  # weight averaging: how many updates the final model averages
             summary["averaged_updates"] = model.averaged_updates
         config["result"] = {k: v for k, v in summary.items() if k != "curve"}
         (out / "config.json").write_text(json.dumps(config, indent=1))
