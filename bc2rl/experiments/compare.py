@@ -452,8 +452,9 @@ def describe(cfg: CompareConfig, summary: dict) -> str:
     ppo = (f"{cfg.timesteps:,} {'PPO ' if not learners & set(OFFPOLICY_METHODS) else ''}env steps, " if learners else "")
     lerobot = [LABELS[m] for m in cfg.methods if m in LEROBOT_METHODS]
     demos += f"{' and '.join(lerobot)} trained by lerobot-train on them, " if lerobot else ""
+    preset = f"preset `{cfg.preset}`" + (f" with {json.dumps(cfg.ppo)}" if cfg.ppo else "")
     return (f"**{cfg.task}**, {cfg.variant} variant{options}: {first['seeds']} seeds, {ppo}"
-            f"{demos}preset `{cfg.preset}`{f' with {json.dumps(cfg.ppo)}' if cfg.ppo else ''}; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
+            f"{demos}{preset}; curves: {cfg.eval_episodes} {cfg.mode} episodes every {cfg.eval_freq:,} "
             f"steps; held out: {h['episodes_per_seed']} {cfg.mode} episodes per seed from seed {h['first_seed']:,}{configs}.")
 
 
