@@ -347,15 +347,14 @@ def build_model(cfg: RunConfig, env, demo_obs=None, demo_targets=None, demo_weig
                   "base_size": base_size(env.action_space), "temperature": spec.temperature}
     clip = (StepDecay(ppo["clip_range"], ppo["clip_range_end"], ppo["clip_decay_steps"], cfg.timesteps)
             if ppo["clip_decay_steps"] > 0 else ppo["clip_range"])
-    # a run recorded before the schedule's settings had a constant rate and no averaging
-    lr_end, average_last = ppo.get("learning_rate_end", ppo["learning_rate"]), ppo.get("average_last", 0.0)
-    lr = ppo["learning_rate"] if lr_end == ppo["learning_rate"] else LinearSchedule(ppo["learning_rate"], lr_end, 1.0)
+    rate, end = ppo["learning_rate"], ppo["learning_rate_end"]  # resolve_ppo's: a constant rate's end is the rate
+    lr = rate if end == rate else LinearSchedule(rate, end, 1.0)
     return WarmStartPPO(
         policy, env, learning_rate=lr, n_steps=ppo["n_steps"], batch_size=ppo["batch_size"],
         n_epochs=ppo["n_epochs"], gamma=ppo["gamma"], gae_lambda=ppo["gae_lambda"], clip_range=clip,
         ent_coef=ppo["ent_coef"], vf_coef=ppo["vf_coef"], max_grad_norm=ppo["max_grad_norm"],
         policy_kwargs=kwargs, seed=cfg.seed, device="cpu", verbose=0,
-        stabilisers=Stabilisers(**cfg.stabilisers), average_last=average_last,
+        stabilisers=Stabilisers(**cfg.stabilisers), average_last=ppo["average_last"],
         demo_obs=demo_obs, demo_targets=demo_targets, demo_weights=demo_weights,
     )
 
