@@ -6,10 +6,11 @@ demonstrations and from 20 human-like ones, every demonstration-augmented method
 Each (setting, group) pair is one ``cli.py compare`` folder (``runs/few/<setting>/<group>``): a
 group is the methods that share one BC configuration (today's MSE as recorded, the class-weighted
 BC of ``--bc-class-weighting inverse``, or the negative log-likelihood on every demonstration of
-``--bc-loss nll --bc-val-fraction 0``) and any options of their own. PPO from
-scratch uses no demonstrations and runs once (``runs/few/scratch``). Resumable: rerun the same
-command and finished runs are kept. The whole table (every setting and group, with ``--reach``)
-goes into docs/RESULTS.md between this script's markers, a part of it into ``<out>/few_demos.md``,
+``--bc-loss nll --bc-val-fraction 0``) and any options of their own. PPO from scratch uses no
+demonstrations and runs once, with the ``today`` group (``runs/few/scratch``). Resumable: rerun
+the same command and finished runs are kept. The whole table (every setting and group, with
+``--reach``) goes into docs/RESULTS.md between this script's markers; a part of it into
+``<out>/few_demos.md``, or with ``--section NAME`` into RESULTS.md under markers of its own; each
 with every row's command, and the issue's targets checked: from 20 demonstrations ≥ 95 %
 held-out (IQM) with every seed ≥ 90 % within the budget; from 5, ≥ 90 %; the final model within
 3 points of its best checkpoint; PPO from scratch ≤ 20 %.
@@ -42,6 +43,8 @@ GROUPS: dict[str, dict] = {
     # policy the average of its weights over the run's second half (what held DQN's final model near its best)
     "nll-average": {"options": {**{f"bc_{k}": v for k, v in NLL_BC.items()},
                                 "ppo_kwargs": {"learning_rate_end": 0.0, "average_last": 0.5}}, "methods": ["bc", "bc_ppo"]},
+    # residual PPO over the NLL BC (RESULTS.md, "Residual PPO over the NLL BC")
+    "nll-residual": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "residual_bc"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
     # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget
@@ -182,8 +185,16 @@ def main() -> None:
     ap.add_argument("--finished-only", action="store_true",
                     help="report the seeds each compare has finished, run nothing (groups with none are left out)")
     ap.add_argument("--out", type=Path, default=Path("runs/few"))
+    ap.add_argument("--section", default=None,
+                    help="write a part of the table into docs/RESULTS.md under its own markers, 'few_demos SECTION' "
+                         "(without it a part goes to <out>/few_demos.md; the whole table always replaces 'few_demos')")
     add_backend_options(ap)
     args = ap.parse_args()
+    # only the whole table replaces RESULTS.md's: a run of some settings or groups would shrink it
+    whole = (set(args.settings) == set(SETTINGS) and set(args.groups) == set(GROUPS) and args.reach
+             and not args.methods)
+    if whole and args.section:
+        ap.error("--section names a part of the table, and this is the whole: leave --section out")
     lines = [f"Command: `{rerun_command('few_demos.py', args)}`. Machine: {machine()}.", "",
              f"{TASK}, random variant, sparse reward (the reach-valve row: its default reward); seeds and env steps per method as the table "
              f"says, curves on {args.eval_episodes} episodes every {args.eval_freq:,} steps; held-out success is the IQM over "
@@ -192,9 +203,10 @@ def main() -> None:
              "| final − best, worst seed | steps to 90 % | steps to 95 % | gradient steps per run | wall time per run, s "
              "| target |", "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---|"]
     commands = []
-    jobs = [("none (PPO from scratch)", args.out / "scratch", SCRATCH, None)]
-    jobs += [(setting, args.out / setting / group, GROUPS[group], setting)
-             for setting in args.settings for group in args.groups]
+    jobs = [(setting, args.out / setting / group, GROUPS[group], setting)
+            for setting in args.settings for group in args.groups]
+    if "today" in args.groups:  # PPO from scratch is one of today's methods; it needs no demonstrations
+        jobs.append(("none (PPO from scratch)", args.out / "scratch", SCRATCH, None))
     if args.reach:
         jobs.append(("reach-valve random, 3 expert", args.out / "reach-3", REACH3, "reach-3"))
         jobs.append(("reach-valve random, 3 expert", args.out / "reach-3-decay", REACH3_DECAY, "reach-3"))
@@ -225,13 +237,11 @@ def main() -> None:
                 lines.append(row(label, name, res, method, check))
             commands.append(f"- {label}, {', '.join(methods)}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", "Each compare's command:", "", *commands, ""]
-    # only the whole table replaces RESULTS.md's: a run of some settings or groups would shrink it
-    whole = (set(args.settings) == set(SETTINGS) and set(args.groups) == set(GROUPS) and args.reach
-             and not args.methods)
-    doc = DOC if whole else args.out / "few_demos.md"
-    write_section("few_demos", "\n".join(lines), doc=doc)
-    print("wrote", doc, "" if whole else "(a part of the table: RESULTS.md takes the whole, every setting and "
-          "group with --reach, e.g. with --finished-only)")
+    name = "few_demos" if whole or not args.section else f"few_demos {args.section}"
+    doc = DOC if whole or args.section else args.out / "few_demos.md"
+    write_section(name, "\n".join(lines), doc=doc)
+    print("wrote", doc, "" if whole or args.section else "(a part of the table: RESULTS.md takes the whole, every "
+          "setting and group with --reach, e.g. with --finished-only, or a part with --section)")
 
 
 if __name__ == "__main__":
