@@ -34,17 +34,19 @@ SETTINGS: dict[str, dict] = {
     "5-expert": {"demos": 5},
     "20-human": {"demos": 20, "demo_style": "human"},
 }
+#: Compare's options for the NLL BC (``--bc-loss nll --bc-val-fraction 0``).
+NLL_OPTIONS = {f"bc_{k}": v for k, v in NLL_BC.items()}
 #: The groups of methods: compare options beyond the demonstrations, and the methods they run.
 GROUPS: dict[str, dict] = {
     "today": {"options": {}, "methods": ["bc", "bc_ppo", "residual_bc"]},
     # the demonstrated key's log-likelihood, every demonstration trained on: what the peers' BC does
-    "nll": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "bc_ppo"]},
+    "nll": {"options": NLL_OPTIONS, "methods": ["bc", "bc_ppo"]},
     # the same BC→PPO, PPO's learning rate decaying linearly to 0 by the last env step and its final
     # policy the average of its weights over the run's second half (what held DQN's final model near its best)
-    "nll-average": {"options": {**{f"bc_{k}": v for k, v in NLL_BC.items()},
+    "nll-average": {"options": {**NLL_OPTIONS,
                                 "ppo_kwargs": {"learning_rate_end": 0.0, "average_last": 0.5}}, "methods": ["bc", "bc_ppo"]},
     # residual PPO over the NLL BC (RESULTS.md, "Residual PPO over the NLL BC")
-    "nll-residual": {"options": {f"bc_{k}": v for k, v in NLL_BC.items()}, "methods": ["bc", "residual_bc"]},
+    "nll-residual": {"options": NLL_OPTIONS, "methods": ["bc", "residual_bc"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
     # BC's loss on the demonstrations kept in PPO's (DAPG's demo term), decaying over the whole budget
@@ -79,7 +81,7 @@ REACH3 = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, "time
                       "offpolicy_kwargs": GROUPS["offpolicy"]["options"]["offpolicy_kwargs"]}, "methods": ["dqn_demo"]}
 REACH3_DECAY = {"options": {**REACH3["options"], "offpolicy_kwargs": GROUPS["offpolicy-decay"]["options"]["offpolicy_kwargs"]},
                 "methods": ["dqn_demo"]}
-REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, **GROUPS["nll"]["options"]},
+REACH3_NLL = {"options": {"task": "reach-valve", "env_kwargs": {}, "demos": 3, **NLL_OPTIONS},
               "methods": ["bc"]}
 #: How a group's BC is named in the table.
 BC_TEXT = {"bc_class_weighting": " (class-weighted BC)", "bc_loss": " (NLL BC)"}
@@ -237,7 +239,7 @@ def main() -> None:
                 lines.append(row(label, name, res, method, check))
             commands.append(f"- {label}, {', '.join(methods)}: `python cli.py {shlex.join(cmd)}`")
     lines += ["", "Each compare's command:", "", *commands, ""]
-    name = "few_demos" if whole or not args.section else f"few_demos {args.section}"
+    name = f"few_demos {args.section}" if args.section else "few_demos"  # never both: refused above
     doc = DOC if whole or args.section else args.out / "few_demos.md"
     write_section(name, "\n".join(lines), doc=doc)
     print("wrote", doc, "" if whole or args.section else "(a part of the table: RESULTS.md takes the whole, every "
