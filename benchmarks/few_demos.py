@@ -198,7 +198,8 @@ def main() -> None:
     if whole and args.section:
         ap.error("--section names a part of the table, and this is the whole: leave --section out")
     lines = [f"Command: `{rerun_command('few_demos.py', args)}`. Machine: {machine()}.", "",
-             f"{TASK}, random variant, sparse reward (the reach-valve row: its default reward); seeds and env steps per method as the table "
+             f"{TASK}, random variant, sparse reward{' (the reach-valve rows: its default reward)' if args.reach else ''}; "
+             "seeds and env steps per method as the table "
              f"says, curves on {args.eval_episodes} episodes every {args.eval_freq:,} steps; held-out success is the IQM over "
              "seeds with its stratified-bootstrap 95 % interval (200 episodes per seed from seed 1,000,000, greedy).", "",
              "| demonstrations | method | seeds × env steps | held-out | per seed | best checkpoint, held-out "

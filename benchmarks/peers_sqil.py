@@ -1,12 +1,15 @@
 """Peer: the imitation library's SQIL on reach-turn-valve with the sparse reward, from 20 and from 5
-expert demonstrations. Needs imitation: run it with .venv-peers/bin/python after `make peers`.
+expert demonstrations (or human-like ones: ``--expert-style human``). Needs imitation: run it with
+.venv-peers/bin/python after `make peers`.
 
-    .venv-peers/bin/python benchmarks/peers_sqil.py [--task reach-turn-valve] [--demos 20 5] [--seeds 5] [--steps 100000]
+    .venv-peers/bin/python benchmarks/peers_sqil.py [--task reach-turn-valve] [--demos 20 5] [--expert-style precise]
+        [--seeds 5] [--steps 100000]
 
 SQIL (Reddy et al. 2019, imitation's ``SQIL``): SB3's DQN whose replay buffer draws half of every
 batch from the demonstrations with reward 1 and half from its own transitions with reward 0; the
 env's reward is never seen. The demonstrations are recorded as ``cli.py compare`` records them (the
-random variant; the first 5 of the 20 are the 5) and replayed into transitions of the trained env
+random variant, by the expert or by its human-like operator as ``--expert-style`` says; the first 5
+of the 20 are the 5) and replayed into transitions of the trained env
 (:func:`peers.demo_trajectories`); that env is the random variant with ``reward_mode: sparse``.
 The Q-network has bc2rl's hidden layers (2 × 400 tanh); the rest is SB3's DQN defaults, as
 imitation's SQIL leaves them (learning rate 10⁻⁴, batch 32, a gradient update every 4 env steps,
@@ -14,7 +17,8 @@ target network every 10,000 steps, epsilon 1 → 0.05 over the first 10 %), the 
 the run. Curves: greedy success on the curve episodes (bc2rl's ``CurveCallback``, compare's 50
 episodes every 2,000 steps); final: greedy on the held-out episodes (bc2rl's ``evaluate``, 200
 per seed). Resumable: a finished run under ``runs/peers_sqil`` is kept. The table goes into
-docs/RESULTS.md between this script's markers, the raw numbers into ``<out>/results.json``.
+docs/RESULTS.md between this script's markers (``peers_sqil``, or ``peers_sqil human`` for the
+human-like demonstrations), the raw numbers into ``<out>/results.json`` (``results_human.json``).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bc2rl.envs.experts import EXPERT_STYLES
 
 from peers import demo_trajectories, expert_frames, require_imitation
 from report import REPO, machine, rerun_command, write_section
@@ -102,6 +107,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="reach-turn-valve")
     ap.add_argument("--demos", type=int, nargs="+", default=[20, 5])
+    ap.add_argument("--expert-style", default="precise", choices=EXPERT_STYLES,
+                    help="who records the demonstrations: the expert, or its human-like operator (cli.py compare's)")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--eval-freq", type=int, default=None, help="env steps between curve evaluations (compare's: 2,000)")
@@ -135,12 +142,14 @@ def main() -> None:
     env_kwargs = {**recorded, **SPARSE}
     settings = {"steps": args.steps, "eval_freq": args.eval_freq, "eval_episodes": args.eval_episodes,
                 "heldout_episodes": args.heldout_episodes}
-    results = {"command": cmd, "machine": machine(), "task": spec.name, "env_kwargs": env_kwargs, "settings": settings,
+    human = args.expert_style == "human"
+    who = "human-like demonstrations (bc2rl's human-like operator over the expert)" if human else "expert demonstrations"
+    results = {"command": cmd, "expert_style": args.expert_style, "machine": machine(), "task": spec.name, "env_kwargs": env_kwargs, "settings": settings,
                "runs": {}}
     lines = [f"Command: `{cmd}` (after `make peers`). Machine: {machine()}.", "",
              f"imitation 1.0.1's SQIL on {spec.name} (random variant, sparse reward) for {args.steps:,} env steps: SB3's "
              "DQN (bc2rl's 2 × 400 tanh hidden layers, SB3's other defaults) with half of every batch drawn from the "
-             "expert demonstrations at reward 1 and half from its own transitions at reward 0 (the env's reward "
+             f"{who} at reward 1 and half from its own transitions at reward 0 (the env's reward "
              "unused; imitation counts a time-limit cut of its own episodes as terminal). Held-out: greedy, "
              f"{args.heldout_episodes} episodes per seed, IQM over {args.seeds} seeds with 95 % interval. Steps to a "
              f"level: first curve evaluation ({args.eval_episodes} greedy curve episodes every {args.eval_freq:,} steps) "
@@ -150,10 +159,11 @@ def main() -> None:
              "| gradient updates | wall time per run |",
              "|---:|---:|---:|---:|---:|---:|---:|"]
     for n in args.demos:
-        dataset = record_demos(spec.name, recorded, args.out / spec.name / f"{n}_expert" / "dataset", n)
+        demos_dir = args.out / spec.name / f"{n}_{'human' if human else 'expert'}"
+        dataset = record_demos(spec.name, recorded, demos_dir / "dataset", n, style=args.expert_style)
         runs = []
         for seed in range(args.seeds):
-            folder = args.out / spec.name / f"{n}_expert" / f"seed_{seed}"
+            folder = demos_dir / f"seed_{seed}"
             done = folder / "result.json"
             if done.exists() and json.loads(done.read_text())["settings"] == settings:
                 run = json.loads(done.read_text())["run"]
@@ -173,13 +183,14 @@ def main() -> None:
             reach.append("not reached" if not hit else
                          f"{np.mean(hit):,.0f}" + ("" if len(hit) == len(runs) else f" ({len(hit)}/{len(runs)} seeds)"))
         best = np.mean([max(row["success_rate"] for row in r["curve"]) for r in runs])
-        lines.append(f"| {n} | {fmt_interval(i['iqm'], i['ci95'])} | {reach[0]} | {reach[1]} | {best:.1%} | "
+        lines.append(f"| {n}{' human-like' if human else ''} | {fmt_interval(i['iqm'], i['ci95'])} | {reach[0]} | {reach[1]} | {best:.1%} | "
                      f"{np.mean([r['gradient_updates'] for r in runs]):,.0f} | "
                      f"{np.mean([r['wall_time'] for r in runs]):,.0f} s |")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
-    write_section("peers_sqil", "\n".join(lines), doc=DOC)
-    print("wrote", DOC, "and", args.out / "results.json")
+    raw = args.out / ("results_human.json" if human else "results.json")
+    raw.write_text(json.dumps(results, indent=1))
+    write_section("peers_sqil human" if human else "peers_sqil", "\n".join(lines), doc=DOC)
+    print("wrote", DOC, "and", raw)
 
 
 if __name__ == "__main__":
