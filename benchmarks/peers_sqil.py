@@ -144,8 +144,8 @@ def main() -> None:
                 "heldout_episodes": args.heldout_episodes}
     human = args.expert_style == "human"
     who = "human-like demonstrations (bc2rl's human-like operator over the expert)" if human else "expert demonstrations"
-    results = {"command": cmd, "expert_style": args.expert_style, "machine": machine(), "task": spec.name, "env_kwargs": env_kwargs, "settings": settings,
-               "runs": {}}
+    results = {"command": cmd, "expert_style": args.expert_style, "machine": machine(), "task": spec.name,
+               "env_kwargs": env_kwargs, "settings": settings, "runs": {}}
     lines = [f"Command: `{cmd}` (after `make peers`). Machine: {machine()}.", "",
              f"imitation 1.0.1's SQIL on {spec.name} (random variant, sparse reward) for {args.steps:,} env steps: SB3's "
              "DQN (bc2rl's 2 × 400 tanh hidden layers, SB3's other defaults) with half of every batch drawn from the "
@@ -183,7 +183,8 @@ def main() -> None:
             reach.append("not reached" if not hit else
                          f"{np.mean(hit):,.0f}" + ("" if len(hit) == len(runs) else f" ({len(hit)}/{len(runs)} seeds)"))
         best = np.mean([max(row["success_rate"] for row in r["curve"]) for r in runs])
-        lines.append(f"| {n}{' human-like' if human else ''} | {fmt_interval(i['iqm'], i['ci95'])} | {reach[0]} | {reach[1]} | {best:.1%} | "
+        lines.append(f"| {n}{' human-like' if human else ''} | {fmt_interval(i['iqm'], i['ci95'])} | {reach[0]} | "
+                     f"{reach[1]} | {best:.1%} | "
                      f"{np.mean([r['gradient_updates'] for r in runs]):,.0f} | "
                      f"{np.mean([r['wall_time'] for r in runs]):,.0f} s |")
     args.out.mkdir(parents=True, exist_ok=True)
