@@ -72,6 +72,13 @@ GROUPS: dict[str, dict] = {
     "sac": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True}, "offpolicy_kwargs": {
         "sac": {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2}}},
             "methods": ["sac_demo"]},
+    # the same SAC, its actor started from a BC run on the Box actions (what it lacks: its curves stay at
+    # 0 % for 30,000 env steps), its entropy coefficient starting at 0.01 instead of SB3's 1, which would
+    # otherwise outweigh the 0/1 reward and widen the BC actor for thousands of updates
+    "sac-bc": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True}, "offpolicy_kwargs": {
+        "sac": {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2,
+                "actor_from_bc": True, "ent_coef": "auto_0.01"}}},
+               "methods": ["bc", "sac_demo"]},
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
@@ -106,7 +113,10 @@ def bc_text(options: dict, method: str = "bc") -> str:
     ppo = "" if method == "bc" else schedule_text(options.get("ppo_kwargs", {}), PRESETS["default"]["learning_rate"])
     term = " + BC's loss kept in PPO's (DAPG's term)" if method != "bc" and options.get("bc_reg_when") == "always" else ""
     box = ", Box actions" if options.get("env_kwargs", {}).get("continuous") else ""
-    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + dqn + ppo + box
+    sac = options.get("offpolicy_kwargs", {}).get("sac", {})
+    from_bc = "" if method == "bc" or not sac.get("actor_from_bc") else \
+        f", actor from BC, entropy coefficient from {str(sac.get('ent_coef', 'auto')).removeprefix('auto_')}"
+    return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + dqn + ppo + box + from_bc
 
 
 def compare_args(folder: Path, options: dict, methods: list[str], args) -> list[str]:

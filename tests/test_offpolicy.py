@@ -183,6 +183,40 @@ def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     assert "SAC" in r.stdout
 
 
+@pytest.mark.parametrize("algo, continuous", [("dqn", False), ("sac", True)])
+def test_the_network_starts_from_the_bc_actor(algo, continuous, dataset, tmp_path, run_cli):
+    """DQN's Q network (--q-from-bc) and SAC's actor (--actor-from-bc) start as the BC run's actor."""
+    from bc2rl.bc.trainer import load_bc
+
+    kwargs = json.dumps({"continuous": continuous})
+    bc = run_cli("bc", "--dataset", str(dataset), "--task", "reach-valve", "--epochs", "2", "--eval-episodes", "0",
+                 *(["--continuous"] if continuous else []), "--out", str(tmp_path / "bc"))
+    assert bc.returncode == 0, bc.stderr[-3000:]
+    flag = "--q-from-bc" if algo == "dqn" else "--actor-from-bc"
+    args = ("finetune", "--task", "reach-valve", "--algo", algo, "--env-kwargs", kwargs, "--timesteps", "100",
+            "--dataset", str(dataset), flag, "--out", str(tmp_path / algo), *SMALL)
+    refused = run_cli(*args)
+    assert refused.returncode == 2 and f"{flag} starts the" in refused.stderr and "pass --init BC_RUN" in refused.stderr
+    # no update before the run ends (learning starts later, no pre-training): the saved model is the loaded one
+    r = run_cli(*args[:-len(SMALL)], "--init", str(tmp_path / "bc"), "--learning-starts", "1000", "--pretrain-steps",
+                "0", "--eval-freq", "100", "--eval-episodes", "1", "--torch-threads", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((tmp_path / algo / "config.json").read_text())["warm_start_report"][flag[2:].replace("-", "_")]
+    policy, _ = load_bc(tmp_path / "bc")
+    obs = th.as_tensor(np.random.default_rng(0).uniform(-1, 1, (16, policy.observation_space.shape[0])),
+                       dtype=th.float32)
+    dist = policy.get_distribution(obs).distribution
+    if algo == "dqn":
+        model = DQN.load(str(tmp_path / "dqn" / "dqn.zip"), device="cpu")
+        q = model.q_net(obs)
+        th.testing.assert_close(q - q.logsumexp(-1, keepdim=True), dist.logits)  # Q values are BC's logits
+    else:
+        model = DemoSAC.load(str(tmp_path / "sac" / "sac.zip"), device="cpu")
+        mean, log_std, _ = model.actor.get_action_dist_params(obs)
+        th.testing.assert_close(mean, dist.mean)  # SAC squashes it: its greedy action is tanh(BC's mean)
+        th.testing.assert_close(log_std, dist.stddev.log())
+
+
 @pytest.mark.parametrize("args, message", [
     (["--algo", "dqn", "--env-kwargs", '{"continuous": true}'], "dqn learns Discrete actions but this env's are Box"),
     (["--algo", "sac"], "sac learns Box actions but this env's are Discrete"),
@@ -202,7 +236,7 @@ def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path,
 
 @pytest.mark.usefixtures("fast_bootstrap")
 def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
-    from bc2rl.experiments.compare import CompareConfig, check_resumable, run_compare
+    from bc2rl.experiments.compare import CompareConfig, check_resumable, offpolicy_run_config, run_compare
 
     cfg = CompareConfig(task="reach-valve", variant="thesis", seeds=1, timesteps=200, demos=2, eval_freq=100,
                         eval_episodes=2, heldout_episodes=3, workers=1, methods=("dqn_demo",),
@@ -228,3 +262,10 @@ def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
     assert check_resumable(replace(cfg, offpolicy=constant), tmp_path / "cmp")["offpolicy"] == constant
     with pytest.raises(ValueError, match="--offpolicy-kwargs: margin is not sac's"):
         CompareConfig(task="reach-valve", methods=("sac_demo",), offpolicy={"sac": {"margin": 0.5}})
+    # a run that starts from BC starts from its seed's BC run, which the compare must then train
+    box, from_bc = {"continuous": True}, {"sac": {"actor_from_bc": True}}
+    with pytest.raises(ValueError, match="actor_from_bc starts sac_demo from BC's runs: add bc to --methods"):
+        CompareConfig(task="reach-valve", env_kwargs=box, methods=("sac_demo",), offpolicy=from_bc)
+    both = CompareConfig(task="reach-valve", env_kwargs=box, methods=("bc", "sac_demo"), offpolicy=from_bc)
+    assert offpolicy_run_config(both, "sac_demo", 0, box, tmp_path / "d", tmp_path / "bc").init == str(tmp_path / "bc")
+    assert offpolicy_run_config(cfg, "dqn_demo", 0, {}, tmp_path / "d", tmp_path / "bc").init is None

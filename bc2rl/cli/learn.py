@@ -282,6 +282,9 @@ def finetune(
     margin_weight: Annotated[float | None, typer.Option(help="dqn: the weight λ of DQfD's margin loss (0: off). " + OFF_HELP)] = None,
     q_from_bc: Annotated[bool | None, typer.Option("--q-from-bc/--no-q-from-bc", help="dqn: start the Q network "
                                                    "from the --init BC actor's layers. " + OFF_HELP)] = None,
+    actor_from_bc: Annotated[bool | None, typer.Option("--actor-from-bc/--no-actor-from-bc", help="sac: start the "
+                                                       "actor from the --init BC run's (Box actions: bc "
+                                                       "--continuous). " + OFF_HELP)] = None,
     gradient_steps: OffInt = None,
     train_freq: OffInt = None,
     buffer_size: OffInt = None,
@@ -334,7 +337,8 @@ def finetune(
     if algo not in ALGOS:
         raise UserError(f"unknown --algo {algo!r}: choose {', '.join(ALGOS)}")
     off = {"demo_share": demo_share, "n_step": n_step, "pretrain_steps": pretrain_steps, "margin": margin,
-           "margin_weight": margin_weight, "q_from_bc": q_from_bc, "gradient_steps": gradient_steps,
+           "margin_weight": margin_weight, "q_from_bc": q_from_bc, "actor_from_bc": actor_from_bc,
+           "gradient_steps": gradient_steps,
            "train_freq": train_freq, "buffer_size": buffer_size, "learning_starts": learning_starts,
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,
            "exploration_final_eps": exploration_final_eps, "exploration_fraction": exploration_fraction,

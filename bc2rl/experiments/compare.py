@@ -132,7 +132,7 @@ class CompareConfig:
         except BackendError as e:
             raise ValueError(str(e)) from None
         from bc2rl.rl.exploration import ExplorationError, curriculum_of
-        from bc2rl.rl.offpolicy import OffPolicyError, resolve_offpolicy
+        from bc2rl.rl.offpolicy import FROM_BC, OffPolicyError, resolve_offpolicy, starts_from_bc
         from bc2rl.rl.ppo import Stabilisers
         from bc2rl.rl.training import JSRL_DEFAULTS
 
@@ -149,7 +149,11 @@ class CompareConfig:
                              f"{' or '.join(OFFPOLICY_METHODS.values())} as keys")
         try:
             for algo, overrides in self.offpolicy.items():
-                resolve_offpolicy(algo, overrides, self.env_kwargs)
+                resolved = resolve_offpolicy(algo, overrides, self.env_kwargs)
+                method = next(m for m, a in OFFPOLICY_METHODS.items() if a == algo)
+                if method in self.methods and starts_from_bc(algo, resolved) and "bc" not in self.methods:
+                    raise ValueError(f"--offpolicy-kwargs: {FROM_BC[algo]} starts {method} from BC's runs: add bc "
+                                     "to --methods")
         except OffPolicyError as e:
             raise ValueError(f"--offpolicy-kwargs: {e}") from None
         from bc2rl.rl.training import RunError, resolve_ppo
@@ -240,17 +244,20 @@ def residual_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs: 
     return ppo_run_config(cfg, seed, env_kwargs, None, stabilisers, residual={**base, **opts})
 
 
-def offpolicy_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs: dict, dataset: Path):
+def offpolicy_run_config(cfg: CompareConfig, method: str, seed: int, env_kwargs: dict, dataset: Path, bc_run: Path):
     """The RunConfig of an off-policy method's run: its algorithm's defaults (with the compare's
-    ``offpolicy`` overrides) learning from the compare's demonstrations, one env."""
-    from bc2rl.rl.offpolicy import resolve_offpolicy
+    ``offpolicy`` overrides) learning from the compare's demonstrations, one env; started from the
+    seed's BC run ``bc_run`` where those settings ask for it."""
+    from bc2rl.rl.offpolicy import resolve_offpolicy, starts_from_bc
     from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP, RunConfig
 
     algo = OFFPOLICY_METHODS[method]
+    params = resolve_offpolicy(algo, cfg.offpolicy.get(algo), env_kwargs)
     return RunConfig(task=cfg.task, timesteps=cfg.timesteps, env_kwargs=env_kwargs, stabilisers=dict(NO_STABILISERS),
                      warm_start=dict(NO_WARM_START_PREP), n_envs=1, seed=seed, eval_freq=cfg.eval_freq,
                      eval_episodes=cfg.eval_episodes, eval_deterministic=cfg.eval_deterministic, checkpoint_freq=10 ** 9,
-                     algo=algo, offpolicy=resolve_offpolicy(algo, cfg.offpolicy.get(algo), env_kwargs), demos=[str(dataset)])
+                     algo=algo, offpolicy=params, demos=[str(dataset)],
+                     init=str(bc_run) if starts_from_bc(algo, params) else None)
 
 
 def bc_run_config(seed: int, epochs: int | None = None, **options):
@@ -321,7 +328,7 @@ def run_method(method: str, cfg: CompareConfig, seed: int, dataset: Path, folder
         if method in RESIDUAL_METHODS:
             run = residual_run_config(cfg, method, seed, env_kwargs, folder.parent / "bc")
         elif method in OFFPOLICY_METHODS:
-            run = offpolicy_run_config(cfg, method, seed, env_kwargs, dataset)
+            run = offpolicy_run_config(cfg, method, seed, env_kwargs, dataset, folder.parent / "bc")
         else:
             init = None if method == "ppo" else str(folder.parent / "bc")
             stabilisers = {"ppo": NO_STABILISERS, "bc_ppo_stab": STABILISED}.get(method, {**NO_STABILISERS, **cfg.stabilisers})

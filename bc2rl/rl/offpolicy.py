@@ -45,7 +45,8 @@ from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 #: end, over which the Q network's weights are averaged for the final model, 0 off, None for
 #: :func:`resolve_offpolicy`'s choice; SAC's ``critic_hidden`` and ``critic_activation``: its critics'
 #: layers, RLPD's 256, 256 ReLU (about half the update time of BC's 400, 400 tanh: docs/BENCHMARKS.md,
-#: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture). One gradient
+#: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture); DQN's
+#: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor. One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -58,7 +59,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
-            "learning_rate_end": None, "critic_hidden": [256, 256], "critic_activation": "relu"},
+            "learning_rate_end": None, "critic_hidden": [256, 256], "critic_activation": "relu", "actor_from_bc": False},
 }
 ALGOS = ("ppo", *OFFPOLICY_DEFAULTS)
 #: The action space each off-policy algorithm learns.
@@ -146,7 +147,8 @@ def recorded_offpolicy(algo: str, recorded: dict) -> dict:
     """The off-policy settings a run's config.json records, with those it predates filled as they
     were then (a constant learning rate, no weight averaging)."""
     legacy = {"learning_rate_end": recorded.get("learning_rate"),
-              **({"average_last": 0.0} if algo == "dqn" else {"critic_hidden": None, "critic_activation": None})}
+              **({"average_last": 0.0} if algo == "dqn" else {"critic_hidden": None, "critic_activation": None,
+                                                              "actor_from_bc": False})}
     return {**legacy, **recorded}
 
 
@@ -381,6 +383,43 @@ def load_q_from_bc(model: DemoDQN, bc_policy) -> list[str]:
     model.q_net.q_net.load_state_dict(state)
     model.q_net_target.q_net.load_state_dict(state)
     return target
+
+
+#: The option that starts each algorithm's network from a BC run's actor (:func:`load_from_bc`).
+FROM_BC = {"dqn": "q_from_bc", "sac": "actor_from_bc"}
+
+
+def starts_from_bc(algo: str, params: dict) -> bool:
+    """Whether these settings start ``algo``'s network from a BC run (so a run needs one)."""
+    return bool(params.get(FROM_BC[algo]))
+
+
+def load_actor_from_bc(model: "DemoSAC", bc_policy) -> list[str]:
+    """Copy a Box BC actor into SAC's: its hidden layers into ``latent_pi``, its Gaussian mean layer
+    into ``mu`` and its (state-independent) log std into ``log_std``'s bias, with that layer's
+    weights zeroed; SAC squashes the mean, so its greedy action starts as tanh of BC's mean."""
+    from bc2rl.policy.network import actor_state_dict
+
+    actor = actor_state_dict(bc_policy)
+    if "log_std" not in actor:
+        raise OffPolicyError("--actor-from-bc needs a BC run of Box actions (bc --continuous): this one's are Discrete")
+    hidden = [k for k in actor if k.startswith("mlp_extractor.policy_net.")]
+    sac = model.actor
+    targets = list(sac.latent_pi.state_dict())
+    shapes = [tuple(t.shape) for t in sac.latent_pi.state_dict().values()]
+    if [tuple(actor[k].shape) for k in hidden] != shapes or actor["action_net.weight"].shape != sac.mu.weight.shape:
+        raise OffPolicyError("the BC actor's layers do not match SAC's actor: drop --actor-from-bc")
+    with th.no_grad():
+        sac.latent_pi.load_state_dict({t: actor[k] for k, t in zip(hidden, targets)})
+        sac.mu.load_state_dict({"weight": actor["action_net.weight"], "bias": actor["action_net.bias"]})
+        sac.log_std.weight.zero_()
+        sac.log_std.bias.copy_(actor["log_std"])
+    return [f"latent_pi.{t}" for t in targets] + ["mu.weight", "mu.bias", "log_std.bias"]
+
+
+def load_from_bc(model, algo: str, bc_policy) -> list[str]:
+    """Start ``model``'s network from the BC actor (DQN: the Q network; SAC: the actor)."""
+    return load_q_from_bc(model, bc_policy) if algo == "dqn" else load_actor_from_bc(model, bc_policy)
 
 
 class LayerNormCritic(ContinuousCritic):

@@ -40,8 +40,9 @@ from bc2rl.policy.network import architecture, policy_kwargs
 from bc2rl.rl.averaging import schedule_problem
 from bc2rl.rl.exploration import (CurriculumCallback, DemoResets, ExplorationError, GuideRollIn, StageSchedule,
                                    curriculum_of, demonstration_episodes)
-from bc2rl.rl.offpolicy import (ALGOS, OffPolicyError, attach_demonstrations, build_offpolicy,
-                                 check_action_space, load_q_from_bc, model_file, penalise_takeovers, resolve_offpolicy)
+from bc2rl.rl.offpolicy import (ALGOS, FROM_BC, OffPolicyError, attach_demonstrations, build_offpolicy,
+                                 check_action_space, load_from_bc, model_file, penalise_takeovers, resolve_offpolicy,
+                                 starts_from_bc)
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
 
@@ -544,8 +545,10 @@ def offpolicy_inputs(cfg: RunConfig):
         cfg.arch = meta["architecture"]
         if not roots:
             roots = [fp["path"] for fp in meta["dataset"].get("datasets") or [meta["dataset"]]]
-    if params.get("q_from_bc") and bc_policy is None:
-        raise RunError("--q-from-bc starts the Q network from a BC run's actor: pass --init BC_RUN")
+    if starts_from_bc(cfg.algo, params) and bc_policy is None:
+        option = FROM_BC[cfg.algo].replace("_", "-")
+        raise RunError(f"--{option} starts the {'Q network' if cfg.algo == 'dqn' else 'actor'} from a BC run's "
+                       "actor: pass --init BC_RUN")
     uses = [flag for flag, on in (("--demo-share", params["demo_share"] > 0), ("--pretrain-steps", params["pretrain_steps"] > 0),
                                   ("--margin-weight", params.get("margin_weight", 0) > 0)) if on]
     if not roots:
@@ -566,7 +569,7 @@ def offpolicy_inputs(cfg: RunConfig):
 
 def _build_offpolicy(cfg: RunConfig, env, params: dict, transitions, bc_policy):
     """The off-policy model with its demonstrations attached (the BC actor loaded into its Q network
-    with ``q_from_bc``); returns it and what was done (for config.json)."""
+    with ``q_from_bc``, into its actor with ``actor_from_bc``); returns it and what was done (for config.json)."""
     model = build_offpolicy(cfg.algo, params, env, cfg.arch, cfg.seed)
     report: dict = {}
     if transitions is not None:
@@ -574,9 +577,9 @@ def _build_offpolicy(cfg: RunConfig, env, params: dict, transitions, bc_policy):
         report.update(demo_transitions=int(demos.buffer_size), demo_labelled=int(demos.labelled.sum()),
                       demo_successes=int(np.sum(transitions.rewards > 0)) if cfg.env_kwargs.get("reward_mode") == "sparse"
                       else None)
-    if params.get("q_from_bc"):
+    if starts_from_bc(cfg.algo, params):
         try:
-            report["q_from_bc"] = load_q_from_bc(model, bc_policy)
+            report[FROM_BC[cfg.algo]] = load_from_bc(model, cfg.algo, bc_policy)
         except OffPolicyError as e:
             raise RunError(str(e)) from None
     return model, report
