@@ -215,6 +215,8 @@ def test_the_network_starts_from_the_bc_actor(algo, continuous, dataset, tmp_pat
         mean, log_std, _ = model.actor.get_action_dist_params(obs)
         th.testing.assert_close(mean, dist.mean)  # SAC squashes it: its greedy action is tanh(BC's mean)
         th.testing.assert_close(log_std, dist.stddev.log())
+        # its entropy coefficient starts at 0.01, not SB3's 1, which would widen the copied actor
+        assert model.ent_coef == "auto_0.01" and resolve_offpolicy("sac")["ent_coef"] == "auto"
 
 
 @pytest.mark.parametrize("args, message", [

@@ -46,7 +46,9 @@ from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 #: :func:`resolve_offpolicy`'s choice; SAC's ``critic_hidden`` and ``critic_activation``: its critics'
 #: layers, RLPD's 256, 256 ReLU (about half the update time of BC's 400, 400 tanh: docs/BENCHMARKS.md,
 #: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture); DQN's
-#: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor. One gradient
+#: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor; SAC's
+#: ``ent_coef``: None for SB3's "auto", or "auto_0.01" with ``actor_from_bc`` (SB3's initial 1 would widen the
+#: copied actor: docs/RESULTS.md, "SAC with its actor from BC"). One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -58,7 +60,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
             "average_last": None},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
-            "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": "auto", "takeover_penalty": 0.0,
+            "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": None, "takeover_penalty": 0.0,
             "learning_rate_end": None, "critic_hidden": [256, 256], "critic_activation": "relu", "actor_from_bc": False},
 }
 ALGOS = ("ppo", *OFFPOLICY_DEFAULTS)
@@ -109,6 +111,8 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
     if params["learning_rate_end"] is None:  # resolved, so a run's config.json says what it used
         params["learning_rate_end"] = 0.0 if algo == "dqn" and decays_by_default(env_kwargs) else params["learning_rate"]
+    if algo == "sac" and params["ent_coef"] is None:  # resolved, as the rate is
+        params["ent_coef"] = "auto_0.01" if params["actor_from_bc"] else "auto"
     if algo == "dqn" and params["average_last"] is None:  # the setting measured beside the decay, on with it
         params["average_last"] = AVERAGE_LAST if params["learning_rate_end"] == 0.0 else 0.0
     problem = schedule_problem(params["learning_rate"], params["learning_rate_end"], params.get("average_last", 0.0))
