@@ -372,21 +372,30 @@ class DemoDQN(WeightAveraging, DQN):
         return super()._sample_action(0 if getattr(self, "act_from_start", False) else learning_starts, action_noise, n_envs)
 
 
+#: The BC actor's (the PPO actor's) parameter names: its hidden layers' prefix and its output layer.
+BC_HIDDEN, BC_OUTPUT = "mlp_extractor.policy_net.", ["action_net.weight", "action_net.bias"]
+
+
+def _layers_for(module: th.nn.Module, actor: dict, source: list[str], problem: str) -> dict:
+    """``module``'s state dict made of the BC ``actor``'s parameters ``source``, in order; refused
+    (``problem``) when the count or a shape differs."""
+    own = module.state_dict()
+    if len(source) != len(own) or any(actor[s].shape != v.shape for s, v in zip(source, own.values())):
+        raise OffPolicyError(problem)
+    return {t: actor[s] for s, t in zip(source, own)}
+
+
 def load_q_from_bc(model: DemoDQN, bc_policy) -> list[str]:
     """Copy the BC actor's layers (the PPO actor's: hidden layers and the logits layer) into the Q
     network and its target, so the greedy action starts as BC's; refused when the shapes differ."""
     from bc2rl.policy.network import actor_state_dict
 
     actor = actor_state_dict(bc_policy)
-    source = [k for k in actor if k.startswith("mlp_extractor.policy_net.")] + ["action_net.weight", "action_net.bias"]
-    target = list(model.q_net.q_net.state_dict())
-    if len(source) != len(target) or any(actor[s].shape != model.q_net.q_net.state_dict()[t].shape
-                                         for s, t in zip(source, target)):
-        raise OffPolicyError("the BC actor's layers do not match the Q network's: drop --q-from-bc")
-    state = {t: actor[s] for s, t in zip(source, target)}
+    state = _layers_for(model.q_net.q_net, actor, [k for k in actor if k.startswith(BC_HIDDEN)] + BC_OUTPUT,
+                        "the BC actor's layers do not match the Q network's: drop --q-from-bc")
     model.q_net.q_net.load_state_dict(state)
     model.q_net_target.q_net.load_state_dict(state)
-    return target
+    return list(state)
 
 
 #: The option that starts each algorithm's network from a BC run's actor (:func:`load_from_bc`).
@@ -407,18 +416,15 @@ def load_actor_from_bc(model: "DemoSAC", bc_policy) -> list[str]:
     actor = actor_state_dict(bc_policy)
     if "log_std" not in actor:
         raise OffPolicyError("--actor-from-bc needs a BC run of Box actions (bc --continuous): this one's are Discrete")
-    hidden = [k for k in actor if k.startswith("mlp_extractor.policy_net.")]
-    sac = model.actor
-    targets = list(sac.latent_pi.state_dict())
-    shapes = [tuple(t.shape) for t in sac.latent_pi.state_dict().values()]
-    if [tuple(actor[k].shape) for k in hidden] != shapes or actor["action_net.weight"].shape != sac.mu.weight.shape:
-        raise OffPolicyError("the BC actor's layers do not match SAC's actor: drop --actor-from-bc")
+    sac, problem = model.actor, "the BC actor's layers do not match SAC's actor: drop --actor-from-bc"
+    hidden = _layers_for(sac.latent_pi, actor, [k for k in actor if k.startswith(BC_HIDDEN)], problem)
+    mean = _layers_for(sac.mu, actor, BC_OUTPUT, problem)
     with th.no_grad():
-        sac.latent_pi.load_state_dict({t: actor[k] for k, t in zip(hidden, targets)})
-        sac.mu.load_state_dict({"weight": actor["action_net.weight"], "bias": actor["action_net.bias"]})
+        sac.latent_pi.load_state_dict(hidden)
+        sac.mu.load_state_dict(mean)
         sac.log_std.weight.zero_()
         sac.log_std.bias.copy_(actor["log_std"])
-    return [f"latent_pi.{t}" for t in targets] + ["mu.weight", "mu.bias", "log_std.bias"]
+    return [f"latent_pi.{t}" for t in hidden] + [f"mu.{t}" for t in mean] + ["log_std.bias"]
 
 
 def load_from_bc(model, algo: str, bc_policy) -> list[str]:
