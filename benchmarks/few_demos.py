@@ -36,6 +36,8 @@ SETTINGS: dict[str, dict] = {
 }
 #: Compare's options for the NLL BC (``--bc-loss nll --bc-val-fraction 0``).
 NLL_OPTIONS = {f"bc_{k}": v for k, v in NLL_BC.items()}
+#: RLPD's SAC: its LayerNorm critics of 256, 256 ReLU, 4 of them, the target's minimum over 2.
+RLPD_SAC = {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2}
 #: The groups of methods: compare options beyond the demonstrations, and the methods they run.
 GROUPS: dict[str, dict] = {
     "today": {"options": {}, "methods": ["bc", "bc_ppo", "residual_bc"]},
@@ -69,16 +71,13 @@ GROUPS: dict[str, dict] = {
         "dqn": {"batch_size": 128, "learning_rate_end": 0.0, "average_last": 0.5}}}, "methods": ["dqn_demo"]},
     # SAC on the Box actions with the demonstrations in every batch (RLPD: its LayerNorm critics of
     # 256, 256 ReLU, 4 of them, the target's minimum over 2; no pre-training), the off-policy budget
-    "sac": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True}, "offpolicy_kwargs": {
-        "sac": {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2}}},
-            "methods": ["sac_demo"]},
+    "sac": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True},
+                        "offpolicy_kwargs": {"sac": RLPD_SAC}}, "methods": ["sac_demo"]},
     # the same SAC, its actor started from a BC run on the Box actions (what it lacks: its curves stay at
     # 0 % for 30,000 env steps), its entropy coefficient starting at 0.01 instead of SB3's 1, which would
     # otherwise outweigh the 0/1 reward and widen the BC actor for thousands of updates
     "sac-bc": {"options": {"timesteps": 50_000, "env_kwargs": {**ENV_KWARGS, "continuous": True}, "offpolicy_kwargs": {
-        "sac": {"critic_hidden": [256, 256], "critic_activation": "relu", "n_critics": 4, "target_subset": 2,
-                "actor_from_bc": True, "ent_coef": "auto_0.01"}}},
-               "methods": ["bc", "sac_demo"]},
+        "sac": {**RLPD_SAC, "actor_from_bc": True, "ent_coef": "auto_0.01"}}}, "methods": ["bc", "sac_demo"]},
 }
 SCRATCH = {"options": {}, "methods": ["ppo"]}
 #: The issue's other target: reach random from 3 demonstrations (BC→PPO stopped at 87 %: "Demonstration
@@ -106,16 +105,16 @@ def schedule_text(schedule: dict, rate: float) -> str:
 def bc_text(options: dict, method: str = "bc") -> str:
     """What a group changes, as its ``method`` row names it: its BC, BC's loss kept in PPO's, or its
     learner's rate and weight averaging."""
-    from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS
+    from bc2rl.rl.offpolicy import OFFPOLICY_DEFAULTS, resolve_offpolicy
     from bc2rl.rl.training import PRESETS
 
     dqn = schedule_text(options.get("offpolicy_kwargs", {}).get("dqn", {}), OFFPOLICY_DEFAULTS["dqn"]["learning_rate"])
     ppo = "" if method == "bc" else schedule_text(options.get("ppo_kwargs", {}), PRESETS["default"]["learning_rate"])
     term = " + BC's loss kept in PPO's (DAPG's term)" if method != "bc" and options.get("bc_reg_when") == "always" else ""
     box = ", Box actions" if options.get("env_kwargs", {}).get("continuous") else ""
-    sac = options.get("offpolicy_kwargs", {}).get("sac", {})
-    from_bc = "" if method == "bc" or not sac.get("actor_from_bc") else \
-        f", actor from BC, entropy coefficient from {str(sac.get('ent_coef', 'auto')).removeprefix('auto_')}"
+    sac = resolve_offpolicy("sac", options.get("offpolicy_kwargs", {}).get("sac"))  # its ent_coef as the run resolves it
+    from_bc = "" if method == "bc" or not sac["actor_from_bc"] else \
+        f", actor from BC, entropy coefficient from {str(sac['ent_coef']).removeprefix('auto_')}"
     return "".join(text for key, text in BC_TEXT.items() if options.get(key)) + term + dqn + ppo + box + from_bc
 
 
