@@ -161,6 +161,27 @@ def test_an_episode_with_drawn_actuators_replays_from_its_configuration():
     assert np.array_equal(runs[0][1], runs[1][1])
 
 
+def test_the_servos_carry_their_state_from_one_episode_to_the_next():
+    from bc2rl.envs import make_env
+
+    def starts(seeds):
+        env = make_env("reach-valve", actuator="omx")
+        out = []
+        for seed in seeds:
+            out.append((env.reset(seed=seed)[0], env.unwrapped.world.servos.integral.copy()))
+            for a in [0, 0, 2, 2, 1, 3]:
+                env.step(a)
+        env.close()
+        return out
+
+    fresh, after = starts([7]), starts([3, 7])
+    # the first episode starts from the waypoint, the servos fresh (as after power-on); the next one after the
+    # retreat from where the last one ended, each servo's integral as that left it (as a real arm's)
+    assert np.array_equal(starts([3, 7])[1][0], after[1][0])  # the same sequence, the same episodes
+    assert not np.array_equal(fresh[0][1], after[1][1])
+    assert not np.allclose(fresh[0][0], after[1][0])
+
+
 @pytest.mark.xdist_group("emulated_arm")
 def test_the_registers_written_over_the_bus_shape_the_emulated_motion(tmp_path):
     """The emulated omx arm through dynamixel-sdk: its gains and profile come from the writes, and Moving

@@ -368,9 +368,13 @@ class ServoChain:
         self._refresh()
 
     # ------------------------------------------------------------------ state
-    def reset(self, x) -> None:
-        """Joints at rest at ``x`` (true angles, rad), each servo holding where it reads."""
+    def reset(self, x, keep_integral: bool = False) -> None:
+        """Joints at rest at ``x`` (true angles, rad), each servo holding where it reads (``keep_integral``:
+        its PID's integral as it was, as a servo's is from one goal to the next)."""
+        integral = list(self._integral)
         self._reset_state([float(a) for a in x])
+        if keep_integral:
+            self._integral = integral
         self._goal = self._read_all()
         self._start = list(self._goal)
 

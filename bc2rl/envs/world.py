@@ -163,6 +163,7 @@ class PyBulletWorld(World):
             self.valve.use_grasp_physics(GRASP_PHYSICS)
         self._initial_state = self.client.saveState()
         self._contacts: tuple | None = None  # the arm's contacts with the valve since the last step
+        self._servos_ran = False  # whether an episode has run (the servos then carry their state into the next)
 
     @property
     def targets(self) -> np.ndarray:
@@ -175,6 +176,9 @@ class PyBulletWorld(World):
 
     def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
               settle_steps: int = 0) -> None:
+        carried = None
+        if self.servos is not None and self._servos_ran and finger_start is None:
+            carried = self._retreat(gripper)
         self.client.restoreState(self._initial_state)
         if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
             self.client.performCollisionDetection()
@@ -184,33 +188,58 @@ class PyBulletWorld(World):
         if self.servos is not None:
             if "actuator" in config:
                 self.servos.set_params(ActuatorParams.from_dict(config["actuator"]))
-            self._reset_servos(np.asarray(q0, dtype=float), finger_start is None, settle_steps)
+            self._reset_servos(np.asarray(q0, dtype=float), finger_start is None, settle_steps, carried)
+            self._servos_ran = True
         else:
             for _ in range(settle_steps * self.substeps):
                 self.client.stepSimulation()
         self._contacts = None
 
-    def _reset_servos(self, q0: np.ndarray, drive: bool, settle_steps: int) -> None:
+    def _retreat(self, gripper: float) -> tuple[np.ndarray, np.ndarray]:
+        """As the real arm's reset begins: from where the last episode left the arm, up and back to the
+        waypoint (joint1 kept) in settled moves, the valve as it was; returns the arm's targets and joint
+        states (angles, velocities) there."""
+        self.set_gripper(gripper)
+        waypoint = np.array(RESET_WAYPOINT)
+        waypoint[0] = self.robot.targets[0]
+        self._drive(waypoint)
+        states = self.client.getJointStates(self.robot.body, self.robot.arm_ids)
+        return self.robot.targets.copy(), np.array([[s[0], s[1]] for s in states])
+
+    def _drive(self, goal: np.ndarray) -> None:
+        """From the joints' readings to ``goal`` in settled moves of at most RESET_MAX_STEP (the real reset's)."""
+        start = self.joint_positions()
+        n = max(1, int(math.ceil(float(np.max(np.abs(goal - start))) / RESET_MAX_STEP)))
+        for k in range(1, n + 1):
+            self.command(start + (goal - start) * k / n)
+            self.settle()
+
+    def _reset_servos(self, q0: np.ndarray, drive: bool, settle_steps: int,
+                      carried: tuple[np.ndarray, np.ndarray] | None) -> None:
         """As the real arm's reset: the servos hold the waypoint, then drive to ``q0`` in settled moves of at
-        most RESET_MAX_STEP, so the start is reached as on the arm (its approach, its sag). A start that
-        already holds the handle (``drive`` false: turn-valve's fingers round the stem) is held in place
-        for RESET_HOLD instead, the fingers settling."""
+        most RESET_MAX_STEP, so the start is reached as on the arm (its approach, its sag). The servos keep
+        their state from one episode to the next, as a real arm's do (their integrals, their plays):
+        ``carried`` is where the retreat from the last episode left the arm; the env's first episode
+        starts at the waypoint with the servos fresh, as after power-on. A start that already holds the
+        handle (``drive`` false: turn-valve's fingers round the stem) is held in place for RESET_HOLD
+        instead, the fingers settling, the integrals carried."""
         if drive:
-            waypoint = np.array(RESET_WAYPOINT)
-            waypoint[0] = q0[0]
-            for j, qj in zip(self.robot.arm_ids, waypoint):
-                self.client.resetJointState(self.robot.body, j, float(qj), 0.0)
-            self.servos.reset(waypoint)
+            if carried is None:
+                waypoint = np.array(RESET_WAYPOINT)
+                waypoint[0] = q0[0]
+                for j, qj in zip(self.robot.arm_ids, waypoint):
+                    self.client.resetJointState(self.robot.body, j, float(qj), 0.0)
+                self.servos.reset(waypoint)
+                self._goals(waypoint, range(4))
+            else:
+                waypoint, states = carried
+                for j, (qj, vj) in zip(self.robot.arm_ids, states):
+                    self.client.resetJointState(self.robot.body, j, float(qj), float(vj))
             self.robot.targets = waypoint
-            self._goals(waypoint, range(4))
-            self.step_physics(int(round(RESET_HOLD / self.time_step)))
-            start = self.joint_positions()
-            n = max(1, int(math.ceil(float(np.max(np.abs(q0 - start))) / RESET_MAX_STEP)))
-            for k in range(1, n + 1):
-                self.command(start + (q0 - start) * k / n)
-                self.settle()
+            self.step_physics(int(round(RESET_HOLD / self.time_step)))  # the operator sets the valve
+            self._drive(q0)
             return
-        self.servos.reset(self.robot.targets)
+        self.servos.reset(self.robot.targets, keep_integral=self._servos_ran)
         self._goals(self.robot.targets, range(4))
         self.step_physics(settle_steps * self.substeps + int(round(RESET_HOLD / self.time_step)))
         self.settle()
