@@ -98,3 +98,16 @@ def test_robot_emulate_in_the_background_keeps_serving(tmp_path):
             proc.kill()
     assert proc.returncode == 0 and "stdin is closed" in out and "emulator stopped" in out, (out, err)
     assert "Traceback" not in err and not link.exists()
+
+
+def test_finetune_ends_naming_the_file_to_evaluate_and_a_lost_best():
+    from pathlib import Path
+
+    from bc2rl.cli.learn import curve_verdict
+
+    row = lambda steps, s, ret: {"env_steps": steps, "success_rate": s, "mean_return": ret}  # noqa: E731
+    lost = curve_verdict([row(0, 0.8, 1.0), row(2000, 0.9, 2.0), row(4000, 0.7, 1.5)], Path("r/dqn.zip"), Path("r"))
+    assert lost[0] == "curve (its own evaluation seeds): start 80%, best 90% at 2,000 env steps, last 70%"
+    assert "20 points below" in lost[1] and "(90% at 2,000 env steps)" in lost[1]
+    assert lost[-1] == "evaluate on held-out seeds: python cli.py eval r/dqn.zip"
+    assert len(curve_verdict([row(0, 0.8, 1.0), row(2000, 0.8, 1.0)], Path("r/ppo.zip"), Path("r"))) == 2

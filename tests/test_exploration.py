@@ -144,6 +144,7 @@ def test_finetune_demo_resets_and_jsrl_end_to_end(bc_run, tmp_path, run_cli):
     for name, extra in runs.items():
         r = run_cli("finetune", *common, *extra, "--out", str(tmp_path / name))
         assert r.returncode == 0, r.stderr + r.stdout
+        assert "curve (its own evaluation seeds): start " in r.stdout and f"python cli.py eval {tmp_path / name / 'ppo.zip'}" in r.stdout
         config = json.loads((tmp_path / name / "config.json").read_text())
         kind = "demo_resets" if name == "resets" else "jsrl"
         assert config["exploration"]["kind"] == kind and config[kind]["stages"] == 3

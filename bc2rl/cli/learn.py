@@ -173,6 +173,27 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         console.print(f"curriculum: stage {c['stage']} of 0..{c['curriculum']['stages'] - 1} at the end; "
                       f"stage changes at env steps {changes}")
     console.print(f"saved {final}, {out / 'best_model.zip'}, {out / 'curve.csv'}")
+    for line in curve_verdict(summary["curve"], final, out):
+        console.print(line, soft_wrap=True)  # whole lines: the command copies as it is
+
+
+def curve_verdict(curve: list[dict], final: Path, out: Path) -> list[str]:
+    """What a finished run's curve says of its models (its own evaluation seeds, not held-out ones) and
+    which file to evaluate."""
+    if not curve:
+        return []
+    first, last = curve[0], curve[-1]
+    best = max(curve, key=lambda r: r["success_rate"])
+    kept = max(curve, key=lambda r: r["mean_return"])  # SB3's EvalCallback keeps the first best mean return
+    lines = [f"curve (its own evaluation seeds): start {first['success_rate']:.0%}, best {best['success_rate']:.0%} at "
+             f"{int(best['env_steps']):,} env steps, last {last['success_rate']:.0%}"]
+    gap = round(100 * (best["success_rate"] - last["success_rate"]))
+    if gap > 3:
+        lines.append(f"[yellow]the final model ends {gap} points below the curve's best[/]; {out / 'best_model.zip'} "
+                     f"holds the best mean return ({kept['success_rate']:.0%} at {int(kept['env_steps']):,} env steps): "
+                     "compare both on held-out seeds")
+    lines.append(f"evaluate on held-out seeds: python cli.py eval {final}")
+    return lines
 
 
 def _trained_env_kwargs(task: str, init: Path | None, variant: str | None, env_options: str | None) -> dict:
