@@ -34,14 +34,19 @@ from pathlib import Path
 
 from report import REPO, machine, rerun_command, write_section
 
+from bc2rl.envs.options import with_defaults
+from bc2rl.hardware import ARM_ENV_DEFAULTS
+
 DOC = REPO / "docs" / "RESULTS.md"
 RECIPES = ("bc", "bc_ppo", "sparse")
 LABELS = {"bc": "BC", "bc_ppo": "BC→PPO (shaped)", "sparse": "finetune's sparse default"}
 SPARSE = {"reward_mode": "sparse"}
-#: What a deployment can change without retraining: observed target lags within 0.04 rad read as at rest
-#: (the documented holding errors, a P-only servo's 1-2°, stay inside it), and each step waits for the arm
-#: to be still (docs/REAL.md, "The actuator model").
-DEPLOY = {"target_lag_deadband": 0.04, "settle": "still"}
+#: What a deployment can change without retraining, and what the real arm's env does by default: observed
+#: target lags within 0.04 rad read as at rest (the documented holding errors, a P-only servo's 1-2°, stay
+#: inside it), and each step waits for the arm to be still (docs/REAL.md, "The actuator model").
+DEPLOY = ARM_ENV_DEFAULTS
+#: The same options at the simulator's defaults: the plain cells, on the emulated bus too.
+PLAIN = {k: with_defaults({})[k] for k in ARM_ENV_DEFAULTS}
 #: The robust-by-default probe (reach-valve): the nominal omx arm, its servos settling 1° off their goals.
 HOLD_ERROR = 0.0174533
 HOLD_SIGNS = ((1, 1), (-1, -1), (1, -1), (-1, 1))
@@ -133,7 +138,8 @@ def evaluate_emulated(path: Path, task: str, arm: dict | None, episodes: int, se
         with EmulatedSetup(setup, task=task, link=str(Path(tmp) / "omx"), reality=arm) as emu:
             answer, builtins.input = builtins.input, lambda *a: "y"
             try:
-                env = make_real_env(task, setup, EmulatorHands(emu), env_kwargs=m.env_kwargs, calibrate=True)
+                # the plain cells: the simulator's defaults, not the real arm's (DEPLOY)
+                env = make_real_env(task, setup, EmulatorHands(emu), env_kwargs={**PLAIN, **m.env_kwargs}, calibrate=True)
             finally:
                 builtins.input = answer
             t0 = time.perf_counter()
@@ -166,7 +172,7 @@ def replay_deviation(task: str, episodes: int, out: Path) -> dict:
         setup = emulated_setup(task, Path(tmp))
         with EmulatedSetup(setup, task=task, link=setup.arm.port, reality=reality_options("omx")) as emu:
             emu.calibrate(setup)
-            env = make_real_env(task, setup, EmulatorHands(emu), "random")
+            env = make_real_env(task, setup, EmulatorHands(emu), "random", env_kwargs=PLAIN)
             try:
                 kwargs = {k: v for k, v in env.unwrapped.spec.kwargs.items() if k != "world"}
                 writer = DatasetWriter(dataset, task, env, kwargs, overwrite=True, source=expert_source(0.0, "precise", 0))

@@ -27,7 +27,7 @@ TARGET_ERROR, TARGET_REDUCTION = 0.20, 5.0
 
 def record_on_emulator(task: str, reality: dict, dataset: Path, episodes: int, source: str) -> None:
     """``robot identify`` (source "excitation") or ``record --source expert`` on an emulated arm."""
-    from reality_gap import emulated_setup
+    from reality_gap import PLAIN, emulated_setup
 
     from bc2rl.hardware.emulated_arm import EmulatedSetup
 
@@ -43,8 +43,9 @@ def record_on_emulator(task: str, reality: dict, dataset: Path, episodes: int, s
             if source == "excitation":
                 cmd = ["robot", "identify", str(setup_file), "--task", task, "--out", str(dataset)]
             else:
+                # as the expert's episodes here were first recorded: the simulator's settle rule, not the arm's default
                 cmd = ["record", "--task", task, "--dataset", str(dataset), "--source", "expert", "--robot",
-                       str(setup_file), "--variant", "random"]
+                       str(setup_file), "--variant", "random", "--env-kwargs", json.dumps(PLAIN)]
             subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, "--episodes", str(episodes), "--keys-file",
                             str(keys), "--no-display"], check=True, cwd=REPO)
 

@@ -203,6 +203,19 @@ def test_record_two_episodes_on_the_emulated_arm(rig, tmp_path):
         env.close()
 
 
+def test_the_arm_env_reads_a_servo_resting_off_its_goal_as_at_rest_unless_told_otherwise(rig):
+    from bc2rl.hardware import ARM_ENV_DEFAULTS, make_real_env
+
+    for given, deadband, rule in [(None, ARM_ENV_DEFAULTS["target_lag_deadband"], "still"),
+                                  ({"target_lag_deadband": 0.0, "settle": "moving"}, 0.0, "moving")]:
+        env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), "random", env_kwargs=given)
+        try:
+            u = env.unwrapped
+            assert (u.obs_layout.lag_deadband, u.world.settler.rule) == (deadband, rule)
+            assert u.spec.kwargs["target_lag_deadband"] == deadband  # what a recording on the arm records
+        finally:
+            env.close()
+
 def test_faults_on_the_emulated_arm(rig, tmp_path):
     """A command out of the work area is refused with nothing sent; a hardware error and a servo that
     stops answering end the episode with a one-line fault; the other servos keep their torque."""
