@@ -266,7 +266,7 @@ def main() -> None:
         head = ["recipe", "simulator", "omx arms (IQM [95 % CI])", "worn arm"]
         if task == "reach-valve":
             head.append("omx, holding error 1° on joints 2–3 (worst of 4 signs)")
-        head += ["omx arms, deployed with a 0.04 rad lag deadband and settle still", "simulator, so deployed"]
+        head += ["omx arms, deployed at the real arm's defaults (a 0.04 rad lag deadband, settle still)", "simulator, so deployed"]
         if task == "reach-valve":
             head.append("holding error 1°, so deployed")
         if args.emulated_episodes:
@@ -290,7 +290,7 @@ def main() -> None:
              f"`{json.dumps(train_kwargs)}` (the omx arm's documented ranges, drawn per episode)")
             + " at its commands' defaults, then evaluated greedy on the same held-out seeds: in the simulator; on the "
             "omx arm drawn with each reality seed and on the worn arm, in the simulator with the reality's env options "
-            "(docs/REAL.md, \"The actuator model\"); deployed with `" + json.dumps(DEPLOY) + "`; and a subset through "
+            "(docs/REAL.md, \"The actuator model\"); deployed with `" + json.dumps(DEPLOY) + "` (the real arm's env defaults); and a subset through "
             "the emulated bus in real time, each beside the simulator with the same options and the valve where the setup "
             "puts it. These are the emulator's figures, not a real arm's.", "", *lines])
         write_section(f"{name} {task}", body, DOC)
