@@ -34,8 +34,7 @@ from pathlib import Path
 
 from report import REPO, machine, rerun_command, write_section
 
-from bc2rl.envs.options import with_defaults
-from bc2rl.hardware import ARM_ENV_DEFAULTS
+from bc2rl.hardware import ARM_ENV_DEFAULTS, SIM_ENV_SETTINGS
 
 DOC = REPO / "docs" / "RESULTS.md"
 RECIPES = ("bc", "bc_ppo", "sparse")
@@ -46,7 +45,7 @@ SPARSE = {"reward_mode": "sparse"}
 #: inside it), and each step waits for the arm to be still (docs/REAL.md, "The actuator model").
 DEPLOY = ARM_ENV_DEFAULTS
 #: The same options at the simulator's defaults: the plain cells, on the emulated bus too.
-PLAIN = {k: with_defaults({})[k] for k in ARM_ENV_DEFAULTS}
+PLAIN = SIM_ENV_SETTINGS
 #: The robust-by-default probe (reach-valve): the nominal omx arm, its servos settling 1° off their goals.
 HOLD_ERROR = 0.0174533
 HOLD_SIGNS = ((1, 1), (-1, -1), (1, -1), (-1, 1))

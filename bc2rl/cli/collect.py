@@ -207,8 +207,11 @@ def identify(
 
     if task == "reach-turn-valve":
         raise UserError("identify drives the arm's joints, not the gripper: choose reach-valve, push-valve or turn-valve")
-    # the steps end as the servos clear Moving (not the arm's default "still"): the fit sees the transients
-    options = {"continuous": True, "delta": IDENTIFY_DELTA, "settle": "moving", "target_lag_deadband": 0.0}
+    from bc2rl.hardware import SIM_ENV_SETTINGS
+
+    # the simulator's settings, not the arm's defaults: the steps end as the servos clear Moving, so the fit
+    # sees the transients
+    options = {"continuous": True, "delta": IDENTIFY_DELTA, **SIM_ENV_SETTINGS}
     record(task=task, dataset=out, episodes=episodes, source="excitation", keys_file=keys_file, keyboard=keyboard,
            keymap=None, noise=0.0, expert_style="precise", camera=False, camera_size=128, gui=False, display=display,
            variant="thesis", env_kwargs=json.dumps(options), seed=0,

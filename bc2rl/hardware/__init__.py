@@ -6,6 +6,7 @@ Importing this package imports nothing heavy; :func:`make_real_env` builds the e
 
 from __future__ import annotations
 
+from bc2rl.envs.options import with_defaults
 from bc2rl.hardware.setup import Setup, SetupError, load_setup
 
 #: Env options a setup fixes or the real arm is itself: the valve's place and friction, the servos.
@@ -19,6 +20,8 @@ SETUP_FIXED_OPTIONS = ("valve_x_range", "valve_z_range", "valve_friction_range",
 #: arms they bring the nominal recipes most of the way back (docs/RESULTS.md, "The reality gap").
 #: ``--env-kwargs '{"target_lag_deadband": 0, "settle": "moving"}'`` turns them off.
 ARM_ENV_DEFAULTS = {"target_lag_deadband": 0.04, "settle": "still"}
+#: The same options at the simulator's defaults (what turns ARM_ENV_DEFAULTS off).
+SIM_ENV_SETTINGS = {k: with_defaults({})[k] for k in ARM_ENV_DEFAULTS}
 
 
 def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", env_kwargs: dict | None = None,
@@ -63,4 +66,4 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
         raise
 
 
-__all__ = ["ARM_ENV_DEFAULTS", "SETUP_FIXED_OPTIONS", "Setup", "SetupError", "load_setup", "make_real_env"]
+__all__ = ["ARM_ENV_DEFAULTS", "SETUP_FIXED_OPTIONS", "SIM_ENV_SETTINGS", "Setup", "SetupError", "load_setup", "make_real_env"]
