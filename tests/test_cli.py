@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import typer
 
 from bc2rl.cli import app
@@ -32,6 +33,20 @@ def test_help_texts_survive_rich_markup():
     bad = [t for t in texts if t[2] and tag.search(t[2])]
     assert not bad, bad
 
+
+
+def test_finetune_help_groups_its_options_by_purpose_the_common_ones_first():
+    from bc2rl.cli.common import help_panels
+
+    finetune = dict(_commands(typer.main.get_command(app)))["finetune"]
+    panels = {}
+    for p in finetune.params:
+        panels.setdefault(getattr(p, "rich_help_panel", None), []).append(p.name)
+    assert {"task", "init", "out", "timesteps", "env_kwargs", "seed"} <= set(panels[None])
+    assert len(panels[None]) <= 12  # the common options fit on one screen
+    assert "margin" in panels["Off-policy learning (dqn, sac)"] and "n_envs" in panels["Evaluation, checkpoints and parallelism"]
+    with pytest.raises(TypeError, match="no option 'nope'"):
+        help_panels({"x": ("nope",)})(lambda task: None)
 
 def test_experts_command_drives_imperfect_operators(run_cli):
     import os

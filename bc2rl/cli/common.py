@@ -37,6 +37,32 @@ TASK_HELP = f"Task: {' | '.join(TASKS)}."
 VARIANT_HELP = f"Task variant: {' | '.join(VARIANTS)} (random: valve position, handle angle, joint noise)."
 
 
+def help_panels(panels: dict[str, tuple[str, ...]]):
+    """A command's options grouped in its --help by purpose (typer's rich_help_panel): ``{panel: (parameter,
+    ...)}``; the options named in no panel come first, under "Options". An unknown name is a programming
+    error, raised at import."""
+    def decorate(func):
+        import inspect
+        import typing
+
+        from typer.models import OptionInfo
+
+        hints = typing.get_type_hints(func, include_extras=True)
+        infos = {}
+        for name, param in inspect.signature(func).parameters.items():
+            found = [param.default] + list(getattr(hints.get(name), "__metadata__", ()))
+            infos[name] = next((i for i in found if isinstance(i, OptionInfo)), None)
+        for panel, names in panels.items():
+            for name in names:
+                if infos.get(name) is None:
+                    raise TypeError(f"{func.__name__} has no option {name!r} for the help panel {panel!r}")
+                infos[name].rich_help_panel = panel
+                if name in hints:  # typer re-reads a string annotation into new objects: hand it these
+                    func.__annotations__[name] = hints[name]
+        return func
+    return decorate
+
+
 class UserError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 

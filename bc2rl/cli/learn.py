@@ -14,7 +14,7 @@ from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP
                               ENV_KWARGS_HELP, EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP, UserError,
                               VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task, overlay_env_kwargs,
-                              parse_env_kwargs, warm_start_options, app, console)
+                              help_panels, parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES
 
 
@@ -223,7 +223,26 @@ def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, c
             "learning_rate_end": learning_rate_end, "average_last": average_last}
 
 
+#: finetune's options by purpose: the task, the data, the budget and the output come first (no panel)
+FINETUNE_PANELS = {
+    "Evaluation, checkpoints and parallelism": ("n_envs", "vec_env", "torch_threads", "eval_freq", "eval_episodes", "stochastic_eval", "checkpoint_freq"),
+    "PPO's hyper-parameters": ("preset", "learning_rate", "gamma", "ent_coef", "clip_range", "clip_range_end", "clip_decay_steps", "n_epochs", "batch_size", "n_steps", "gae_lambda", "learning_rate_end", "average_last"),
+    "The warm start and its stabilisers (ppo)": ("critic_warmup", "actor_lr_ramp", "bc_reg_weight", "bc_reg_steps",
+                                                "bc_reg_loss", "bc_reg_target", "bc_reg_when", "actor_lr_scale",
+                                                "target_entropy", "value_pretrain"),
+    "Exploration curricula (ppo)": ("demo_resets", "jsrl", "curriculum_stages", "curriculum_threshold",
+                                    "curriculum_window", "task_start_share", "jsrl_horizon"),
+    "Residual PPO": ("residual", "residual_temperature", "residual_std"),
+    "Off-policy learning (dqn, sac)": ("dataset", "demo_share", "n_step", "pretrain_steps", "margin", "margin_weight",
+                                       "q_from_bc", "actor_from_bc", "gradient_steps", "train_freq", "buffer_size",
+                                       "learning_starts", "target_update_interval", "tau", "exploration_eps",
+                                       "exploration_final_eps", "exploration_fraction", "n_critics", "target_subset",
+                                       "critic_hidden", "critic_activation", "takeover_penalty"),
+}
+
+
 @app.command()
+@help_panels(FINETUNE_PANELS)
 def finetune(
     task: str = typer.Option(..., help=TASK_HELP),
     algo: str | None = typer.Option(None, help="ppo (the BC actor warm-starts PPO) | dqn (Discrete actions: DQN with "
@@ -234,13 +253,6 @@ def finetune(
     init: Path | None = typer.Option(None, help="BC run folder (from `cli.py bc`) whose actor starts PPO "
                                      "(with --residual bc: the frozen base; with --algo dqn|sac: its datasets "
                                      "are the demonstrations and its architecture the networks')."),
-    dataset: list[Path] | None = typer.Option(None, help="--algo dqn|sac: a demonstration dataset (repeat it for "
-                                              "several), replayed in the trained env for its rewards (instead of "
-                                              "--init's datasets)."),
-    residual: str | None = typer.Option(None, help="Residual PPO: learn a correction to a base, `expert` (the "
-                                        "task's scripted expert) or `bc` (the --init BC policy, frozen)."),
-    residual_temperature: float = typer.Option(1.0, help="With --residual, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
-    residual_std: float = typer.Option(0.1, help="With --residual, Box actions: " + RESIDUAL_STD_HELP),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of training."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
@@ -278,6 +290,10 @@ def finetune(
                                                   "that start from the task's own starts throughout. (default: 0.1)"),
     jsrl_horizon: int | None = typer.Option(None, help="--jsrl: the guide's steps at the start of the curriculum's "
                                             "scale (default: the demonstrations' median length)."),
+    residual: str | None = typer.Option(None, help="Residual PPO: learn a correction to a base, `expert` (the "
+                                        "task's scripted expert) or `bc` (the --init BC policy, frozen)."),
+    residual_temperature: float = typer.Option(1.0, help="With --residual, discrete actions: " + RESIDUAL_TEMPERATURE_HELP),
+    residual_std: float = typer.Option(0.1, help="With --residual, Box actions: " + RESIDUAL_STD_HELP),
     n_envs: Annotated[int | None, typer.Option(min=1, help="Parallel envs (default: 2 for ppo, 1 for dqn and sac).")] = None,
     vec_env: VecEnvKind = "auto",
     torch_threads: TorchThreads = 0,
@@ -296,6 +312,9 @@ def finetune(
     batch_size: PPOInt = None,
     n_steps: PPOIntPerEnv = None,
     gae_lambda: PPOFloat = None,
+    dataset: list[Path] | None = typer.Option(None, help="--algo dqn|sac: a demonstration dataset (repeat it for "
+                                              "several), replayed in the trained env for its rewards (instead of "
+                                              "--init's datasets)."),
     demo_share: OffFloat = None,
     n_step: OffInt = None,
     pretrain_steps: OffInt = None,
@@ -433,6 +452,7 @@ def _exploration_options(demo_resets: bool, jsrl: bool, stages, threshold, windo
 
 
 @app.command()
+@help_panels({"Evaluation, checkpoints and parallelism": ("n_envs", "vec_env", "torch_threads", "eval_freq", "eval_episodes", "stochastic_eval", "checkpoint_freq"), "PPO's hyper-parameters": ("preset", "learning_rate", "gamma", "ent_coef", "clip_range", "clip_range_end", "clip_decay_steps", "n_epochs", "batch_size", "n_steps", "gae_lambda", "learning_rate_end", "average_last")})
 def train(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder."),
