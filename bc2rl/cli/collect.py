@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from bc2rl.cli.common import (ENV_KWARGS_HELP, TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console,
-                              parse_env_kwargs)
+                              help_panels, parse_env_kwargs)
 from bc2rl.cli.robot import ROBOT_HELP, load, panel_operator, robot_app, robot_faults
 from bc2rl.envs import TASKS
 
@@ -56,6 +56,12 @@ def experts(
 
 
 @app.command()
+@help_panels({
+    "Keys and the operator's panel": ("keys_file", "keyboard", "keymap", "display", "gui"),
+    "The expert stand-ins": ("noise", "expert_style"),
+    "Corrections of a running policy": ("policy", "pace"),
+    "Camera": ("camera", "camera_size"),
+})
 def record(
     task: str = typer.Option(..., help=TASK_HELP),
     dataset: Path = typer.Option(..., help="Dataset folder (LeRobot v3.0)."),

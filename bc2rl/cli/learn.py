@@ -26,6 +26,11 @@ def _parse_hidden(hidden: str, flag: str = "--hidden") -> list[int]:
 
 
 @app.command()
+@help_panels({
+    "Training": ("batch_size", "lr", "min_steps", "class_weighting", "val_fraction", "patience", "eval_episodes"),
+    "The network": ("hidden", "activation", "ortho_init", "continuous", "log_std"),
+    "Corrections": ("takeover_weight", "policy_frame_weight"),
+})
 def bc(
     dataset: list[Path] = typer.Option(..., help="LeRobot dataset of demonstrations (repeat it for several: "
                                        "demonstrations and corrections, of one task and env)."),
