@@ -216,6 +216,27 @@ def test_the_arm_env_reads_a_servo_resting_off_its_goal_as_at_rest_unless_told_o
         finally:
             env.close()
 
+
+def test_an_unplugged_adapter_is_one_fault_and_the_clean_up_never_raises(tmp_path):
+    from bc2rl.hardware import make_real_env
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    setup = load_setup(_write_setup(tmp_path / "omx.yaml", str(tmp_path / "omx"), tmp_path / "cal"))
+    emu = EmulatedSetup(setup, task="reach-valve", link=str(tmp_path / "omx"))
+    emu.start()
+    emu.calibrate(setup)
+    env = make_real_env("reach-valve", setup, _Hands(emu))
+    try:
+        env.reset(seed=0)
+        env.step(0)
+        emu.close()  # the port vanishes with its adapter: dynamixel-sdk's termios calls fail with EIO
+        with pytest.raises(RobotFault, match=f"the port {tmp_path / 'omx'} is gone .*Plug it back in"):
+            env.step(0)
+    finally:
+        env.close()  # holds where it can, closes what is left: never a traceback
+    assert not env.unwrapped.world.robot.is_connected
+
 def test_faults_on_the_emulated_arm(rig, tmp_path):
     """A command out of the work area is refused with nothing sent; a hardware error and a servo that
     stops answering end the episode with a one-line fault; the other servos keep their torque."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+from contextlib import contextmanager
 from functools import cached_property
 
 import numpy as np
@@ -61,6 +62,14 @@ HARDWARE_ERRORS = {0x01: "input voltage", 0x04: "overheating", 0x08: "motor enco
 
 class RobotFault(RuntimeError):
     """The arm cannot go on (a servo's error, a lost bus, an unverified calibration); one line."""
+
+
+try:  # a port that vanished (the adapter unplugged): the OS's EIO, or termios's from dynamixel-sdk's clearPort
+    import termios
+
+    PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error)
+except ImportError:  # not on POSIX
+    PORT_ERRORS = (OSError,)
 
 
 def rad_to_ticks(q: float) -> int:
@@ -267,17 +276,29 @@ class OpenManipulatorX(Robot):
             self.bus.disable_torque("valve")
         self.hold()
 
+    @contextmanager
+    def _port(self):
+        """Bus traffic whose port may vanish (the USB adapter unplugged): one RobotFault, naming the port."""
+        try:
+            yield
+        except PORT_ERRORS as e:
+            reason = e.args[-1] if e.args else type(e).__name__
+            raise RobotFault(f"the port {self.config.port} is gone ({reason}): the USB adapter was unplugged or lost "
+                             "power; the servos keep their last goals. Plug it back in, then run `python cli.py robot "
+                             "check` on the setup") from None
+
     def _exchange(self, fn, *args, **kwargs):
         """One answered exchange (a read, or a write that waits for its status), tried again where an
         answer is missed, after dropping its stale bytes (the next exchange would take them for its own)."""
-        for attempt in range(READ_TRIES):
-            try:
-                return fn(*args, **kwargs)
-            except ConnectionError as e:
-                self.bus.port_handler.ser.reset_input_buffer()
-                if attempt == READ_TRIES - 1:
-                    raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): "
-                                     "check the cable and the 12 V supply") from None
+        with self._port():
+            for attempt in range(READ_TRIES):
+                try:
+                    return fn(*args, **kwargs)
+                except ConnectionError as e:
+                    self.bus.port_handler.ser.reset_input_buffer()
+                    if attempt == READ_TRIES - 1:
+                        raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): "
+                                         "check the cable and the 12 V supply") from None
 
     def _write(self, register: str, motor: str, value: int) -> None:
         self._exchange(self.bus.write, register, motor, value, normalize=False)
@@ -285,12 +306,14 @@ class OpenManipulatorX(Robot):
     def hold(self) -> None:
         """Stop where the arm is: every goal set to the present position, then torque on."""
         present = self._sync_read("Present_Position", list(self.motors))
-        self.bus.sync_write("Goal_Position", present, normalize=False)
+        with self._port():
+            self.bus.sync_write("Goal_Position", present, normalize=False)
         self._exchange(self.bus.enable_torque, list(self.motors), num_retry=2)
 
     def release(self) -> None:
         """Torque off on every servo: the arm falls unless it rests or is held by hand."""
-        self.bus.disable_torque(list(self.motors), num_retry=2)
+        with self._port():
+            self.bus.disable_torque(list(self.motors), num_retry=2)
 
     def disconnect(self) -> None:
         """Hold and close the bus; torque comes off only with ``release_on_disconnect`` in the rest pose."""
@@ -310,7 +333,10 @@ class OpenManipulatorX(Robot):
         except (ConnectionError, RuntimeError) as e:  # the bus is gone: the servos keep their last goals
             logger.warning("%s: could not hold on disconnect (%s)", self, str(e).splitlines()[0])
         finally:
-            self.bus.port_handler.closePort()
+            try:
+                self.bus.port_handler.closePort()
+            except PORT_ERRORS:  # already gone with its adapter
+                pass
             for cam in self.cameras.values():
                 cam.disconnect()
 
@@ -325,17 +351,18 @@ class OpenManipulatorX(Robot):
 
     # --------------------------------------------------------------------------- reading
     def _sync_read(self, register: str, motors: list[str]) -> dict[str, int]:
-        for attempt in range(READ_TRIES):
-            try:
-                return self.bus.sync_read(register, motors, normalize=False)
-            except (ConnectionError, IndexError) as e:
-                # A late answer stays in the input buffer, where the next exchange would take it for its own:
-                # a shorter one (another register's) even reads past its end in dynamixel-sdk's getData.
-                self.bus.port_handler.ser.reset_input_buffer()
-                if attempt == READ_TRIES - 1:
-                    reason = _sdk_reason(e) if isinstance(e, ConnectionError) else "an answer of the wrong length"
-                    raise RobotFault(f"the servos on {self.config.port} stopped answering ({reason}): the arm "
-                                     "holds its last goals; check the cable and the 12 V supply") from None
+        with self._port():
+            for attempt in range(READ_TRIES):
+                try:
+                    return self.bus.sync_read(register, motors, normalize=False)
+                except (ConnectionError, IndexError) as e:
+                    # A late answer stays in the input buffer, where the next exchange would take it for its own:
+                    # a shorter one (another register's) even reads past its end in dynamixel-sdk's getData.
+                    self.bus.port_handler.ser.reset_input_buffer()
+                    if attempt == READ_TRIES - 1:
+                        reason = _sdk_reason(e) if isinstance(e, ConnectionError) else "an answer of the wrong length"
+                        raise RobotFault(f"the servos on {self.config.port} stopped answering ({reason}): the arm "
+                                         "holds its last goals; check the cable and the 12 V supply") from None
         raise AssertionError("unreachable")
 
     def present_positions(self) -> dict[str, float]:
@@ -405,7 +432,8 @@ class OpenManipulatorX(Robot):
         self.require_calibration()
         goal = self.safe_goal(action)
         try:
-            self.bus.sync_write("Goal_Position", {m: to_ticks(m, v) for m, v in goal.items()}, normalize=False)
+            with self._port():
+                self.bus.sync_write("Goal_Position", {m: to_ticks(m, v) for m, v in goal.items()}, normalize=False)
         except ConnectionError as e:
             raise RobotFault(f"the goal could not be written on {self.config.port} ({_sdk_reason(e)})") from None
         return {f"{m}.pos": v for m, v in goal.items()}
