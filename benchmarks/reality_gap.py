@@ -265,7 +265,9 @@ def main() -> None:
         head = ["recipe", "simulator", "omx arms (IQM [95 % CI])", "worn arm"]
         if task == "reach-valve":
             head.append("omx, holding error 1° on joints 2–3 (worst of 4 signs)")
-        head += ["omx arms, deployed at the real arm's defaults (a 0.04 rad lag deadband, settle still)", "simulator, so deployed"]
+        # the real arm applies DEPLOY to a policy trained without the servo model, not to one trained with it
+        head += [("omx arms, deployed at the real arm's defaults (a 0.04 rad lag deadband, settle still)" if not train_kwargs
+                  else "omx arms, deployed with a 0.04 rad lag deadband and settle still"), "simulator, so deployed"]
         if task == "reach-valve":
             head.append("holding error 1°, so deployed")
         if args.emulated_episodes:
@@ -289,7 +291,9 @@ def main() -> None:
              f"`{json.dumps(train_kwargs)}` (the omx arm's documented ranges, drawn per episode)")
             + " at its commands' defaults, then evaluated greedy on the same held-out seeds: in the simulator; on the "
             "omx arm drawn with each reality seed and on the worn arm, in the simulator with the reality's env options "
-            "(docs/REAL.md, \"The actuator model\"); deployed with `" + json.dumps(DEPLOY) + "` (the real arm's env defaults); and a subset through "
+            "(docs/REAL.md, \"The actuator model\"); deployed with `" + json.dumps(DEPLOY) + "` ("
+            + ("the real arm's env defaults" if not train_kwargs else "which the real arm's env does not apply to a policy "
+               "trained with the servo model") + "); and a subset through "
             "the emulated bus in real time, each beside the simulator with the same options and the valve where the setup "
             "puts it. These are the emulator's figures, not a real arm's.", "", *lines])
         write_section(f"{name} {task}", body, DOC)

@@ -207,12 +207,13 @@ def test_the_arm_env_reads_a_servo_resting_off_its_goal_as_at_rest_unless_told_o
     from bc2rl.hardware import ARM_ENV_DEFAULTS, make_real_env
 
     for given, deadband, rule in [(None, ARM_ENV_DEFAULTS["target_lag_deadband"], "still"),
-                                  ({"target_lag_deadband": 0.0, "settle": "moving"}, 0.0, "moving")]:
+                                  ({"target_lag_deadband": 0.0, "settle": "moving"}, 0.0, "moving"),
+                                  ({"actuator": "omx"}, 0.0, "moving")]:  # trained with the servo model: as trained
         env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), "random", env_kwargs=given)
         try:
             u = env.unwrapped
             assert (u.obs_layout.lag_deadband, u.world.settler.rule) == (deadband, rule)
-            assert u.spec.kwargs["target_lag_deadband"] == deadband  # what a recording on the arm records
+            assert u.spec.kwargs.get("target_lag_deadband", 0.0) == deadband  # what a recording on the arm records
         finally:
             env.close()
 

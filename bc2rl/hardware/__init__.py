@@ -18,7 +18,8 @@ SETUP_FIXED_OPTIONS = ("valve_x_range", "valve_z_range", "valve_friction_range",
 #: 0.04 rad reads as 0 (a servo rests off its goal, where a sim-trained policy saw 0 at rest), and a step
 #: waits until no reading changes for 20 ms. Neither changes the simulator's defaults; on the emulated omx
 #: arms they bring the nominal recipes most of the way back (docs/RESULTS.md, "The reality gap").
-#: ``--env-kwargs '{"target_lag_deadband": 0, "settle": "moving"}'`` turns them off.
+#: ``--env-kwargs '{"target_lag_deadband": 0, "settle": "moving"}'`` turns them off. A policy trained with the
+#: servo model (its env options name an ``actuator``) observed a servo's lag already and gets none of them.
 ARM_ENV_DEFAULTS = {"target_lag_deadband": 0.04, "settle": "still"}
 #: The same options at the simulator's defaults (what turns ARM_ENV_DEFAULTS off).
 SIM_ENV_SETTINGS = {k: with_defaults({})[k] for k in ARM_ENV_DEFAULTS}
@@ -31,7 +32,7 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
     The valve's place and size come from the setup instead of being sampled; the rest of the
     variant's options (the handle's start angle, the start pose's noise) are kept: the operator is
     asked to set the handle before each episode. :data:`ARM_ENV_DEFAULTS` apply unless ``env_kwargs``
-    says otherwise. ``operator``: a :class:`bc2rl.hardware.world.Operator`.
+    says otherwise or names an ``actuator`` (a policy trained with the servo model). ``operator``: a :class:`bc2rl.hardware.world.Operator`.
     """
     from bc2rl.envs import get_task, make_env
     from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
@@ -44,7 +45,8 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
     if spec.kind != "reach" and sensor_setup.type == "none":
         raise SetupError(f"{task} observes the valve's angle, and setup {setup.path or setup.arm.port} has no valve "
                          "sensor: set valve.sensor (dynamixel or serial) in the setup file")
-    kwargs = {**ARM_ENV_DEFAULTS, **spec.env_kwargs(variant), **(env_kwargs or {}), **setup.env_kwargs()}
+    defaults = {} if (env_kwargs or {}).get("actuator") else ARM_ENV_DEFAULTS
+    kwargs = {**defaults, **spec.env_kwargs(variant), **(env_kwargs or {}), **setup.env_kwargs()}
     for fixed in SETUP_FIXED_OPTIONS:
         kwargs.pop(fixed, None)
     on_bus = sensor_setup.type == "dynamixel" and sensor_setup.port in (None, setup.arm.port)
