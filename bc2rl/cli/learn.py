@@ -228,10 +228,16 @@ def _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, c
             "learning_rate_end": learning_rate_end, "average_last": average_last}
 
 
+#: The panels finetune and train share.
+RUN_PANEL = {"Evaluation, checkpoints and parallelism": ("n_envs", "vec_env", "torch_threads", "eval_freq",
+                                                         "eval_episodes", "stochastic_eval", "checkpoint_freq")}
+PPO_PANEL = {"PPO's hyper-parameters": ("preset", "learning_rate", "gamma", "ent_coef", "clip_range", "clip_range_end",
+                                        "clip_decay_steps", "n_epochs", "batch_size", "n_steps", "gae_lambda",
+                                        "learning_rate_end", "average_last")}
 #: finetune's options by purpose: the task, the data, the budget and the output come first (no panel)
 FINETUNE_PANELS = {
-    "Evaluation, checkpoints and parallelism": ("n_envs", "vec_env", "torch_threads", "eval_freq", "eval_episodes", "stochastic_eval", "checkpoint_freq"),
-    "PPO's hyper-parameters": ("preset", "learning_rate", "gamma", "ent_coef", "clip_range", "clip_range_end", "clip_decay_steps", "n_epochs", "batch_size", "n_steps", "gae_lambda", "learning_rate_end", "average_last"),
+    **RUN_PANEL,
+    **PPO_PANEL,
     "The warm start and its stabilisers (ppo)": ("critic_warmup", "actor_lr_ramp", "bc_reg_weight", "bc_reg_steps",
                                                 "bc_reg_loss", "bc_reg_target", "bc_reg_when", "actor_lr_scale",
                                                 "target_entropy", "value_pretrain"),
@@ -457,7 +463,7 @@ def _exploration_options(demo_resets: bool, jsrl: bool, stages, threshold, windo
 
 
 @app.command()
-@help_panels({"Evaluation, checkpoints and parallelism": ("n_envs", "vec_env", "torch_threads", "eval_freq", "eval_episodes", "stochastic_eval", "checkpoint_freq"), "PPO's hyper-parameters": ("preset", "learning_rate", "gamma", "ent_coef", "clip_range", "clip_range_end", "clip_decay_steps", "n_epochs", "batch_size", "n_steps", "gae_lambda", "learning_rate_end", "average_last")})
+@help_panels({**RUN_PANEL, **PPO_PANEL})
 def train(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder."),
