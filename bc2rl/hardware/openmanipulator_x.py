@@ -206,7 +206,7 @@ class OpenManipulatorX(Robot):
                 self.configure()
         except BaseException:
             if self.bus.is_connected:
-                self.bus.port_handler.closePort()
+                self._close_port()
             raise
         for cam in self.cameras.values():
             cam.connect()
@@ -218,7 +218,9 @@ class OpenManipulatorX(Robot):
         arm = self._arm_calibration()
         if set(arm) != set(self.motors):
             return False
-        return arm == {k: v for k, v in self.bus.read_calibration().items() if k in self.motors}
+        with self._port():
+            found = self.bus.read_calibration()
+        return arm == {k: v for k, v in found.items() if k in self.motors}
 
     def calibrate(self) -> None:
         """Write the servos' settings that live in EEPROM (operating modes, the time-based profile,
@@ -273,7 +275,8 @@ class OpenManipulatorX(Robot):
                 self._write(reg, m, value)
         self._write("Goal_Current", "gripper", int(self.config.gripper_current))
         if self.config.valve_id is not None:  # the valve's servo is an encoder: never under torque
-            self.bus.disable_torque("valve")
+            with self._port():
+                self.bus.disable_torque("valve")
         self.hold()
 
     @contextmanager
@@ -286,6 +289,12 @@ class OpenManipulatorX(Robot):
             raise RobotFault(f"the port {self.config.port} is gone ({reason}): the USB adapter was unplugged or lost "
                              "power; the servos keep their last goals. Plug it back in, then run `python cli.py robot "
                              "check` on the setup") from None
+
+    def _close_port(self) -> None:
+        try:
+            self.bus.port_handler.closePort()
+        except PORT_ERRORS:  # already gone with its adapter
+            pass
 
     def _exchange(self, fn, *args, **kwargs):
         """One answered exchange (a read, or a write that waits for its status), tried again where an
@@ -333,10 +342,7 @@ class OpenManipulatorX(Robot):
         except (ConnectionError, RuntimeError) as e:  # the bus is gone: the servos keep their last goals
             logger.warning("%s: could not hold on disconnect (%s)", self, str(e).splitlines()[0])
         finally:
-            try:
-                self.bus.port_handler.closePort()
-            except PORT_ERRORS:  # already gone with its adapter
-                pass
+            self._close_port()
             for cam in self.cameras.values():
                 cam.disconnect()
 
