@@ -34,7 +34,6 @@ def test_help_texts_survive_rich_markup():
     assert not bad, bad
 
 
-
 def test_finetune_help_groups_its_options_by_purpose_the_common_ones_first():
     from bc2rl.cli.common import help_panels
 
@@ -47,6 +46,7 @@ def test_finetune_help_groups_its_options_by_purpose_the_common_ones_first():
     assert "margin" in panels["Off-policy learning (dqn, sac)"] and "n_envs" in panels["Evaluation, checkpoints and parallelism"]
     with pytest.raises(TypeError, match="no option 'nope'"):
         help_panels({"x": ("nope",)})(lambda task: None)
+
 
 def test_experts_command_drives_imperfect_operators(run_cli):
     import os

@@ -121,8 +121,6 @@ def test_connect_refuses_an_unverified_calibration(rig, tmp_path):
                                                           "latency_timer_ms": TESTS_LATENCY}}), _Hands(rig["emu"]))
 
 
-
-
 def _calibrated_env(task: str, setup, emu):
     """The task's env on an emulated arm of its own, calibrated there (the operator confirms the angles)."""
     import builtins
@@ -236,7 +234,9 @@ def test_an_unplugged_adapter_is_one_fault_and_the_clean_up_never_raises(tmp_pat
             env.step(0)
     finally:
         env.close()  # holds where it can, closes what is left: never a traceback
+        emu.close()
     assert not env.unwrapped.world.robot.is_connected
+
 
 def test_faults_on_the_emulated_arm(rig, tmp_path):
     """A command out of the work area is refused with nothing sent; a hardware error and a servo that

@@ -176,9 +176,8 @@ class PyBulletWorld(World):
 
     def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
               settle_steps: int = 0) -> None:
-        carried = None
-        if self.servos is not None and self._servos_ran and finger_start is None:
-            carried = self._retreat(gripper)
+        drive = finger_start is None  # else the start holds the handle (turn-valve): put there, not driven to
+        carried = self._retreat(gripper) if self.servos is not None and self._servos_ran and drive else None
         self.client.restoreState(self._initial_state)
         if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
             self.client.performCollisionDetection()
@@ -188,7 +187,7 @@ class PyBulletWorld(World):
         if self.servos is not None:
             if "actuator" in config:
                 self.servos.set_params(ActuatorParams.from_dict(config["actuator"]))
-            self._reset_servos(np.asarray(q0, dtype=float), finger_start is None, settle_steps, carried)
+            self._reset_servos(np.asarray(q0, dtype=float), drive, settle_steps, carried)
             self._servos_ran = True
         else:
             for _ in range(settle_steps * self.substeps):
