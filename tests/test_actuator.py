@@ -325,3 +325,24 @@ def test_a_target_lag_deadband_reads_a_servo_resting_off_its_goal_as_at_rest():
         env.close()
     assert np.max(np.abs(lags[0.0])) > 0.015  # the servos rest a degree or so off their goals
     assert np.all(lags[0.04] == 0.0)
+
+
+def test_with_the_servo_model_turn_valve_starts_as_the_real_arm_does_open_then_closed_on_the_handle():
+    from bc2rl.envs import make_env
+    from bc2rl.envs.robot import GRIPPER_CLOSED, GRIPPER_OPEN
+
+    env = make_env("turn-valve", actuator="omx")
+    world = env.unwrapped.world
+    asked, set_gripper = [], world.set_gripper
+    world.set_gripper = lambda target: (asked.append(target), set_gripper(target))[1]
+    for episode, seed in enumerate((3, 7)):
+        asked.clear()
+        env.reset(seed=seed)
+        # driven to the start with the fingers open (the first from the waypoint, where it starts open; the next
+        # opening them where the last one ended), then closed on the stem
+        assert asked[-1] == GRIPPER_CLOSED and (episode == 0 or asked[0] == GRIPPER_OPEN)
+        assert min(world.finger_forces()) > 0.5 and env.unwrapped.grip.held
+        assert abs(world.valve_angle() - env.unwrapped.handle_angle) < 0.01
+        for a in [0, 0, 2, 2, 1, 3]:
+            env.step(a)
+    env.close()

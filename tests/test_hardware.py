@@ -561,6 +561,28 @@ def test_identify_sysid_train_and_eval_on_the_omx_emulator(tmp_path):
         assert "on the real arm" in result.output
 
 
+def test_the_reset_reaches_its_start_on_an_arm_that_settles_short(tmp_path):
+    """Each move of the reset is capped at max_step from where the arm reads, and a loaded servo settles short
+    of its goal: the reset moves on until the start itself is the servos' goal, as the simulated reset does."""
+    from bc2rl.envs.actuator import reality_options
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+
+    setup = load_setup(_write_setup(tmp_path / "omx.yaml", str(tmp_path / "omx"), tmp_path / "cal"))
+    with EmulatedSetup(setup, task="reach-valve", link=str(tmp_path / "omx"), reality=reality_options("omx")) as emu:
+        env = _calibrated_env("reach-valve", setup, emu)
+        world, starts = env.unwrapped.world, []
+        reset = world.reset
+        world.reset = lambda config, q0, *a, **k: (starts.append(np.asarray(q0)), reset(config, q0, *a, **k))[1]
+        try:
+            for seed in (3, 7):
+                env.reset(seed=seed)
+                assert np.array_equal(world.targets, starts[-1])
+                assert np.max(np.abs(world.joint_positions() - starts[-1])) < 0.05  # sagging, near it
+                env.step(0)
+        finally:
+            env.close()
+
+
 def test_a_stale_answer_of_another_length_is_retried_not_a_traceback(rig, monkeypatch):
     """A late answer left on the line can be another register's, shorter than the read expects:
     dynamixel-sdk's getData then raises IndexError. The driver drops the line's bytes and reads again."""

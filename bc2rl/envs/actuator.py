@@ -71,6 +71,25 @@ BUS_READ = 0.003
 #: default step cap), each settled. The simulated world with the servo model resets the same way.
 RESET_WAYPOINT = (0.0, -0.9, 0.3, 0.6)
 RESET_MAX_STEP = 0.1
+#: The reset's moves to its goal itself after its path, at most: each move is capped at the step from where
+#: the arm reads (the driver's max_relative_target), and a loaded arm settles short of the last move's goal.
+RESET_FINISH_MOVES = 3
+#: At a start that holds the handle (turn-valve), the reset closes the gripper there and waits this long
+#: (s) before it polls Moving (the servo raises it once it starts to move).
+GRIP_CLOSE_WAIT = 0.05
+
+
+def reset_path(start: np.ndarray, goal: np.ndarray, max_step: float) -> list[np.ndarray]:
+    """The real arm's reset moves from ``start`` to ``goal`` (rad): steps of at most ``max_step``, then
+    ``goal`` itself up to RESET_FINISH_MOVES more times (the caller stops once a move sends it uncapped)."""
+    n = max(1, int(math.ceil(float(np.max(np.abs(goal - start))) / max_step)))
+    return [start + (goal - start) * k / n for k in range(1, n)] + [goal] * (1 + RESET_FINISH_MOVES)
+
+
+def capped(goal: np.ndarray, present: np.ndarray, max_step: float) -> np.ndarray:
+    """``goal`` at most ``max_step`` from ``present`` per joint, as the driver sends it (max_relative_target)."""
+    return np.clip(goal, present - max_step, present + max_step)
+
 
 #: The rules that end a step's wait: ``moving`` once no joint is Moving (the servos' own flag), or
 #: ``still`` once, besides, no joint's reading has changed by more than STILL_TICKS over the last
@@ -368,13 +387,9 @@ class ServoChain:
         self._refresh()
 
     # ------------------------------------------------------------------ state
-    def reset(self, x, keep_integral: bool = False) -> None:
-        """Joints at rest at ``x`` (true angles, rad), each servo holding where it reads (``keep_integral``:
-        its PID's integral as it was, as a servo's is from one goal to the next)."""
-        integral = list(self._integral)
+    def reset(self, x) -> None:
+        """Joints at rest at ``x`` (true angles, rad), each servo holding where it reads."""
         self._reset_state([float(a) for a in x])
-        if keep_integral:
-            self._integral = integral
         self._goal = self._read_all()
         self._start = list(self._goal)
 

@@ -17,11 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from bc2rl.envs.actuator import (BUS_READ, GRIPPER_M_PER_RAD, RESET_MAX_STEP, RESET_WAYPOINT, SETTLE_POLL, SETTLE_TIMEOUT,
-                                 ActuatorParams, ServoChain, Settler)
+from bc2rl.envs.actuator import (BUS_READ, GRIP_CLOSE_WAIT, GRIPPER_M_PER_RAD, RESET_MAX_STEP, RESET_WAYPOINT, SETTLE_POLL,
+                                 SETTLE_TIMEOUT, VELOCITY_UNIT, ActuatorParams, ServoChain, ServoSettings, Settler, capped,
+                                 reset_path)
 from bc2rl.envs.bullet import connect, p, pybullet_data
 from bc2rl.envs.kinematics import arm_geometry, tool_position
-from bc2rl.envs.robot import GRASP_PHYSICS, OpenManipulatorX, Valve, ValveShape
+from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_OPEN, OpenManipulatorX, Valve, ValveShape
 from bc2rl.envs.tasks import VALVE_CENTRE
 
 #: The world names that ``info["world"]`` and the datasets record.
@@ -176,22 +177,31 @@ class PyBulletWorld(World):
 
     def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
               settle_steps: int = 0) -> None:
-        drive = finger_start is None  # else the start holds the handle (turn-valve): put there, not driven to
-        carried = self._retreat(gripper) if self.servos is not None and self._servos_ran and drive else None
+        # With the servo model, a start that holds the handle (turn-valve) is reached as the real arm's reset
+        # reaches it: driven to with the gripper open, which then closes on the stem. Without it, the fingers
+        # are put round the stem.
+        grasp_start = finger_start is not None and self.servos is not None
+        approach = GRIPPER_OPEN if grasp_start else gripper
+        carried = self._retreat(approach) if self.servos is not None and self._servos_ran else None
         self.client.restoreState(self._initial_state)
         if self.grasps:  # drop the last episode's contacts (their order would carry over into this one's)
             self.client.performCollisionDetection()
         self.valve.reset((config["valve_x"], config["valve_z"]), float(config["handle_angle"]),
                          config["valve_friction"], config["valve_damping"], self.locked)
-        self.robot.reset(q0, gripper, finger_start=finger_start)
-        if self.servos is not None:
-            if "actuator" in config:
-                self.servos.set_params(ActuatorParams.from_dict(config["actuator"]))
-            self._reset_servos(np.asarray(q0, dtype=float), drive, settle_steps, carried)
-            self._servos_ran = True
-        else:
+        if self.servos is None:
+            self.robot.reset(q0, gripper, finger_start=finger_start)
             for _ in range(settle_steps * self.substeps):
                 self.client.stepSimulation()
+        else:
+            self.robot.reset(q0, approach)
+            if "actuator" in config:
+                self.servos.set_params(ActuatorParams.from_dict(config["actuator"]))
+            self._reset_servos(np.asarray(q0, dtype=float), carried)
+            if grasp_start:  # close on the handle, then wait until neither the arm nor the gripper moves
+                self.set_gripper(gripper)
+                self.step_physics(int(round(GRIP_CLOSE_WAIT / self.time_step)))
+                self._settle_servos(gripper=True)
+            self._servos_ran = True
         self._contacts = None
 
     def _retreat(self, gripper: float) -> tuple[np.ndarray, np.ndarray]:
@@ -206,42 +216,34 @@ class PyBulletWorld(World):
         return self.robot.targets.copy(), np.array([[s[0], s[1]] for s in states])
 
     def _drive(self, goal: np.ndarray) -> None:
-        """From the joints' readings to ``goal`` in settled moves of at most RESET_MAX_STEP (the real reset's)."""
-        start = self.joint_positions()
-        n = max(1, int(math.ceil(float(np.max(np.abs(goal - start))) / RESET_MAX_STEP)))
-        for k in range(1, n + 1):
-            self.command(start + (goal - start) * k / n)
+        """As the real arm's reset moves: from the joints' readings to ``goal`` in settled moves of at most
+        RESET_MAX_STEP, each capped at that from the readings as the driver caps it, until ``goal`` is sent."""
+        for q in reset_path(self.joint_positions(), goal, RESET_MAX_STEP):
+            sent = self.command(capped(q, self.joint_positions(), RESET_MAX_STEP))
             self.settle()
+            if np.array_equal(sent, goal):
+                return
 
-    def _reset_servos(self, q0: np.ndarray, drive: bool, settle_steps: int,
-                      carried: tuple[np.ndarray, np.ndarray] | None) -> None:
+    def _reset_servos(self, q0: np.ndarray, carried: tuple[np.ndarray, np.ndarray] | None) -> None:
         """As the real arm's reset: the servos hold the waypoint, then drive to ``q0`` in settled moves of at
         most RESET_MAX_STEP, so the start is reached as on the arm (its approach, its sag). The servos keep
         their state from one episode to the next, as a real arm's do (their integrals, their plays):
         ``carried`` is where the retreat from the last episode left the arm; the env's first episode
-        starts at the waypoint with the servos fresh, as after power-on. A start that already holds the
-        handle (``drive`` false: turn-valve's fingers round the stem) is held in place for RESET_HOLD
-        instead, the fingers settling, the integrals carried."""
-        if drive:
-            if carried is None:
-                waypoint = np.array(RESET_WAYPOINT)
-                waypoint[0] = q0[0]
-                for j, qj in zip(self.robot.arm_ids, waypoint):
-                    self.client.resetJointState(self.robot.body, j, float(qj), 0.0)
-                self.servos.reset(waypoint)
-                self._goals(waypoint, range(4))
-            else:
-                waypoint, states = carried
-                for j, (qj, vj) in zip(self.robot.arm_ids, states):
-                    self.client.resetJointState(self.robot.body, j, float(qj), float(vj))
-            self.robot.targets = waypoint
-            self.step_physics(int(round(RESET_HOLD / self.time_step)))  # the operator sets the valve
-            self._drive(q0)
-            return
-        self.servos.reset(self.robot.targets, keep_integral=self._servos_ran)
-        self._goals(self.robot.targets, range(4))
-        self.step_physics(settle_steps * self.substeps + int(round(RESET_HOLD / self.time_step)))
-        self.settle()
+        starts at the waypoint with the servos fresh, as after power-on."""
+        if carried is None:
+            waypoint = np.array(RESET_WAYPOINT)
+            waypoint[0] = q0[0]
+            for j, qj in zip(self.robot.arm_ids, waypoint):
+                self.client.resetJointState(self.robot.body, j, float(qj), 0.0)
+            self.servos.reset(waypoint)
+            self._goals(waypoint, range(4))
+        else:
+            waypoint, states = carried
+            for j, (qj, vj) in zip(self.robot.arm_ids, states):
+                self.client.resetJointState(self.robot.body, j, float(qj), float(vj))
+        self.robot.targets = waypoint
+        self.step_physics(int(round(RESET_HOLD / self.time_step)))  # the operator sets the valve
+        self._drive(q0)
 
     def command(self, targets: np.ndarray) -> np.ndarray:
         if self.servos is None:
@@ -289,9 +291,10 @@ class PyBulletWorld(World):
         self._contacts = None
         return {}
 
-    def _settle_servos(self) -> dict[str, Any]:
+    def _settle_servos(self, gripper: bool = False) -> dict[str, Any]:
         """As the real arm's world: a poll every SETTLE_POLL plus a bus read, until the settle rule says
-        (:class:`~bc2rl.envs.actuator.Settler`) or SETTLE_TIMEOUT."""
+        (:class:`~bc2rl.envs.actuator.Settler`) or SETTLE_TIMEOUT; ``gripper``: the gripper too must not
+        be Moving (its speed over its servo's default Moving_Threshold)."""
         poll = max(1, int(round((SETTLE_POLL + BUS_READ) / self.time_step)))  # a poll: the sleep and a bus read
         most = int(math.ceil(SETTLE_TIMEOUT / self.time_step))
         self.step_physics(poll)
@@ -299,7 +302,12 @@ class PyBulletWorld(World):
         settler = self.settler
         settler.start()
         chain = self.servos
-        while steps < most and not settler.done(steps * self.time_step, chain.any_moving(),
+        threshold = ServoSettings().moving_threshold * VELOCITY_UNIT * chain.params.gripper_m_per_rad  # finger m/s
+
+        def moving() -> bool:
+            return chain.any_moving() or (gripper and abs(self.gripper_velocity()) > threshold)
+
+        while steps < most and not settler.done(steps * self.time_step, moving(),
                                                 chain.measured() if settler.wants_readings else None):
             self.step_physics(poll)
             steps += poll

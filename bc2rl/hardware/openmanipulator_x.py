@@ -31,7 +31,7 @@ from lerobot.motors import Motor, MotorCalibration, MotorNormMode
 from lerobot.motors.dynamixel import DynamixelMotorsBus, OperatingMode
 from lerobot.robots.robot import Robot
 
-from bc2rl.envs.actuator import GRIPPER_M_PER_RAD, OMX_JOINT_SETTINGS, TIME_BASED
+from bc2rl.envs.actuator import GRIPPER_M_PER_RAD, OMX_JOINT_SETTINGS, TIME_BASED, capped
 from bc2rl.envs.kinematics import arm_geometry
 from bc2rl.envs.robot import GRIPPER_CLOSED, GRIPPER_OPEN
 from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
@@ -426,7 +426,7 @@ class OpenManipulatorX(Robot):
             present = present or self.present_positions()
             for m in goal:
                 if m != "gripper":
-                    goal[m] = float(np.clip(goal[m], present[m] - cap, present[m] + cap))
+                    goal[m] = float(capped(goal[m], present[m], cap))
         return goal
 
     def send_action(self, action: dict[str, float]) -> dict[str, float]:

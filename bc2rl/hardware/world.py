@@ -21,7 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from bc2rl.envs.actuator import RESET_WAYPOINT, Settler
+from bc2rl.envs.actuator import GRIP_CLOSE_WAIT, RESET_WAYPOINT, Settler, reset_path
 from bc2rl.envs.kinematics import arm_geometry, planar_points, tool_position
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN
 from bc2rl.envs.tasks import grip_point, in_work_area
@@ -224,17 +224,22 @@ class RealWorld(World):
 
     # ------------------------------------------------------------------ reset
     def _drive(self, goal: np.ndarray, handle_angle: float) -> None:
-        """Move to ``goal`` in steps of at most the setup's ``max_step``, each checked and settled."""
-        start = self.joint_positions()
-        n = max(1, int(math.ceil(np.max(np.abs(goal - start)) / self.setup.arm.max_step)))
-        for k in range(1, n + 1):
-            q = start + (goal - start) * k / n
+        """Move to ``goal`` in steps of at most the setup's ``max_step``, each checked and settled, until the
+        goal itself is sent uncapped (:func:`~bc2rl.envs.actuator.reset_path`)."""
+        for q in reset_path(self.joint_positions(), goal, self.setup.arm.max_step):
             problem = self.guard.problem(q, handle_angle)
+            if problem is None:
+                self.command(q)
+                problem = self._refused  # checked again at the valve's measured angle
             if problem is not None:
                 raise RobotFault(f"the reset path is blocked: {problem} at {np.round(q, 3).tolist()} rad; move the "
                                  "arm clear by hand (torque off: `python cli.py robot release SETUP`) and retry")
-            self.command(q)
             self.settle()
+            if np.array_equal(self._targets, goal):
+                return
+        raise RobotFault(f"the reset could not reach the start {np.round(goal, 3).tolist()} rad (the arm reads "
+                         f"{np.round(self.joint_positions(), 3).tolist()}): check for a blocked or overloaded joint "
+                         "(`python cli.py robot check SETUP`)")
 
     def reset(self, config: dict, q0: np.ndarray, gripper: float, finger_start: float | None = None,
               settle_steps: int = 0) -> None:
@@ -250,7 +255,7 @@ class RealWorld(World):
         self._drive(np.asarray(q0, dtype=float), angle)
         if grasp_start:  # the task starts holding the handle: wait until the fingers have closed on it
             self.set_gripper(gripper)
-            time.sleep(0.05)
+            time.sleep(GRIP_CLOSE_WAIT)
             self.settle((*ARM, "gripper"))
         self._state = None
 
