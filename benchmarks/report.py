@@ -82,9 +82,11 @@ def rerun_command(script: str, args) -> str:
 
 
 def run_compare(cmd: list[str], args=None) -> dict:
-    """Run (or resume) ``python cli.py compare …`` with these arguments (on ``args``'s backend);
+    """Run (or resume) ``python cli.py compare …`` with these arguments (on ``args``'s backend, with its
+    ``demo_draw`` if it has one, else the fixed draw, which the tables in docs/ were measured with);
     its results.json."""
-    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, *backend_args(args)], check=True, cwd=REPO)
+    draw = [] if "--demo-draw" in cmd else ["--demo-draw", getattr(args, "demo_draw", None) or "fixed"]
+    subprocess.run([sys.executable, str(REPO / "cli.py"), *cmd, *draw, *backend_args(args)], check=True, cwd=REPO)
     return json.loads((Path(cmd[cmd.index("--out") + 1]) / "results.json").read_text())
 
 
@@ -108,9 +110,12 @@ def steps(v: dict) -> str:
 def copy_finished_runs(source: Path, target: Path, seeds: int, methods) -> None:
     """Copy a compare's dataset and the finished runs of ``methods`` on its first ``seeds`` seeds into
     another compare's folder (once: what ``target`` holds already is kept)."""
-    if not (target / "dataset").exists():
+    if (source / "dataset").exists() and not (target / "dataset").exists():
         shutil.copytree(source / "dataset", target / "dataset")
     for seed in range(seeds):
+        own = source / f"seed_{seed}" / "dataset"  # a per-seed draw's
+        if own.exists() and not (target / f"seed_{seed}" / "dataset").exists():
+            shutil.copytree(own, target / f"seed_{seed}" / "dataset")
         for method in methods:
             run = source / f"seed_{seed}" / method
             if (run / "done.json").exists() and not (target / f"seed_{seed}" / method).exists():

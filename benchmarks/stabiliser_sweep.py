@@ -43,7 +43,8 @@ def one(folder: str, seed: int, name: str, timesteps: int) -> dict:
     from bc2rl.rl.training import run_training
 
     torch.set_num_threads(1)
-    cfg = CompareConfig(**json.loads((Path(folder) / "compare.json").read_text()))
+    # compares from before per-seed draws did not record theirs: every seed shared one set
+    cfg = CompareConfig(**{"demo_draw": "fixed", **json.loads((Path(folder) / "compare.json").read_text())})
     out = Path(folder) / "sweep" / f"seed_{seed}" / name.replace(" ", "_").replace("/", "-")
     done = out / "done.json"
     if done.exists():

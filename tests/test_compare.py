@@ -12,7 +12,7 @@ import bc2rl.experiments.compare as compare_mod
 from bc2rl.datasets.lerobot_io import read_sidecar
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import CompareConfig, run_compare
-from bc2rl.policy.evaluation import HELDOUT_SEED_BASE
+from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, demo_draw_seed
 
 REPO = Path(__file__).resolve().parent.parent
 TINY = dict(task="reach-valve", seeds=2, timesteps=256, demos=5, eval_freq=128, eval_episodes=4, heldout_episodes=6,
@@ -53,7 +53,13 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
     saved = json.loads((out / "results.json").read_text())
     assert saved["methods"] == json.loads(json.dumps(results["methods"]))
     assert saved["config"]["demo_style"] == "human" and saved["config"]["bc_epochs"] == 1
-    assert read_sidecar(out / "dataset")["source"] == {"source": "expert", "noise": 0.3, "style": "human", "seed": 0}
+    # each seed its own demonstrations, from its own draw of episode seeds
+    for k in range(2):
+        assert read_sidecar(out / f"seed_{k}" / "dataset")["source"] == {
+            "source": "expert", "noise": 0.3, "style": "human", "seed": demo_draw_seed(k)}
+    assert demo_draw_seed(1) >= demo_draw_seed(0) + TINY["demos"] and not (out / "dataset").exists()
+    bc_data = [json.loads((out / f"seed_{k}" / "bc" / "bc_meta.json").read_text())["dataset"]["path"] for k in range(2)]
+    assert bc_data == [str(out / f"seed_{k}" / "dataset") for k in range(2)]
     assert len(json.loads((out / "seed_0" / "bc" / "bc_meta.json").read_text())["epochs"]) == 1
     report = json.loads((out / "seed_0" / "bc_ppo" / "config.json").read_text())["warm_start_report"]
     assert report["entropy_after"] == pytest.approx(0.5, abs=1e-3) and "value_loss_after" in report
@@ -63,7 +69,7 @@ def test_compare_with_demo_options_writes_every_cell_from_results(tmp_path):
     scratch = json.loads((out / "seed_0" / "ppo" / "config.json").read_text())["stabilisers"]
     assert scratch["bc_reg_weight"] == 0 and scratch.get("bc_reg_target", "bc") == "bc"  # BC→PPO's only
     table = (out / "results.md").read_text()
-    assert "5 human-like expert demonstrations with 30% random actions" in table
+    assert "5 human-like expert demonstrations with 30% random actions (each seed its own)" in table
     assert "BC for 1 epoch" in table
     for method, e in saved["methods"].items():
         cells = _cells(table, e["label"])
@@ -129,6 +135,21 @@ def test_compare_resumes_without_rerunning_finished_runs(tmp_path, monkeypatch):
     calls.clear()
     run_compare(CompareConfig(**{**RESUMING, "seeds": 3, "bc_epochs": 7}), out)  # resumed: nothing re-runs
     assert calls == [] and json.loads((out / "compare.json").read_text())["bc_epochs"] == 7
+
+
+def test_a_compare_from_before_per_seed_draws_resumes_as_the_fixed_draw_it_was(tmp_path):
+    from bc2rl.experiments.compare import _config_record, check_resumable
+
+    old = _config_record(CompareConfig(**TINY, demo_draw="fixed"))
+    del old["demo_draw"]  # older compares did not record it: every seed shared one set
+    (tmp_path / "compare.json").write_text(json.dumps(old))
+    check_resumable(CompareConfig(**TINY, demo_draw="fixed"), tmp_path)
+    with pytest.raises(ValueError, match=r"other settings \(demo_draw\)"):
+        check_resumable(CompareConfig(**TINY), tmp_path)
+    with pytest.raises(ValueError, match="unknown --demo-draw 'each'"):
+        CompareConfig(**TINY, demo_draw="each")
+    with pytest.raises(ValueError, match="--demo-draw fixed"):
+        CompareConfig(**{**TINY, "demos": 1001})
 
 
 def test_a_bc_term_no_run_uses_does_not_block_resuming(tmp_path):

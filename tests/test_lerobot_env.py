@@ -153,7 +153,7 @@ def test_compare_trains_lerobot_diffusion_on_the_same_demonstrations(diffusion_c
     assert m["wall_time"]["mean"] > 0 and m["policy_ms_per_step"]["mean"] > 0
     run = out / "seed_0" / "lerobot_diffusion"
     train_config = json.loads((run / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text())
-    assert Path(train_config["dataset"]["root"]) == out / "dataset"  # BC's demonstrations
+    assert Path(train_config["dataset"]["root"]) == out / "seed_0" / "dataset"  # BC's demonstrations, the seed's own
     table = markdown_table(results, CompareConfig(**cfg))
     assert "LeRobot Diffusion trained by lerobot-train on them" in table.splitlines()[0]
     row = next(line for line in table.splitlines() if line.startswith("| LeRobot Diffusion |"))

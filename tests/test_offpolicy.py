@@ -248,7 +248,7 @@ def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
     assert entry["heldout"]["episodes_per_seed"] == 3
     run = json.loads((tmp_path / "cmp" / "seed_0" / "dqn_demo" / "config.json").read_text())
     assert run["algo"] == "dqn" and run["offpolicy"]["pretrain_steps"] == 10
-    assert run["demos"] == [str(tmp_path / "cmp" / "dataset")]
+    assert run["demos"] == [str(tmp_path / "cmp" / "seed_0" / "dataset")]  # the seed's own draw
     assert "| DQN with demonstrations" in (tmp_path / "cmp" / "results.md").read_text()
     # a resume is judged on the settings the runs used, not on the overrides asked: a changed default
     # (here a run recorded before learning_rate_end existed, i.e. at a constant rate) is caught

@@ -121,7 +121,7 @@ def _json_option(text: str | None, flag: str, nested: bool = True) -> dict:
 
 @app.command()
 @help_panels({
-    "Demonstrations": ("demos", "demo_noise", "demo_style"),
+    "Demonstrations": ("demos", "demo_noise", "demo_style", "demo_draw"),
     "Behaviour cloning": ("bc_epochs", "bc_class_weighting", "bc_loss", "bc_val_fraction", "lerobot_steps"),
     "The warm start and its stabilisers (ppo)": ("target_entropy", "value_pretrain", "value_warmup", "bc_reg_weight",
                                                 "bc_reg_steps", "bc_reg_loss", "bc_reg_target", "bc_reg_when",
@@ -143,6 +143,10 @@ def compare(
     demos: int = typer.Option(20, min=1, help="Expert demonstrations recorded for BC."),
     demo_noise: float = typer.Option(0.0, min=0.0, max=1.0, help=DEMO_NOISE_HELP),
     demo_style: str = typer.Option("precise", help=DEMO_STYLE_HELP),
+    demo_draw: str = typer.Option("per-seed", help="per-seed: each seed records its own demonstrations (seed k from "
+                                  "episode seed 10,000 + 1,000 k), so the intervals cover which demonstrations a user "
+                                  "records; fixed: every seed learns from one set, from episode seed 0 (compares made "
+                                  "before this option)."),
     bc_epochs: int | None = typer.Option(None, min=1, help=BC_EPOCHS_HELP),
     bc_class_weighting: str = typer.Option("none", help="BC: " + CLASS_WEIGHTING_HELP),
     bc_loss: str | None = typer.Option(None, help="BC: " + BC_LOSS_HELP + " (default: bc's)."),
@@ -204,7 +208,7 @@ def compare(
         cfg = CompareConfig(task=task, variant=variant, env_kwargs=parse_env_kwargs(env_kwargs, task, variant),
                             seeds=seeds,
                             timesteps=timesteps, demos=demos,
-                            demo_noise=demo_noise, demo_style=demo_style, bc_epochs=bc_epochs,
+                            demo_noise=demo_noise, demo_style=demo_style, demo_draw=demo_draw, bc_epochs=bc_epochs,
                             bc_class_weighting=bc_class_weighting, bc_loss=bc_loss, bc_val_fraction=bc_val_fraction,
                             preset=preset,
                             eval_freq=eval_freq, eval_episodes=eval_episodes, heldout_episodes=heldout_episodes,

@@ -8,7 +8,8 @@ demonstration, curve or expert development uses: :mod:`bc2rl.policy.evaluation`)
 the held-out figures are aggregated with rliable (IQM, stratified-bootstrap 95 % intervals, the
 probability of improvement of BC→PPO over PPO from scratch).
 
-Layout of ``out``: ``dataset/`` (expert demonstrations, recorded once; none when only PPO from
+Layout of ``out``: ``seed_<k>/dataset/`` (seed k's own expert demonstrations, from its own draw of
+seeds; with ``demo_draw="fixed"`` one ``dataset/`` that every seed shares; none when only PPO from
 scratch runs), ``seed_<k>/<method>/`` (one BC or PPO run each, with ``done.json`` once finished,
 so an interrupted compare resumes where it stopped), ``results.json``, ``results.md`` and
 ``curves.png``. Each seed is one job (:mod:`bc2rl.experiments.backends`: local processes or Ray);
@@ -57,6 +58,8 @@ RESIDUAL_VALUE_WARMUP = 5_000
 BASE_OF = {"bc_ppo": "bc", "bc_ppo_stab": "bc", "bc_ppo_resets": "bc", "bc_ppo_jsrl": "bc", "residual_expert": "expert",
            "residual_bc": "bc"}
 THRESHOLDS = (0.90, 0.95)
+#: How a compare's seeds get their demonstrations (CompareConfig.demo_draw).
+DEMO_DRAWS = ("per-seed", "fixed")
 #: Settings that may differ when a compare is resumed (each seed's and method's runs do not depend on them).
 RESUMABLE_CHANGES = ("seeds", "methods", "workers", "backend", "ray_address")
 
@@ -83,6 +86,9 @@ class CompareConfig:
     demos: int = 20
     demo_noise: float = 0.0  # the expert's probability of a random action
     demo_style: str = "precise"  # precise | human (bc2rl.envs.experts.HumanLikeOperator)
+    #: per-seed: each seed records its own demonstrations (bc2rl.policy.evaluation.demo_draw_seed), so the
+    #: intervals cover the draw; fixed: every seed learns from one set, seeds 0.. (compares before it)
+    demo_draw: str = "per-seed"
     bc_epochs: int | None = None  # None: BC's default budget (bc2rl.bc.budget)
     bc_class_weighting: str = "none"  # BC's weighing of rare demonstrated actions (bc2rl.bc.trainer.CLASS_WEIGHTINGS)
     bc_loss: str | None = None  # BC's loss (bc2rl.bc.trainer.LOSSES); None: BCConfig's
@@ -116,6 +122,15 @@ class CompareConfig:
             raise ValueError(f"unknown methods {unknown}: choose from {', '.join(METHODS)}")
         if set(self.methods) & set(BC_METHODS) and "bc" not in self.methods:
             raise ValueError("the BC→PPO and residual-over-BC methods start from BC's runs: add bc to --methods")
+        if self.demo_draw not in DEMO_DRAWS:
+            raise ValueError(f"unknown --demo-draw {self.demo_draw!r}: choose {' or '.join(DEMO_DRAWS)}")
+        if self.demo_draw == "per-seed" and self.uses_demos:
+            from bc2rl.policy.evaluation import DEMO_DRAW_STRIDE, demo_draw_seed
+
+            if self.demos > DEMO_DRAW_STRIDE:
+                raise ValueError(f"--demos {self.demos}: a seed's own draw holds at most {DEMO_DRAW_STRIDE} episodes; "
+                                 "pass --demo-draw fixed for more")
+            demo_draw_seed(self.seeds - 1)
         if self.heldout_episodes < 1 or self.eval_episodes < 1:
             raise ValueError("--heldout-episodes and --eval-episodes must be positive")
         from bc2rl.bc.trainer import CLASS_WEIGHTINGS, LOSSES
@@ -185,6 +200,20 @@ class CompareConfig:
     @property
     def uses_demos(self) -> bool:
         return "bc" in self.methods or bool(set(self.methods) & (set(LEROBOT_METHODS) | set(OFFPOLICY_METHODS)))
+
+    def dataset(self, out: Path, seed: int) -> Path:
+        """Where seed ``seed``'s demonstrations are: its own draw's, or the one set every seed shares."""
+        return out / f"seed_{seed}" / "dataset" if self.demo_draw == "per-seed" else out / "dataset"
+
+    def record_demos(self, out: Path, seed: int) -> Path:
+        """Record (or reuse) seed ``seed``'s demonstrations: ``demos`` expert episodes from its draw's first
+        seed (bc2rl.policy.evaluation.demo_draw_seed), or from seed 0 for the fixed draw."""
+        from bc2rl.experiments.demos import record_demos
+        from bc2rl.policy.evaluation import demo_draw_seed
+
+        first = demo_draw_seed(seed) if self.demo_draw == "per-seed" else 0
+        return record_demos(self.task, self.env_options(), self.dataset(out, seed), self.demos, seed=first,
+                            noise=self.demo_noise, style=self.demo_style)
 
 
 def _done(folder: Path) -> dict | None:
@@ -358,7 +387,7 @@ def run_seed(cfg: CompareConfig, seed: int, out: Path) -> dict:
     """Every method of ``cfg`` on one seed (BC first: the warm starts need it): one compare job."""
     env_kwargs = cfg.env_options()
     order = sorted(cfg.methods, key=lambda m: (m != "bc", METHODS.index(m)))  # BC first: others start from it
-    return {m: run_method(m, cfg, seed, out / "dataset", out / f"seed_{seed}" / m, env_kwargs) for m in order}
+    return {m: run_method(m, cfg, seed, cfg.dataset(out, seed), out / f"seed_{seed}" / m, env_kwargs) for m in order}
 
 
 def steps_to(curve: list[dict], threshold: float) -> float | None:
@@ -441,6 +470,7 @@ def describe_demos(cfg: CompareConfig) -> str:
     who = f"{cfg.demos} {'human-like ' if cfg.demo_style == 'human' else ''}expert demonstrations"
     if cfg.demo_noise:
         who += f" with {cfg.demo_noise:.0%} random actions"
+    who += " (each seed its own)" if cfg.demo_draw == "per-seed" else " (one set for every seed)"
     if "bc" not in cfg.methods:
         return who
     if cfg.bc_epochs is None:
@@ -518,7 +548,7 @@ def _recorded_env_options(theirs: dict, out: Path) -> dict | None:
 #: Settings only some methods use: a compare whose finished runs used none of those methods may
 #: be resumed with other values for them.
 BC_SETTINGS = ("bc_epochs", "bc_class_weighting", "bc_loss", "bc_val_fraction")
-DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", *BC_SETTINGS)
+DEMO_SETTINGS = ("demos", "demo_noise", "demo_style", "demo_draw", *BC_SETTINGS)
 WARM_SETTINGS = ("warm_start", "stabilisers")
 RESIDUAL_SETTINGS = ("residual",)
 LEROBOT_SETTINGS = ("lerobot",)
@@ -579,8 +609,8 @@ def check_resumable(cfg: CompareConfig, out: Path) -> dict:
         if _bc_term_unused(theirs.get("stabilisers", {}), mine["stabilisers"], out, cfg.seeds):
             unused.add("stabilisers")
         # a setting older compares did not record: today's default, but for the stabilisers, which
-        # BC→PPO had none of before compare.json recorded them
-        defaults = {**_config_record(CompareConfig(task=cfg.task)), "stabilisers": {}}
+        # BC→PPO had none of before compare.json recorded them, and the demonstrations, which every seed shared
+        defaults = {**_config_record(CompareConfig(task=cfg.task)), "stabilisers": {}, "demo_draw": "fixed"}
         # the env options are compared as the runs got them, however they were asked for (variant and --env-kwargs)
         diff = sorted(k for k in mine if k not in unused and k not in ("env_kwargs", "env_options")
                       and theirs.get(k, defaults[k]) != mine[k])
@@ -652,7 +682,6 @@ def check_bc_runs(cfg: CompareConfig, out: Path) -> None:
 def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     """Run (or resume) a comparison and write results.json, results.md and curves.png."""
     from bc2rl.envs import get_task
-    from bc2rl.experiments.demos import record_demos
     from bc2rl.experiments.plots import plot_curves
 
     out = Path(out)
@@ -663,16 +692,16 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     mine = check_resumable(cfg, out)
     check_bc_runs(cfg, out)  # before compare.json is rewritten
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
-    if cfg.uses_demos:
-        record_demos(cfg.task, env_kwargs, out / "dataset", cfg.demos, noise=cfg.demo_noise, style=cfg.demo_style)
+    seeds = list(range(cfg.seeds))
+    datasets = sorted({cfg.record_demos(out, s) for s in seeds}) if cfg.uses_demos else []
     if set(cfg.methods) & set(LEROBOT_METHODS):  # before any job: a dataset LeRobot cannot train on fails them all
         from bc2rl.lerobot_env.train import LeRobotTrainError, check_trainable
 
         try:
-            check_trainable(out / "dataset")
+            for dataset in datasets:
+                check_trainable(dataset)
         except LeRobotTrainError as e:
             raise ValueError(str(e)) from None
-    seeds = list(range(cfg.seeds))
     per_seed: dict[int, dict] = {}
     for s in seeds:  # a seed whose runs are all done is read back, not submitted again
         runs = {m: _done(out / f"seed_{s}" / m) for m in cfg.methods}

@@ -35,13 +35,26 @@ HELDOUT_EPISODES = 200
 #: Held-out episodes on which the stand-in operator watches a policy to measure its takeover rate
 #: (``bc2rl.experiments.dagger``): the first ones, the same for every round.
 PROBE_EPISODES = 50
+#: A compare's seed k records its own demonstrations from DEMO_DRAW_BASE + k * DEMO_DRAW_STRIDE (inside the
+#: demonstrations' range, clear of the experts' development seeds), so its intervals cover the draw.
+DEMO_DRAW_BASE, DEMO_DRAW_STRIDE = 10_000, 1_000
 #: (first, last) seed of each range, inclusive.
 SEED_RANGES: dict[str, tuple[tuple[int, int], ...]] = {
     "demonstrations": ((0, CURVE_SEED_BASE - 1),),
+    "demonstration draws": ((DEMO_DRAW_BASE, CURVE_SEED_BASE - 1),),
     "expert development": ((0, 199), (1_000, 1_999)),
     "curves": ((CURVE_SEED_BASE, 2 * CURVE_SEED_BASE - 1),),
     "held out": ((HELDOUT_SEED_BASE, 2**31 - 1),),
 }
+
+
+def demo_draw_seed(seed: int) -> int:
+    """The first demonstration seed of a compare's training seed ``seed`` (its own draw)."""
+    first = DEMO_DRAW_BASE + seed * DEMO_DRAW_STRIDE
+    if seed < 0 or first + DEMO_DRAW_STRIDE - 1 > SEED_RANGES["demonstration draws"][0][1]:
+        raise ValueError(f"seed {seed} has no demonstration draw of its own (seeds 0.."
+                         f"{(CURVE_SEED_BASE - DEMO_DRAW_BASE) // DEMO_DRAW_STRIDE - 1} have): use fewer --seeds")
+    return first
 
 
 def curve_seeds(n: int) -> list[int]:
