@@ -13,6 +13,8 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from bc2rl.datasets.transitions import Transitions
+from bc2rl.policy.evaluation import CURVE_SEED_BASE, evaluate
+from bc2rl.rl.models import load_model
 from bc2rl.rl.offpolicy import (DemoSAC, LayerNormCritic, OffPolicyError, attach_demonstrations, build_offpolicy,
                                 large_margin_loss, penalise_takeovers, resolve_offpolicy)
 
@@ -143,9 +145,16 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     rows = (out / "curve.csv").read_text().splitlines()
     assert [int(x.split(",")[0]) for x in rows[1:]] == [0, 100, 200]
     assert "train/margin_loss" in (out / "progress.csv").read_text()
-    for name in ("dqn.zip", "best_model.zip"):
+    for name in ("dqn.zip", "best_model.zip", "start_model.zip"):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
+    # the start: the policy the curve's first point measured (after the pre-training, before any update)
+    start = load_model(out / "start_model.zip", "reach-valve")
+    first = float(rows[1].split(",")[1])
+    again = evaluate(start.policy, "reach-valve", config["env_kwargs"], config["eval_episodes"],
+                     modes=("deterministic",), seed=CURVE_SEED_BASE)["deterministic"]["success_rate"]
+    final_weights = th.nn.utils.parameters_to_vector(load_model(out, "reach-valve").policy.policy.parameters())
+    assert again == first and not th.equal(th.nn.utils.parameters_to_vector(start.policy.policy.parameters()), final_weights)
     # by default the rate decays linearly from 3e-4 toward 0 over the run
     final = DQN.load(str(out / "dqn.zip"), device="cpu")
     assert final.lr_schedule(1.0) == pytest.approx(3e-4) and final.lr_schedule(0.0) == 0.0

@@ -140,7 +140,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
              demo_resets: dict | None = None, jsrl: dict | None = None, algo: str = "ppo",
              offpolicy: dict | None = None, demos: list[Path] | None = None) -> None:
     from bc2rl.rl.offpolicy import model_file
-    from bc2rl.rl.training import RunConfig, RunError, resolve_ppo, run_training
+    from bc2rl.rl.training import START_MODEL, RunConfig, RunError, resolve_ppo, run_training
 
     try:
         ppo = resolve_ppo(preset, overrides if algo == "ppo" else None)
@@ -177,7 +177,8 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
         changes = ", ".join(f"{h['env_steps']:,}" for h in c["history"][1:]) or "none"
         console.print(f"curriculum: stage {c['stage']} of 0..{c['curriculum']['stages'] - 1} at the end; "
                       f"stage changes at env steps {changes}")
-    console.print(f"saved {final}, {out / 'best_model.zip'}, {out / 'curve.csv'}")
+    console.print(f"saved {final}, {out / 'best_model.zip'}, {out / START_MODEL} (before the first update), "
+                  f"{out / 'curve.csv'}")
     for line in curve_verdict(summary["curve"], final, out):
         console.print(line, soft_wrap=True)  # whole lines: the command copies as it is
 

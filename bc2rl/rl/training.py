@@ -5,7 +5,7 @@ A run folder holds ``config.json`` (the resolved configuration, ``algo`` among i
 steps, success rate with its 95 % interval, mean return, mean length, wall time of every evaluation,
 the first at step 0), ``progress.csv`` (what SB3 logs after each update: PPO's entropy, approx KL,
 clip fraction, ...; DQN's TD and margin losses; SAC's actor and critic losses), ``best_model.zip``,
-the final model ``<algo>.zip`` (:func:`model_file`), ``checkpoints/`` and ``tensorboard/``; a run
+``start_model.zip`` (the policy before the first update, after any pre-training), the final model ``<algo>.zip`` (:func:`model_file`), ``checkpoints/`` and ``tensorboard/``; a run
 with an exploration curriculum (``demo_resets`` or ``jsrl``, :mod:`bc2rl.rl.exploration`) also
 ``curriculum.json``, the schedule's state at its last change.
 """
@@ -150,6 +150,11 @@ DEMO_RESETS_DEFAULTS = {"stages": 5, "threshold": 0.6, "window": 20, "task_share
 JSRL_DEFAULTS = {**DEMO_RESETS_DEFAULTS, "horizon": None}
 
 
+#: The run's policy before its first RL update (after any pre-training on the demonstrations), which its
+#: curve's first point measures: what fine-tuning must not fall below.
+START_MODEL = "start_model.zip"
+
+
 class CurveCallback(EvalCallback):
     """SB3's EvalCallback on a fixed set of episodes (the eval env restarts its seed list before
     each evaluation), with one more evaluation at step 0 and a row of ``curve.csv`` per evaluation.
@@ -171,6 +176,8 @@ class CurveCallback(EvalCallback):
             csv.writer(f).writerow(CURVE_FIELDS)
         self.t_start = time.perf_counter()
         self._on_step()  # n_calls == 0: evaluates the initial policy
+        if self.best_model_save_path is not None:  # the start (after any pre-training), beside the best and the final
+            self.model.save(Path(self.best_model_save_path) / START_MODEL)
 
     def _on_step(self) -> bool:
         if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
