@@ -29,18 +29,12 @@ TARGET_POINTS = 3.0
 def outcomes(path: Path, task: str, env_kwargs: dict, episodes: int) -> np.ndarray:
     """Greedy success (0/1) of the model at ``path`` (a run folder: its final model; or a .zip) on
     the held-out seeds."""
-    from bc2rl.envs import make_env
-    from bc2rl.envs.rollout import run_episodes
-    from bc2rl.policy.evaluation import HELDOUT_SEED_BASE, predictor
+    from bc2rl.policy.evaluation import evaluate
     from bc2rl.rl.models import load_model
 
     loaded = load_model(path, task)
-    env = loaded.wrap(make_env(task, **env_kwargs))
-    try:
-        results = run_episodes(env, predictor(loaded.policy, True), range(HELDOUT_SEED_BASE, HELDOUT_SEED_BASE + episodes))
-    finally:
-        env.close()
-    return np.array([r.success for r in results], dtype=float)
+    r = evaluate(loaded.policy, task, env_kwargs, episodes, modes=("deterministic",), wrap=loaded.wrap, per_episode=True)
+    return np.array(r["deterministic"]["successes"], dtype=float)
 
 
 def paired(final: np.ndarray, best: np.ndarray, seed: int = 0) -> dict:

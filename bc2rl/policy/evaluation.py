@@ -119,14 +119,15 @@ def distinct_configurations(results: list[EpisodeResult]) -> int:
 
 
 def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[str, ...] = ("deterministic", "stochastic"),
-             env=None, seed: int = HELDOUT_SEED_BASE, wrap: Callable[[gym.Env], gym.Env] | None = None) -> dict[str, dict]:
+             env=None, seed: int = HELDOUT_SEED_BASE, wrap: Callable[[gym.Env], gym.Env] | None = None,
+             per_episode: bool = False) -> dict[str, dict]:
     """Success rate (95 % Wilson interval), mean return and length per mode on episodes seeded
     ``seed``, ``seed + 1``, ... (default: the held-out range), with the seeds, the number of
     distinct initial configurations they covered and the policy's mean time per step (ms).
 
     ``policy`` needs SB3's ``predict``; ``wrap`` turns the task env into the one it observes (a
     residual policy's: :meth:`bc2rl.rl.models.LoadedModel.wrap`). Torch's global generator is seeded before each mode, so
-    stochastic evaluations repeat exactly.
+    stochastic evaluations repeat exactly. ``per_episode``: each mode's ``successes`` too, 0 or 1 per episode.
     """
     import torch as th
 
@@ -144,6 +145,8 @@ def evaluate(policy, task: str, env_kwargs: dict, episodes: int, modes: tuple[st
             out[mode] = {**summarise(results), "first_seed": seed,
                          "distinct_configurations": distinct_configurations(results),
                          "policy_ms_per_step": act.ms_per_step}
+            if per_episode:  # for paired comparisons of two policies on the same seeds
+                out[mode]["successes"] = [int(r.success) for r in results]
         return out
     finally:
         if own:
