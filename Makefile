@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 export MPLBACKEND ?= Agg
 export HF_HUB_OFFLINE ?= 1
 
-.PHONY: install run test bench peers clean
+.PHONY: install run test docs bench peers clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ run: install
 
 test: install
 	$(PY) -m pytest
+
+# The documentation site, into site/ (offline; strict: a warning, a broken link or anchor fails it).
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict
 
 bench: install
 	$(PY) benchmarks/env_speed.py && $(PY) benchmarks/record_speed.py && $(PY) benchmarks/bc_speed.py

@@ -75,7 +75,7 @@ def record(
     keymap: str | None = typer.Option(None, help="Remap joints, e.g. '2=w/s,3=e/d' (raise/lower keys)."),
     noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
     expert_style: str = typer.Option("precise", help="Expert source: precise (the expert itself) | human (a "
-                                     "keyboard operator model: overshoot, slips, hesitations; see the README)."),
+                                     "keyboard operator model: overshoot, slips, hesitations; docs/guide/recording.md)."),
     camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
     camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
     gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window (default: when a display exists)."),

@@ -146,9 +146,9 @@ def overlay_env_kwargs(text: str | None, task: str, base: dict) -> dict:
 # ---------------------------------------------------------------------------------------- PPO
 PPO_OPTION_HELP = "(default: the preset's)"
 MODEL_ENV_KWARGS_HELP = ("Env options over the model's (and --variant's), as JSON, e.g. '{\"friction\": 0.5}' "
-                         "(the README lists them).")
+                         "(docs/guide/tasks.md, \"Env options\", lists them).")
 ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
-                   "(the README lists them).")
+                   "(docs/guide/tasks.md, \"Env options\", lists them).")
 STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
 BC_REG_WHEN_HELP = ("always | unfinished (only over a BC run cut short while its loss still fell, e.g. --epochs 1 "
                     "of bc: the term then finishes its training on the demonstrations).")

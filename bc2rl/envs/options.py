@@ -5,7 +5,7 @@ option and the fix, before an env is built: a value of the wrong type otherwise 
 or PyBullet traceback from inside ``reset`` or ``step``, long after a run folder was written. It
 builds nothing (the valve's and the arm's sizes come from their cached URDF readings), so the
 command line checks ``--env-kwargs`` with it before writing anything, and the env can check its own
-arguments with it. The README's option table describes what each option does.
+arguments with it. docs/guide/tasks.md's option table describes what each option does.
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def _refuse_unknown(name) -> None:
     close = difflib.get_close_matches(str(name), OPTIONS, n=3, cutoff=0.6)
     said = ", ".join(close[:-1]) + " or " + close[-1] if len(close) > 1 else "".join(close)
     hint = f"did you mean {said}?" if close else f"the options are {', '.join(OPTIONS)}"
-    raise ValueError(f"unknown env option {_show(name)}: {hint} (the README's option table says what each does)")
+    raise ValueError(f"unknown env option {_show(name)}: {hint} (docs/guide/tasks.md, 'Env options', says what each does)")
 
 
 def _check_one(name: str, value, opt: Option, choices: dict[str, tuple]) -> None:

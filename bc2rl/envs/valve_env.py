@@ -57,7 +57,7 @@ def _uniform(rng: np.random.Generator, rng_range: Range, default: float) -> floa
 class ValveEnv(gym.Env):
     """OpenManipulator-X and the T valve, with a reach, push, turn or reach-turn task.
 
-    All options default to the thesis's setting; see the README for what each one does. ``world``
+    All options default to the thesis's setting; docs/guide/tasks.md says what each one does. ``world``
     is where the arm and the valve are: by default a :class:`~bc2rl.envs.world.PyBulletWorld` the
     env builds; :func:`bc2rl.hardware.make_real_env` passes the real arm's.
     """

@@ -1,6 +1,6 @@
 """Training one of LeRobot's policies on a bc2rl dataset with LeRobot's own ``lerobot-train``.
 
-:func:`train_command` is the command line (the README shows the same one), :func:`train_policy`
+:func:`train_command` is the command line (docs/guide/datasets.md shows the same one), :func:`train_policy`
 runs it in a subprocess, offline and on the CPU, and returns its wall time; the policy is then in
 ``OUT/checkpoints/last/pretrained_model``, which ``cli.py eval`` and ``lerobot-eval`` open.
 """

@@ -1,0 +1,45 @@
+site_name: bc2rl
+site_description: From human demonstrations to a fine-tuned reinforcement-learning policy in one afternoon.
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, content.code.copy]
+hooks:
+  - docs/hooks/cli_reference.py
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+exclude_docs: |
+  hooks/
+nav:
+  - Home: index.md
+  - Getting started: guide/getting-started.md
+  - User guide:
+      - Tasks and experts: guide/tasks.md
+      - Recording: guide/recording.md
+      - Datasets: guide/datasets.md
+      - Behaviour cloning: guide/bc.md
+      - Fine-tuning: guide/finetuning.md
+      - Corrections and DAgger: guide/corrections.md
+      - Experiments: guide/experiments.md
+  - The real arm:
+      - Overview: guide/real-arm.md
+      - Setup, emulator and sim-to-real: REAL.md
+  - Results:
+      - Results: RESULTS.md
+      - Success maps: MAPS.md
+      - Benchmarks: BENCHMARKS.md
+      - "A residual sweep's trials": residual/push-wide-sweep.md
+  - Reference:
+      - Command line: reference/cli.md
+      - Architecture: guide/architecture.md
+      - Contributing: contributing.md
