@@ -1,5 +1,6 @@
 """The command line's own texts."""
 
+import json
 import re
 import subprocess
 import sys
@@ -46,6 +47,28 @@ def test_finetune_help_groups_its_options_by_purpose_the_common_ones_first():
     assert "margin" in panels["Off-policy learning (dqn, sac)"] and "n_envs" in panels["Evaluation, checkpoints and parallelism"]
     with pytest.raises(TypeError, match="no option 'nope'"):
         help_panels({"x": ("nope",)})(lambda task: None)
+
+
+def test_a_run_writes_its_settings_and_config_repeats_it_with_flags_over_it(expert_dataset, tmp_path, run_cli):
+    import yaml
+
+    data = expert_dataset("reach-valve", 3)
+    first = tmp_path / "bc"
+    r = run_cli("bc", "--dataset", str(data), "--task", "reach-valve", "--out", str(first), "--epochs", "1",
+                "--eval-episodes", "1", "--hidden", "16,16")
+    assert r.returncode == 0, r.stderr[-3000:]
+    settings = yaml.safe_load((first / "config.yaml").read_text())
+    assert settings["epochs"] == 1 and settings["hidden"] == "16,16" and settings["dataset"] == [str(data)]
+    again = tmp_path / "again"
+    r = run_cli("bc", "--config", str(first / "config.yaml"), "--out", str(again), "--seed", "3")
+    assert r.returncode == 0, r.stderr[-3000:]
+    meta = json.loads((again / "bc_meta.json").read_text())
+    assert meta["config"]["epochs"] == 1 and meta["config"]["seed"] == 3  # the file's settings, the flag over them
+    assert yaml.safe_load((again / "config.yaml").read_text()) == {**settings, "out": str(again), "seed": 3}
+    (tmp_path / "bad.yaml").write_text("epochs: 1\nbogus: 3\n")
+    r = run_cli("bc", "--config", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "never"))
+    assert r.returncode == 2 and "bogus is no setting of `bc`" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "never").exists()
 
 
 def test_experts_command_drives_imperfect_operators(run_cli):

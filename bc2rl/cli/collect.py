@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from bc2rl.cli.common import (ENV_KWARGS_HELP, TASK_HELP, UserError, VARIANT_HELP, check_style, check_task, app, console,
-                              help_panels, parse_env_kwargs)
+                              help_panels, run_settings, parse_env_kwargs)
 from bc2rl.cli.robot import ROBOT_HELP, load, panel_operator, robot_app, robot_faults
 from bc2rl.envs import TASKS
 
@@ -62,6 +62,7 @@ def experts(
     "Corrections of a running policy": ("policy", "pace"),
     "Camera": ("camera", "camera_size"),
 })
+@run_settings(None)
 def record(
     task: str = typer.Option(..., help=TASK_HELP),
     dataset: Path = typer.Option(..., help="Dataset folder (LeRobot v3.0)."),

@@ -67,6 +67,83 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
+#: A run's settings file, in its folder: what ``--config`` takes to repeat the run.
+SETTINGS_FILE = "config.yaml"
+#: Parameters a settings file leaves out: where the run goes, whether it may replace one, the file itself.
+NOT_SETTINGS = ("config", "overwrite")
+
+
+def _load_settings(ctx: typer.Context, param, value: Path | None) -> Path | None:
+    """--config's callback (eager, so before every other option): the file's settings become the
+    command's defaults, so flags given beside it win."""
+    if value is None or ctx.resilient_parsing:
+        return value
+    import yaml
+
+    try:
+        settings = yaml.safe_load(Path(value).read_text())
+    except OSError as e:
+        raise UserError(f"--config {value}: cannot read it ({e.strerror}); give a run's {SETTINGS_FILE}") from None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UserError(f"--config {value} is not YAML{where}: give a run's {SETTINGS_FILE}") from None
+    if not isinstance(settings, dict):
+        raise UserError(f"--config {value} must map settings to values, e.g. 'timesteps: 50000'")
+    known = {p.name for p in ctx.command.params} - set(NOT_SETTINGS)
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise UserError(f"--config {value}: {', '.join(map(str, unknown))} is no setting of `{ctx.command.name}` "
+                        f"(`python cli.py {ctx.command.name} --help` lists them)")
+    ctx.default_map = {**(ctx.default_map or {}), **settings}
+    return value
+
+
+def _plain(value):
+    """A parameter's value as YAML writes it plainly: paths as strings, tuples as lists."""
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def run_settings(folder: str | None = "out"):
+    """Give a command ``--config FILE`` (a run's settings file; flags given beside it win) and, once it
+    has finished, write every setting it ran with to SETTINGS_FILE in the run folder its ``folder``
+    parameter names (None: nowhere), so ``--config RUN/config.yaml`` repeats the run. Apply it below
+    ``help_panels``."""
+    def decorate(func):
+        import functools
+        import inspect
+        import typing
+
+        hints = typing.get_type_hints(func, include_extras=True)
+        signature = inspect.signature(func)
+        option = typer.Option(None, "--config", help=f"A run's settings ({SETTINGS_FILE} in its folder) to start "
+                              "from; flags given beside it win.", is_eager=True, callback=_load_settings,
+                              dir_okay=False)
+        extra = inspect.Parameter("config", inspect.Parameter.KEYWORD_ONLY, default=option, annotation=Path | None)
+
+        @functools.wraps(func)
+        def wrapper(*args, config: Path | None = None, **kwargs):
+            result = func(*args, **kwargs)
+            settings = {k: _plain(v) for k, v in kwargs.items() if k not in NOT_SETTINGS}
+            out = Path(kwargs[folder]) if folder is not None else None
+            if out is not None and out.is_dir():
+                import yaml
+
+                tmp = out / f".{SETTINGS_FILE}.tmp"
+                tmp.write_text(yaml.safe_dump(settings, sort_keys=False))
+                os.replace(tmp, out / SETTINGS_FILE)
+            return result
+
+        wrapper.__signature__ = signature.replace(parameters=[*signature.parameters.values(), extra])
+        wrapper.__annotations__ = {**hints, "config": Path | None}
+        return wrapper
+    return decorate
+
+
 @app.callback()
 def _root() -> None:
     """From keyboard demonstrations to a fine-tuned PPO policy on OpenManipulator-X valve tasks."""

@@ -11,7 +11,7 @@ from bc2rl.bc.budget import DEFAULT_EPOCHS, MIN_STEPS
 from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP, BC_TERM_HELP, CLASS_WEIGHTING_HELP,
                               ENV_KWARGS_HELP, EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, TASK_HELP, UserError, VARIANT_HELP, WARM_START_HELP, check_style, check_task,
-                              help_panels, overlay_env_kwargs, parse_env_kwargs, warm_start_options, app, console)
+                              help_panels, run_settings, overlay_env_kwargs, parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.envs import get_task
 from bc2rl.experiments.compare import DEFAULT_METHODS, METHODS, RESIDUAL_VALUE_WARMUP
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE
@@ -132,6 +132,7 @@ def _json_option(text: str | None, flag: str, nested: bool = True) -> dict:
     "Evaluation": ("eval_freq", "eval_episodes", "heldout_episodes", "stochastic_eval"),
     "Where the runs go": ("workers", "backend", "ray_address"),
 })
+@run_settings()
 def compare(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Compare folder (resumable: finished runs are not re-run; --seeds and --methods can grow)."),

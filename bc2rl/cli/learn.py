@@ -14,7 +14,7 @@ from bc2rl.cli.common import (BC_LOSS_HELP, BC_REG_TARGET_HELP, BC_REG_WHEN_HELP
                               ENV_KWARGS_HELP, EVAL_MODE_HELP, MODEL_ENV_KWARGS_HELP, PPO_OPTION_HELP, RESIDUAL_STD_HELP,
                               RESIDUAL_TEMPERATURE_HELP, STABILISER_HELP, TASK_HELP, TORCH_THREADS_HELP, UserError,
                               VARIANT_HELP, VEC_ENV_HELP, WARM_START_HELP, check_task, overlay_env_kwargs,
-                              help_panels, parse_env_kwargs, warm_start_options, app, console)
+                              help_panels, run_settings, parse_env_kwargs, warm_start_options, app, console)
 from bc2rl.policy.evaluation import HELDOUT_EPISODES, HELDOUT_SEED_BASE, PROBE_EPISODES
 
 
@@ -31,6 +31,7 @@ def _parse_hidden(hidden: str, flag: str = "--hidden") -> list[int]:
     "The network": ("hidden", "activation", "ortho_init", "continuous", "log_std"),
     "Corrections": ("takeover_weight", "policy_frame_weight"),
 })
+@run_settings()
 def bc(
     dataset: list[Path] = typer.Option(..., help="LeRobot dataset of demonstrations (repeat it for several: "
                                        "demonstrations and corrections, of one task and env)."),
@@ -255,6 +256,7 @@ FINETUNE_PANELS = {
 
 @app.command()
 @help_panels(FINETUNE_PANELS)
+@run_settings()
 def finetune(
     task: str = typer.Option(..., help=TASK_HELP),
     algo: str | None = typer.Option(None, help="ppo (the BC actor warm-starts PPO) | dqn (Discrete actions: DQN with "
@@ -465,6 +467,7 @@ def _exploration_options(demo_resets: bool, jsrl: bool, stages, threshold, windo
 
 @app.command()
 @help_panels({**RUN_PANEL, **PPO_PANEL})
+@run_settings()
 def train(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder."),
