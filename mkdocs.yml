@@ -36,6 +36,7 @@ nav:
       - Setup, emulator and sim-to-real: REAL.md
   - Results:
       - Results: RESULTS.md
+      - Archive: results-archive.md
       - Success maps: MAPS.md
       - Benchmarks: BENCHMARKS.md
       - "A residual sweep's trials": residual/push-wide-sweep.md
