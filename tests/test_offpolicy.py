@@ -135,7 +135,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
     # no --algo: a sparse reward, Discrete actions and demonstrations make DQN finetune's default
     r = run_cli("finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset",
-                str(dataset), "--timesteps", "200", "--out", str(out), *SMALL)
+                str(dataset), "--timesteps", "200", "--out", str(out), "--conservative-weight", "0.5", *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "--algo dqn: the reward is sparse" in r.stdout
     config = json.loads((out / "config.json").read_text())
@@ -144,7 +144,8 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     assert config["warm_start_report"]["demo_transitions"] > 0 and config["result"]["env_steps"] == 200
     rows = (out / "curve.csv").read_text().splitlines()
     assert [int(x.split(",")[0]) for x in rows[1:]] == [0, 100, 200]
-    assert "train/margin_loss" in (out / "progress.csv").read_text()
+    assert "train/margin_loss" in (out / "progress.csv").read_text() and "train/conservative_loss" in (out / "progress.csv").read_text()
+    assert config["offpolicy"]["conservative_weight"] == 0.5
     for name in ("dqn.zip", "best_model.zip", "start_model.zip"):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
@@ -280,3 +281,22 @@ def test_compare_runs_dqn_demo_with_the_heldout_evaluation(tmp_path):
     both = CompareConfig(task="reach-valve", env_kwargs=box, methods=("bc", "sac_demo"), offpolicy=from_bc)
     assert offpolicy_run_config(both, "sac_demo", 0, box, tmp_path / "d", tmp_path / "bc").init == str(tmp_path / "bc")
     assert offpolicy_run_config(cfg, "dqn_demo", 0, {}, tmp_path / "d", tmp_path / "bc").init is None
+
+
+def test_the_conservative_term_pushes_down_what_the_data_did_not_take():
+    from bc2rl.rl.offpolicy import conservative_loss, recorded_offpolicy, resolve_offpolicy
+
+    q = th.tensor([[1.0, 2.0, 0.0], [0.5, 0.5, 0.5]], requires_grad=True)
+    actions = th.tensor([[1], [0]])
+    loss = conservative_loss(q, actions)
+    expected = (th.logsumexp(q[0], 0) - 2.0 + th.logsumexp(q[1], 0) - 0.5) / 2
+    assert loss.item() == pytest.approx(expected.item())
+    loss.backward()
+    # a step down the loss lowers the untaken actions' values and raises the taken one's
+    assert q.grad[0, 1] < 0 and q.grad[0, 0] > 0 and q.grad[0, 2] > 0 and q.grad[1, 0] < 0
+    assert resolve_offpolicy("dqn")["conservative_weight"] == 0.0  # off by default: every figure as it was
+    assert recorded_offpolicy("dqn", {"learning_rate": 3e-4})["conservative_weight"] == 0.0  # runs before it had none
+    with pytest.raises(OffPolicyError, match="--conservative-weight -1"):
+        resolve_offpolicy("dqn", {"conservative_weight": -1.0})
+    with pytest.raises(OffPolicyError, match="not sac's"):
+        resolve_offpolicy("sac", {"conservative_weight": 1.0})

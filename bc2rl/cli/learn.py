@@ -247,7 +247,8 @@ FINETUNE_PANELS = {
                                     "curriculum_window", "task_start_share", "jsrl_horizon"),
     "Residual PPO": ("residual", "residual_temperature", "residual_std"),
     "Off-policy learning (dqn, sac)": ("dataset", "demo_share", "n_step", "pretrain_steps", "margin", "margin_weight",
-                                       "q_from_bc", "actor_from_bc", "gradient_steps", "train_freq", "buffer_size",
+                                       "conservative_weight", "q_from_bc", "actor_from_bc", "gradient_steps", "train_freq",
+                                       "buffer_size",
                                        "learning_starts", "target_update_interval", "tau", "exploration_eps",
                                        "exploration_final_eps", "exploration_fraction", "n_critics", "target_subset",
                                        "critic_hidden", "critic_activation", "takeover_penalty"),
@@ -334,6 +335,8 @@ def finetune(
     pretrain_steps: OffInt = None,
     margin: Annotated[float | None, typer.Option(help="dqn: DQfD's margin of the demonstrated action's value. " + OFF_HELP)] = None,
     margin_weight: Annotated[float | None, typer.Option(help="dqn: the weight λ of DQfD's margin loss (0: off). " + OFF_HELP)] = None,
+    conservative_weight: Annotated[float | None, typer.Option(help="dqn: the weight of CQL's regulariser, logsumexp Q − "
+                                                              "Q of the batch's action (0: off). " + OFF_HELP)] = None,
     q_from_bc: Annotated[bool | None, typer.Option("--q-from-bc/--no-q-from-bc", help="dqn: start the Q network "
                                                    "from the --init BC actor's layers. " + OFF_HELP)] = None,
     actor_from_bc: Annotated[bool | None, typer.Option("--actor-from-bc/--no-actor-from-bc", help="sac: start the "
@@ -391,7 +394,8 @@ def finetune(
     if algo not in ALGOS:
         raise UserError(f"unknown --algo {algo!r}: choose {', '.join(ALGOS)}")
     off = {"demo_share": demo_share, "n_step": n_step, "pretrain_steps": pretrain_steps, "margin": margin,
-           "margin_weight": margin_weight, "q_from_bc": q_from_bc, "actor_from_bc": actor_from_bc,
+           "margin_weight": margin_weight, "conservative_weight": conservative_weight, "q_from_bc": q_from_bc,
+           "actor_from_bc": actor_from_bc,
            "gradient_steps": gradient_steps,
            "train_freq": train_freq, "buffer_size": buffer_size, "learning_starts": learning_starts,
            "target_update_interval": target_update_interval, "tau": tau, "exploration_initial_eps": exploration_eps,

@@ -48,7 +48,8 @@ from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 #: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture); DQN's
 #: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor; SAC's
 #: ``ent_coef``: None for SB3's "auto", or "auto_0.01" with ``actor_from_bc`` (SB3's initial 1 would widen the
-#: copied actor: docs/RESULTS.md, "SAC with its actor from BC"). One gradient
+#: copied actor: docs/RESULTS.md, "SAC with its actor from BC"); DQN's ``conservative_weight``: CQL's
+#: regulariser (Kumar et al. 2020, CQL(H) for discrete actions) on every batch, 0 off. One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -57,7 +58,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
             "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None,
-            "average_last": None},
+            "average_last": None, "conservative_weight": 0.0},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": None, "takeover_penalty": 0.0,
@@ -107,6 +108,8 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
     for key in ("batch_size", "n_step", "train_freq"):
         if params[key] < 1:
             raise OffPolicyError(f"--{key.replace('_', '-')} must be at least 1, got {params[key]}")
+    if params.get("conservative_weight", 0.0) < 0:
+        raise OffPolicyError(f"--conservative-weight {params['conservative_weight']} must be >= 0 (0: off)")
     if params["pretrain_steps"] < 0 or params["gradient_steps"] < 1 or params["learning_starts"] < 1:
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
     if params["learning_rate_end"] is None:  # resolved, so a run's config.json says what it used
@@ -149,10 +152,10 @@ def decays_by_default(env_kwargs: dict | None) -> bool:
 
 def recorded_offpolicy(algo: str, recorded: dict) -> dict:
     """The off-policy settings a run's config.json records, with those it predates filled as they
-    were then (a constant learning rate, no weight averaging)."""
+    were then (a constant learning rate, no weight averaging, no conservative term)."""
     legacy = {"learning_rate_end": recorded.get("learning_rate"),
-              **({"average_last": 0.0} if algo == "dqn" else {"critic_hidden": None, "critic_activation": None,
-                                                              "actor_from_bc": False})}
+              **({"average_last": 0.0, "conservative_weight": 0.0} if algo == "dqn" else {
+                  "critic_hidden": None, "critic_activation": None, "actor_from_bc": False})}
     return {**legacy, **recorded}
 
 
@@ -255,6 +258,13 @@ class MixedReplayBuffer(NStepReplayBuffer):
             self._demo_only = False
 
 
+def conservative_loss(q_values: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """CQL(H)'s regulariser for discrete actions (Kumar et al. 2020, eq. 4): ``logsumexp_a Q(s, a) − Q(s, a_data)``,
+    averaged over the batch. It pushes down the values of actions the data did not take, so online updates
+    cannot raise an untried action above the demonstrated one on a guess."""
+    return (th.logsumexp(q_values, dim=1) - q_values.gather(1, actions.long()).squeeze(1)).mean()
+
+
 def large_margin_loss(q_values: th.Tensor, actions: th.Tensor, labelled: th.Tensor, margin: float) -> th.Tensor:
     """DQfD's supervised loss, ``max_a [Q(s, a) + margin·(a ≠ a_E)] − Q(s, a_E)``, averaged over the
     labelled rows (0 without any): zero once the demonstrated action's value leads every other's by
@@ -304,8 +314,9 @@ class DemoDQN(WeightAveraging, DQN):
     ``learn`` ends."""
 
     def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True,
-                 average_last: float = 0.0, **kwargs) -> None:
+                 average_last: float = 0.0, conservative_weight: float = 0.0, **kwargs) -> None:
         self.margin, self.margin_weight, self.double_q = float(margin), float(margin_weight), bool(double_q)
+        self.conservative_weight = float(conservative_weight)
         self._init_averaging(average_last)
         super().__init__(*args, **kwargs)
 
@@ -315,7 +326,7 @@ class DemoDQN(WeightAveraging, DQN):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
-        td_losses, margin_losses = [], []
+        td_losses, margin_losses, conservative_losses = [], [], []
         for _ in range(gradient_steps):
             if isinstance(self.replay_buffer, MixedReplayBuffer):
                 data, labelled = self.replay_buffer.sample_mixed(batch_size, env=self._vec_normalize_env)
@@ -339,6 +350,10 @@ class DemoDQN(WeightAveraging, DQN):
                 supervised = large_margin_loss(q_all, data.actions, labelled, self.margin)
                 loss = loss + self.margin_weight * supervised
                 margin_losses.append(supervised.item())
+            if self.conservative_weight > 0:
+                gap = conservative_loss(q_all, data.actions)
+                loss = loss + self.conservative_weight * gap
+                conservative_losses.append(gap.item())
             td_losses.append(td.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -350,6 +365,8 @@ class DemoDQN(WeightAveraging, DQN):
         self.logger.record("train/loss", float(np.mean(td_losses)))
         if margin_losses:
             self.logger.record("train/margin_loss", float(np.mean(margin_losses)))
+        if conservative_losses:
+            self.logger.record("train/conservative_loss", float(np.mean(conservative_losses)))
 
     def pretrain(self, steps: int) -> dict:
         """``steps`` gradient steps on batches of demonstrations alone, the target network following
@@ -518,7 +535,8 @@ def build_offpolicy(algo: str, params: dict, env, arch: dict | None, seed: int):
                        exploration_initial_eps=p["exploration_initial_eps"],
                        exploration_final_eps=p["exploration_final_eps"], max_grad_norm=p["max_grad_norm"],
                        policy_kwargs=net, margin=p["margin"], margin_weight=p["margin_weight"],
-                       double_q=p["double_q"], average_last=p["average_last"], **common)
+                       double_q=p["double_q"], average_last=p["average_last"],
+                       conservative_weight=p["conservative_weight"], **common)
     arch_of = {"pi": list(arch["hidden"]), "qf": list(p["critic_hidden"] or arch["hidden"])}
     return DemoSAC(LayerNormSACPolicy, env, ent_coef=p["ent_coef"], target_subset=p["target_subset"],
                    policy_kwargs={**net, "net_arch": arch_of, "n_critics": p["n_critics"], "layer_norm": p["layer_norm"],
