@@ -99,7 +99,8 @@ def _fail(key: str, problem: str, fix: str) -> SetupError:
 
 
 def _number(key: str, value: Any, lo: float | None = None, hi: float | None = None, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (integer and int(value) != value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or (
+            integer and int(value) != value):
         raise _fail(key, f"{value!r} is not {'an integer' if integer else 'a number'}", "write a number")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise _fail(key, f"{value} is out of range", f"give a value in [{lo}, {hi}]")

@@ -89,14 +89,16 @@ class DynamixelEncoder(ValveSensor):
 
 
 def parse_line(line: str) -> float | None:
-    """The number on one line of the serial sensor (None for a line without one)."""
+    """The number on one line of the serial sensor (None for a line without a finite one: a "nan" or an
+    "inf" from a sensor that lost its magnet is no angle)."""
     parts = line.strip().split()
     if not parts:
         return None
     try:
-        return float(parts[-1])
+        value = float(parts[-1])
     except ValueError:
         return None
+    return value if math.isfinite(value) else None
 
 
 class SerialLineSensor(ValveSensor):
