@@ -23,6 +23,6 @@ def main(args: list[str] | None = None) -> None:
         app(args)
     except UserError as e:
         # escaped: rich would drop a "[lo, hi]" in a message as an unknown markup tag
-        err_console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True, highlight=False)
+        err_console.print(f"[bold red]error:[/] {escape(str(e))}", soft_wrap=True, highlight=False, emoji=False)
         sys.exit(2)
 

@@ -209,6 +209,11 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
                                         "(the physics and servo model step as in real time)."),
             latency_ms: float = typer.Option(0.0, min=0.0, max=30.0, help="Answer every instruction this much later, "
                                              "as a USB adapter's latency timer does (an FTDI's default: 16 ms)."),
+            faults: str | None = typer.Option(None, help="Inject faults: a JSON list of them, or random:SEED:SECONDS"
+                                              "[:EVERY] (corrupt, truncate, stray and late answers, a silent servo, "
+                                              "an overload, a brown-out, the port vanishing: docs/REAL.md, "
+                                              "\"Faults\")."),
+            fault_seed: int = typer.Option(0, help="Which answers a fault's rate hits."),
             ) -> None:
     """Serve an emulated OpenManipulator-X (Protocol 2.0 on a pseudo-terminal, backed by the simulated arm in
     real time) until Ctrl-C: point a setup's port at LINK to rehearse a session. Type an angle (degrees) and
@@ -229,12 +234,27 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
                             response_delay=latency_ms / 1000)
     except ValueError as e:
         raise UserError(str(e)) from None
+    from bc2rl.hardware.faults import FaultError, FaultInjector, load_schedule
+
+    try:
+        schedule = load_schedule(faults) if faults else []
+    except FaultError as e:
+        raise UserError(str(e)) from None
+    stop = threading.Event()
+
+    def vanished() -> None:
+        console.print("the port vanished (an injected fault, as an unplugged adapter): the emulator stops")
+        stop.set()
+
     with emu:
+        injector = FaultInjector(emu.bus, schedule, seed=fault_seed, on_vanish=vanished).start() if schedule else None
+        if injector is not None:
+            kinds = sorted({f.kind for f in schedule})
+            console.print(f"injecting {len(schedule)} faults ({', '.join(kinds)}) from now, seeded {fault_seed}")
         arm_name = reality if reality_seed is None else f"{reality}, seed {reality_seed}"
         console.print(f"emulated OpenManipulator-X ({arm_name} arm{'' if speed == 1 else f', {speed:g}× real time'}) on "
                       f"[bold]{emu.port}[/] (IDs {sorted(s.arm.ids.values())}, {s.arm.baudrate} baud); in your setup "
                       f"file: arm.port: {emu.port}. Ctrl-C stops.")
-        stop = threading.Event()
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())  # `kill`, systemd: stop cleanly too
         try:
             while not stop.is_set():
@@ -254,4 +274,8 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
             pass
         finally:
             signal.signal(signal.SIGTERM, previous)
+            if injector is not None:
+                injector.stop()
+                done = ", ".join(f"{k} {n}" for k, n in injector.injected.items() if n)
+                console.print(f"faults injected: {done or 'none yet'}")
         console.print("emulator stopped")

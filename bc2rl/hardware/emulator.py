@@ -414,6 +414,9 @@ class ServoBusEmulator:
         self.lock = threading.RLock()
         self.response_delay = response_delay
         self.plant = plant
+        #: Called on each status packet before it is sent: ``(delay, packet) -> (delay, packet)``; a fault
+        #: injector's (bc2rl.hardware.faults), None for none.
+        self.tamper = None
         self._servos: list[EmulatedServo] = []
         for servo in servos:
             self.add(servo if isinstance(servo, EmulatedServo) else EmulatedServo(servo))
@@ -550,6 +553,8 @@ class ServoBusEmulator:
                 # Delays count from when the instruction was heard, so handling time is part of them.
                 due = heard
                 for delay, reply in replies:
+                    if self.tamper is not None:
+                        delay, reply = self.tamper(delay, reply)
                     due += delay
                     wait = due - time.monotonic()
                     if wait > 0:
@@ -596,6 +601,12 @@ class ServoBusEmulator:
 
     def _plant(self) -> Plant:
         return self.plant if self.plant is not None else _INSTANT
+
+    def torque_lost(self, servo: EmulatedServo) -> None:
+        """Tell the plant that ``servo``'s torque went off without a write (a fault: an overload, a reboot)."""
+        address, size, _ = EmulatedServo.locate("Torque_Enable")
+        with self.lock:
+            self._plant().on_write(servo, address, bytes(size))
 
     def _before_read(self, servos: Sequence[EmulatedServo]) -> None:
         tick = int(time.monotonic() * 1000) % 32768

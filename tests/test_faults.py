@@ -1,0 +1,122 @@
+"""The emulator's fault injector (bc2rl.hardware.faults), and what the driver makes of each fault."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from bc2rl.hardware.faults import FAULT_KINDS, Fault, FaultError, FaultInjector, load_schedule, random_schedule
+
+pytestmark = pytest.mark.xdist_group("emulated_arm")
+
+
+def test_a_random_schedule_is_seeded_and_a_bad_one_refused_in_one_line(tmp_path):
+    a, b = random_schedule(3, 600), random_schedule(3, 600)
+    assert a == b and a != random_schedule(4, 600)
+    assert {f.kind for f in a} >= {"corrupt", "silent", "brownout"} and [f.kind for f in a].count("vanish") == 1
+    assert a[-1].kind == "vanish" or all(f.kind != "vanish" for f in a[a.index(next(f for f in a if f.kind == "vanish")):][1:])
+    assert load_schedule("random:3:600") == a
+    (tmp_path / "s.json").write_text('[{"kind": "late", "at": 1, "duration": 2, "delay": 0.05}]')
+    assert load_schedule(str(tmp_path / "s.json")) == [Fault("late", 1, duration=2, delay=0.05)]
+    for spec, said in (("random:x", "random:SEED:SECONDS"), (str(tmp_path / "none.json"), "cannot read it")):
+        with pytest.raises(FaultError, match=said):
+            load_schedule(spec)
+    (tmp_path / "bad.json").write_text('[{"kind": "gremlin", "at": 1}]')
+    with pytest.raises(FaultError, match="unknown fault 'gremlin'"):
+        load_schedule(str(tmp_path / "bad.json"))
+    assert set(FAULT_KINDS) >= {"corrupt", "truncate", "stray", "late", "silent", "overload", "brownout", "vanish"}
+
+
+@pytest.fixture
+def arm(tmp_path):
+    """An emulated arm and the driver connected to it."""
+    from test_hardware import _write_setup
+
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
+    from bc2rl.hardware.setup import load_setup
+
+    setup = load_setup(_write_setup(tmp_path / "omx.yaml", str(tmp_path / "omx"), tmp_path / "cal"))
+    emu = EmulatedSetup(setup, task="reach-valve", link=str(tmp_path / "omx"))
+    emu.start()
+    emu.calibrate(setup)
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm))
+    robot.connect(calibrate=False)
+    yield emu, robot
+    try:
+        robot.disconnect()
+    finally:
+        emu.close()
+
+
+def test_corrupted_cut_stray_and_late_answers_are_read_again_without_a_word(arm):
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    emu, robot = arm
+    # one answer in 50 of each kind: a poor cable, which the driver's retries ride out
+    faults = [Fault(kind, 0.0, duration=60.0, rate=0.02, delay=0.01) for kind in ("corrupt", "truncate", "stray", "late")]
+    with FaultInjector(emu.bus, faults, seed=1) as injector:
+        for _ in range(30):
+            state = robot.read_state()
+            assert set(state["position"]) == {"joint1", "joint2", "joint3", "joint4", "gripper"}
+    assert all(injector.injected[k] > 0 for k in ("corrupt", "truncate", "stray", "late")), injector.injected
+    with FaultInjector(emu.bus, [Fault("corrupt", 0.0, duration=60.0)]):  # every answer damaged: one line
+        with pytest.raises(RobotFault, match="stopped answering") as e:
+            robot.read_state()
+    assert "\n" not in str(e.value)
+    robot.read_state()
+
+
+def test_a_servo_silent_past_the_retries_is_one_line_naming_the_fix_and_answers_again_after(arm):
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    emu, robot = arm
+    with FaultInjector(emu.bus, [Fault("silent", 0.0, duration=1.5, servo=13)]):
+        time.sleep(0.05)
+        with pytest.raises(RobotFault, match="stopped answering .*check the cable and the 12 V supply") as e:
+            robot.read_state()
+        assert "\n" not in str(e.value)
+        time.sleep(1.6)
+        robot.read_state()  # plugged back in: it answers
+
+
+def test_an_overload_and_a_brownout_drop_torque_as_the_servos_do(arm):
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    emu, robot = arm
+    with FaultInjector(emu.bus, [Fault("overload", 0.0, servo=12)]) as injector:
+        time.sleep(0.1)
+    assert injector.injected["overload"] == 1 and emu.bus[12].get("Torque_Enable") == 0
+    with pytest.raises(RobotFault, match=r"servo 12 \(joint2\) reports .*overload"):
+        robot.read_state()
+    emu.bus[12].set_hardware_error(0)
+    before = emu.bus[11].get("Profile_Velocity")
+    with FaultInjector(emu.bus, [Fault("brownout", 0.0)]):
+        time.sleep(0.1)
+    assert all(s.get("Torque_Enable") == 0 for s in emu.bus.servos.values())
+    assert before != 0 and emu.bus[11].get("Profile_Velocity") == 0  # RAM back to its power-on values
+
+
+def test_the_port_vanishing_is_one_line_and_robot_emulate_injects_a_schedule(arm, tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from bc2rl.cli import app
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+
+    emu, robot = arm
+    gone = []
+    with FaultInjector(emu.bus, [Fault("vanish", 0.0)], on_vanish=lambda: gone.append(True)):
+        time.sleep(0.1)
+    assert gone == [True]
+    with pytest.raises(RobotFault) as e:
+        robot.read_state()
+    assert "\n" not in str(e.value) and ("is gone" in str(e.value) or "stopped answering" in str(e.value))
+    (tmp_path / "vanish.json").write_text(json.dumps([{"kind": "vanish", "at": 0.2}]))
+    result = CliRunner().invoke(app, ["robot", "emulate", "--link", str(tmp_path / "omx2"), "--faults",
+                                      str(tmp_path / "vanish.json")])
+    assert result.exit_code == 0, result.output
+    assert "injecting 1 faults (vanish)" in result.output and "faults injected: vanish 1" in result.output
