@@ -143,14 +143,16 @@ def _diff(d: dict) -> str:
 
 def tables(results: dict[str, list[dict]], episodes: int) -> str:
     lines = ["| cell | method | seeds | BC | start | best checkpoint | final | final ≥ start − 2, seeds | "
-             "final within 3 of best, seeds |", "|---|---|---:|---:|---:|---:|---:|---|---|"]
+             "final within 3 of best, seeds | the curve's pick at least the final on held-out, seeds |",
+             "|---|---|---:|---:|---:|---:|---:|---|---|---|"]
     for name, rows in results.items():
         cell = CELLS[name]
         keep = sum(r["vs_start"]["diff"] >= -BELOW_START for r in rows)
         near = sum(r["vs_best"]["diff"] >= -BELOW_BEST for r in rows)
+        picked = sum(r["best"] >= r["final"] for r in rows)  # model selection by the curve, judged on held-out seeds
         lines.append(f"| {cell.label()} | {', '.join(sorted({r['algo'] for r in rows}))} | {len(rows)} | "
                      + " | ".join(_iqm([r[k] for r in rows]) for k in ("bc", "start", "best", "final"))
-                     + f" | {keep}/{len(rows)} | {near}/{len(rows)} |")
+                     + f" | {keep}/{len(rows)} | {near}/{len(rows)} | {picked}/{len(rows)} |")
     lines += ["", f"Per seed ({episodes} held-out episodes each; final − start and final − best in points, paired "
               "bootstrap 95 % interval, McNemar's p; the curve's own points on its evaluation seeds beside):", "",
               "| cell | seed | BC | start | best | final | final − start | final − best | curve start / best / last |",
