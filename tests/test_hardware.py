@@ -431,6 +431,8 @@ def test_turn_valve_grip_and_valve_encoder_on_the_emulated_arm(tmp_path):
     with EmulatedSetup(setup, task="turn-valve", link=str(tmp_path / "omx")) as emu:
         env = _calibrated_env("turn-valve", setup, emu)
         try:
+            u = env.unwrapped  # a grasp task: the simulator's settings, not the real arm's reach defaults
+            assert (u.obs_layout.lag_deadband, u.world.settler.rule) == (0.0, "moving")
             expert = make_expert(env)
             obs, info = env.reset(seed=0)
             assert info["grip_held"]

@@ -14,13 +14,15 @@ SETUP_FIXED_OPTIONS = ("valve_x_range", "valve_z_range", "valve_friction_range",
                        "actuator_ranges")
 
 
-#: What the env on the real arm observes and waits for unless told otherwise: a joint target's lag within
-#: 0.04 rad reads as 0 (a servo rests off its goal, where a sim-trained policy saw 0 at rest), and a step
-#: waits until no reading changes for 20 ms. Neither changes the simulator's defaults; on the emulated omx
-#: arms they bring the nominal recipes most of the way back (docs/RESULTS.md, "The reality gap").
+#: What the env on the real arm observes and waits for unless told otherwise, on the tasks of
+#: ARM_DEFAULT_KINDS: a joint target's lag within 0.04 rad reads as 0 (a servo rests off its goal, where a
+#: sim-trained policy saw 0 at rest), and a step waits until no reading changes for 20 ms. Neither changes
+#: the simulator's defaults; on the emulated omx arms they bring reach-valve's recipes most of the way back
+#: and cost the grasp tasks' (docs/RESULTS.md, "The reality gap"), which run with the simulator's settings.
 #: ``--env-kwargs '{"target_lag_deadband": 0, "settle": "moving"}'`` turns them off. A policy trained with the
 #: servo model (its env options name an ``actuator``) observed a servo's lag already and gets none of them.
 ARM_ENV_DEFAULTS = {"target_lag_deadband": 0.04, "settle": "still"}
+ARM_DEFAULT_KINDS = ("reach", "push")
 #: The same options at the simulator's defaults (what turns ARM_ENV_DEFAULTS off).
 SIM_ENV_SETTINGS = {k: with_defaults({})[k] for k in ARM_ENV_DEFAULTS}
 
@@ -31,8 +33,8 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
 
     The valve's place and size come from the setup instead of being sampled; the rest of the
     variant's options (the handle's start angle, the start pose's noise) are kept: the operator is
-    asked to set the handle before each episode. :data:`ARM_ENV_DEFAULTS` apply unless ``env_kwargs``
-    says otherwise or names an ``actuator`` (a policy trained with the servo model). ``operator``: a :class:`bc2rl.hardware.world.Operator`.
+    asked to set the handle before each episode. :data:`ARM_ENV_DEFAULTS` apply on reach and push tasks
+    unless ``env_kwargs`` says otherwise or names an ``actuator`` (a policy trained with the servo model). ``operator``: a :class:`bc2rl.hardware.world.Operator`.
     """
     from bc2rl.envs import get_task, make_env
     from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
@@ -45,7 +47,7 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
     if spec.kind != "reach" and sensor_setup.type == "none":
         raise SetupError(f"{task} observes the valve's angle, and setup {setup.path or setup.arm.port} has no valve "
                          "sensor: set valve.sensor (dynamixel or serial) in the setup file")
-    defaults = {} if (env_kwargs or {}).get("actuator") else ARM_ENV_DEFAULTS
+    defaults = ARM_ENV_DEFAULTS if spec.kind in ARM_DEFAULT_KINDS and not (env_kwargs or {}).get("actuator") else {}
     kwargs = {**defaults, **spec.env_kwargs(variant), **(env_kwargs or {}), **setup.env_kwargs()}
     for fixed in SETUP_FIXED_OPTIONS:
         kwargs.pop(fixed, None)
@@ -68,4 +70,4 @@ def make_real_env(task: str, setup: Setup, operator, variant: str = "thesis", en
         raise
 
 
-__all__ = ["ARM_ENV_DEFAULTS", "SETUP_FIXED_OPTIONS", "SIM_ENV_SETTINGS", "Setup", "SetupError", "load_setup", "make_real_env"]
+__all__ = ["ARM_DEFAULT_KINDS", "ARM_ENV_DEFAULTS", "SETUP_FIXED_OPTIONS", "SIM_ENV_SETTINGS", "Setup", "SetupError", "load_setup", "make_real_env"]
