@@ -34,7 +34,8 @@ from pathlib import Path
 
 from report import REPO, machine, rerun_command, write_section
 
-from bc2rl.hardware import ARM_ENV_DEFAULTS, SIM_ENV_SETTINGS
+from bc2rl.envs import get_task
+from bc2rl.hardware import ARM_DEFAULT_KINDS, ARM_ENV_DEFAULTS, SIM_ENV_SETTINGS
 
 DOC = REPO / "docs" / "RESULTS.md"
 RECIPES = ("bc", "bc_ppo", "sparse")
@@ -265,8 +266,9 @@ def main() -> None:
         head = ["recipe", "simulator", "omx arms (IQM [95 % CI])", "worn arm"]
         if task == "reach-valve":
             head.append("omx, holding error 1° on joints 2–3 (worst of 4 signs)")
-        # the real arm applies DEPLOY to a policy trained without the servo model, not to one trained with it
-        head += [("omx arms, deployed at the real arm's defaults (a 0.04 rad lag deadband, settle still)" if not train_kwargs
+        # the real arm applies DEPLOY to a policy trained without the servo model on reach and push, to no other
+        applies = not train_kwargs and get_task(task).kind in ARM_DEFAULT_KINDS
+        head += [("omx arms, deployed at the real arm's defaults (a 0.04 rad lag deadband, settle still)" if applies
                   else "omx arms, deployed with a 0.04 rad lag deadband and settle still"), "simulator, so deployed"]
         if task == "reach-valve":
             head.append("holding error 1°, so deployed")
@@ -292,8 +294,9 @@ def main() -> None:
             + " at its commands' defaults, then evaluated greedy on the same held-out seeds: in the simulator; on the "
             "omx arm drawn with each reality seed and on the worn arm, in the simulator with the reality's env options "
             "(docs/REAL.md, \"The actuator model\"); deployed with `" + json.dumps(DEPLOY) + "` ("
-            + ("the real arm's env defaults" if not train_kwargs else "which the real arm's env does not apply to a policy "
-               "trained with the servo model") + "); and a subset through "
+            + ("the real arm's env defaults" if applies else "which the real arm's env does not apply to a policy "
+               "trained with the servo model" if train_kwargs else "the real arm's env defaults on reach and push, "
+               "not on this task, where they measured worse") + "); and a subset through "
             "the emulated bus in real time, each beside the simulator with the same options and the valve where the setup "
             "puts it. These are the emulator's figures, not a real arm's.", "", *lines])
         write_section(f"{name} {task}", body, DOC)
