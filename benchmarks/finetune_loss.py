@@ -119,11 +119,10 @@ def outcomes(path: Path, task: str, env_kwargs: dict, episodes: int, cache: Path
 
 def measure(cell: Cell, seed: int, folder: Path, episodes: int, default_budget: int | None = None) -> dict:
     paths = run_seed(cell, seed, folder, default_budget)
-    env_kwargs = json.loads((paths["final"] / "config.json").read_text())["env_kwargs"]
-    got = {k: outcomes(p, cell.task, env_kwargs, episodes, folder / f"heldout_{k}.npy") for k, p in paths.items()}
+    run = json.loads((paths["final"] / "config.json").read_text())
+    got = {k: outcomes(p, cell.task, run["env_kwargs"], episodes, folder / f"heldout_{k}.npy") for k, p in paths.items()}
     curve = [float(line.split(",")[1]) for line in (paths["final"] / "curve.csv").read_text().splitlines()[1:]]
-    algo = json.loads((paths["final"] / "config.json").read_text())["algo"]
-    return {"seed": seed, "algo": algo, **{k: 100 * v.mean() for k, v in got.items()},
+    return {"seed": seed, "algo": run["algo"], **{k: 100 * v.mean() for k, v in got.items()},
             "vs_start": paired(got["final"], got["start"]), "vs_best": paired(got["final"], got["best"]),
             "curve": {"start": 100 * curve[0], "best": 100 * max(curve), "last": 100 * curve[-1]}}
 

@@ -302,11 +302,11 @@ class PyBulletWorld(World):
         settler = self.settler
         settler.start()
         chain = self.servos
-        threshold = ServoSettings().moving_threshold * VELOCITY_UNIT * chain.params.gripper_m_per_rad  # finger m/s
-
-        def moving() -> bool:
-            return chain.any_moving() or (gripper and abs(self.gripper_velocity()) > threshold)
-
+        if gripper:
+            threshold = ServoSettings().moving_threshold * VELOCITY_UNIT * chain.params.gripper_m_per_rad  # finger m/s
+            moving = lambda: chain.any_moving() or abs(self.gripper_velocity()) > threshold  # noqa: E731
+        else:
+            moving = chain.any_moving
         while steps < most and not settler.done(steps * self.time_step, moving(),
                                                 chain.measured() if settler.wants_readings else None):
             self.step_physics(poll)

@@ -693,7 +693,8 @@ def run_compare(cfg: CompareConfig, out: Path | str, on_seed_done=None) -> dict:
     check_bc_runs(cfg, out)  # before compare.json is rewritten
     (out / "compare.json").write_text(json.dumps(mine, indent=1))
     seeds = list(range(cfg.seeds))
-    datasets = sorted({cfg.record_demos(out, s) for s in seeds}) if cfg.uses_demos else []
+    owners = {cfg.dataset(out, s): s for s in seeds}  # each dataset once: the fixed draw's is every seed's
+    datasets = [cfg.record_demos(out, s) for s in owners.values()] if cfg.uses_demos else []
     if set(cfg.methods) & set(LEROBOT_METHODS):  # before any job: a dataset LeRobot cannot train on fails them all
         from bc2rl.lerobot_env.train import LeRobotTrainError, check_trainable
 

@@ -59,7 +59,8 @@ class Fault:
 def random_schedule(seed: int, seconds: float, kinds: tuple[str, ...] = FAULT_KINDS, every: float = 10.0,
                     servos: tuple[int, ...] = (11, 12, 13, 14, 15)) -> list[Fault]:
     """Faults of ``kinds`` about every ``every`` s over ``seconds`` (exponential gaps), seeded: the same
-    seed gives the same schedule. ``vanish`` ends a session, so at most one, last."""
+    seed gives the same schedule. ``vanish`` ends a session, so at most one, in the second half of the
+    schedule; the injector stops there, so nothing after it is injected."""
     rng = random.Random(seed)
     out, t = [], 0.0
     others = [k for k in kinds if k != "vanish"]
