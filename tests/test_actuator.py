@@ -346,3 +346,30 @@ def test_with_the_servo_model_turn_valve_starts_as_the_real_arm_does_open_then_c
         for a in [0, 0, 2, 2, 1, 3]:
             env.step(a)
     env.close()
+
+
+def test_the_emulated_gripper_held_open_by_the_handle_draws_its_goal_current_while_it_jiggles():
+    """Current-based position mode: fingers far from their goal (held open by the handle) draw the Goal
+    Current cap whatever their speed, so the real world's stalled-close check reads a grip the fingers hold;
+    at the goal the current falls away."""
+    from bc2rl.envs.actuator import VELOCITY_UNIT, reality_options
+    from bc2rl.envs.robot import GRIPPER_CLOSED
+    from bc2rl.hardware.emulated_arm import SimulatedArm
+    from bc2rl.hardware.openmanipulator_x import to_ticks
+    from bc2rl.hardware.setup import parse_setup
+
+    arm = SimulatedArm(parse_setup({"arm": {"port": "/dev/null"}}), task="turn-valve", reality=reality_options("omx"))
+    try:
+        gripper = next(s for s in arm.servos() if s.id == arm.ids["gripper"])
+        gripper.set("Goal_Current", 200)
+        gripper.set("Goal_Position", to_ticks("gripper", GRIPPER_CLOSED) + gripper.get("Homing_Offset"))
+        q, _ = arm.world.joint_and_gripper_positions()
+        jiggle = 3 * gripper.get("Moving_Threshold") * VELOCITY_UNIT * arm._travel  # finger m/s, past the threshold
+        for opening, speed, expected in ((GRIPPER_CLOSED + 0.008, jiggle, -200), (GRIPPER_CLOSED + 0.008, 0.0, -200),
+                                         (GRIPPER_CLOSED, jiggle, 0)):
+            arm.world.joint_and_gripper_positions = lambda: (q, opening)
+            arm.world.gripper_velocity = lambda: speed
+            arm.before_read([gripper])
+            assert gripper.get("Present_Current") == expected
+    finally:
+        arm.close()

@@ -165,6 +165,7 @@ class PyBulletWorld(World):
         self._initial_state = self.client.saveState()
         self._contacts: tuple | None = None  # the arm's contacts with the valve since the last step
         self._servos_ran = False  # whether an episode has run (the servos then carry their state into the next)
+        self._owed = 0.0  # the arm's time (s) waited but not yet stepped: less than one time step
 
     @property
     def targets(self) -> np.ndarray:
@@ -199,7 +200,7 @@ class PyBulletWorld(World):
             self._reset_servos(np.asarray(q0, dtype=float), carried)
             if grasp_start:  # close on the handle, then wait until neither the arm nor the gripper moves
                 self.set_gripper(gripper)
-                self.step_physics(int(round(GRIP_CLOSE_WAIT / self.time_step)))
+                self.wait(GRIP_CLOSE_WAIT)
                 self._settle_servos(gripper=True)
             self._servos_ran = True
         self._contacts = None
@@ -231,6 +232,7 @@ class PyBulletWorld(World):
         ``carried`` is where the retreat from the last episode left the arm; the env's first episode
         starts at the waypoint with the servos fresh, as after power-on."""
         if carried is None:
+            self._owed = 0.0
             waypoint = np.array(RESET_WAYPOINT)
             waypoint[0] = q0[0]
             for j, qj in zip(self.robot.arm_ids, waypoint):
@@ -242,14 +244,14 @@ class PyBulletWorld(World):
             for j, (qj, vj) in zip(self.robot.arm_ids, states):
                 self.client.resetJointState(self.robot.body, j, float(qj), float(vj))
         self.robot.targets = waypoint
-        self.step_physics(int(round(RESET_HOLD / self.time_step)))  # the operator sets the valve
+        self.wait(RESET_HOLD)  # the operator sets the valve
         self._drive(q0)
 
     def command(self, targets: np.ndarray) -> np.ndarray:
         if self.servos is None:
             return self.robot.command(targets)
         # the arm moves on between the last reading and this command (the observation, the policy, the write)
-        self.step_physics(max(1, int(round(BUS_READ / self.time_step))))
+        self.wait(BUS_READ)
         g = self.robot.geometry
         new = np.clip(np.asarray(targets, dtype=float), g.lower, g.upper)
         self._goals(new, np.flatnonzero(new != self.robot.targets))
@@ -295,10 +297,9 @@ class PyBulletWorld(World):
         """As the real arm's world: a poll every SETTLE_POLL plus a bus read, until the settle rule says
         (:class:`~bc2rl.envs.actuator.Settler`) or SETTLE_TIMEOUT; ``gripper``: the gripper too must not
         be Moving (its speed over its servo's default Moving_Threshold)."""
-        poll = max(1, int(round((SETTLE_POLL + BUS_READ) / self.time_step)))  # a poll: the sleep and a bus read
-        most = int(math.ceil(SETTLE_TIMEOUT / self.time_step))
-        self.step_physics(poll)
-        steps = poll
+        poll = SETTLE_POLL + BUS_READ  # a poll: the sleep and a bus read
+        self.wait(poll)
+        elapsed = poll
         settler = self.settler
         settler.start()
         chain = self.servos
@@ -307,12 +308,20 @@ class PyBulletWorld(World):
             moving = lambda: chain.any_moving() or abs(self.gripper_velocity()) > threshold  # noqa: E731
         else:
             moving = chain.any_moving
-        while steps < most and not settler.done(steps * self.time_step, moving(),
-                                                chain.measured() if settler.wants_readings else None):
-            self.step_physics(poll)
-            steps += poll
-        elapsed = steps * self.time_step
-        return {"settle_time": elapsed, "settle_timeout": steps >= most}
+        while elapsed < SETTLE_TIMEOUT - 1e-9 and not settler.done(elapsed, moving(),
+                                                                   chain.measured() if settler.wants_readings else None):
+            self.wait(poll)
+            elapsed += poll
+        return {"settle_time": elapsed, "settle_timeout": elapsed >= SETTLE_TIMEOUT - 1e-9}
+
+    def wait(self, seconds: float) -> None:
+        """Let ``seconds`` of the arm's time pass (the servo model's polls and bus exchanges): the physics
+        runs on in whole time steps and a reading sees the last whole one, as the emulated bus's physics
+        thread steps on the clock; the remainder is carried into the next wait."""
+        self._owed += seconds
+        steps = int(self._owed / self.time_step + 1e-9)
+        self._owed -= steps * self.time_step
+        self.step_physics(steps)
 
     def step_physics(self, steps: int = 1) -> None:
         """Advance the physics ``steps`` time steps (the emulated servo bus runs it in real time)."""

@@ -29,8 +29,6 @@ from bc2rl.hardware.world import Operator
 
 #: A limp joint's resistance to being back-driven through its gearbox (N·m; a stand-in, docs/REAL.md).
 LIMP_FRICTION = 0.3
-#: Ticks short of its goal at which a still gripper counts as blocked (on the handle).
-STALL_TICKS = 20
 #: Goal_Current's unit is 2.69 mA; ROBOTIS's gripper setting (200) gives the simulated fingers their force.
 GRIPPER_CURRENT_REF = 200
 
@@ -122,7 +120,6 @@ class SimulatedArm:
         with self.lock:
             q, opening = self.world.joint_and_gripper_positions()
             vel = self.world.joint_velocities()
-            torques = self.world.finger_motor_forces()
             chain = self.world.servos
             if chain is not None:
                 moving, status, torque, enabled = chain.moving(), chain.moving_status(), chain.torque, chain.enabled
@@ -139,12 +136,13 @@ class SimulatedArm:
                 homing = servo.get("Homing_Offset")
                 if name == "gripper":
                     pos, v = opening * GRIPPER_M_PER_RAD / self._travel, self.world.gripper_velocity() / self._travel
-                    # Current-based position mode: blocked short of its goal, the servo drives up to its goal current.
+                    # Current-based position mode: the position controller's output is the current, capped by
+                    # Goal Current; the gripper keeps its factory P and no profile, so fingers held open by the
+                    # handle, far from their goal, draw the cap whether or not they jiggle (P/128 per tick, the
+                    # position mode's scaling: an assumption for this mode, docs/REAL.md).
                     error = to_ticks(name, pos) - (servo.get("Goal_Position") - homing)
-                    blocked = abs(error) > STALL_TICKS and abs(v / VELOCITY_UNIT) <= servo.get("Moving_Threshold")
-                    full = self._gripper_force(servo) or 1.0
-                    share = 1.0 if blocked else min(1.0, abs(float(np.mean(torques))) / full)
-                    current = -np.sign(error or 1) * share * servo.get("Goal_Current")
+                    cap = servo.get("Goal_Current")
+                    current = -float(np.clip(servo.get("Position_P_Gain") / 128.0 * error, -cap, cap))
                 else:
                     i = ARM.index(name)
                     pos, v = q[i], vel[i]
