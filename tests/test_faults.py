@@ -69,6 +69,31 @@ def test_corrupted_cut_stray_and_late_answers_are_read_again_without_a_word(arm)
     robot.read_state()
 
 
+def test_answers_later_than_the_timeout_and_a_stale_error_byte_are_ridden_out(arm):
+    """Answers coming after dynamixel-sdk gave up on them (latency spikes) are read again; and a
+    Hardware_Error_Status that one read shows and a read on a quiet line does not (another register's late
+    bytes, seen on a loaded machine as 0x5e) is no fault: a servo's error stays set."""
+    emu, robot = arm
+    with FaultInjector(emu.bus, [Fault("late", 0.0, duration=60.0, rate=0.08, delay=0.05)], seed=3) as injector:
+        for _ in range(40):
+            state = robot.read_state()
+            assert all(abs(v) < 3.2 for v in state["position"].values()), state
+    assert injector.injected["late"] >= 5
+    sync_read, reads = robot.bus.sync_read, []
+
+    def stale_once(register, motors, **kwargs):
+        got = sync_read(register, motors, **kwargs)
+        reads.append(register)
+        return {**got, "joint2": 0x5E} if register == "Hardware_Error_Status" and reads.count(register) == 1 else got
+
+    robot.bus.sync_read = stale_once
+    try:
+        robot.check_errors()
+    finally:
+        robot.bus.sync_read = sync_read
+    assert reads == ["Hardware_Error_Status", "Hardware_Error_Status"]
+
+
 def test_a_servo_silent_past_the_retries_is_one_line_naming_the_fix_and_answers_again_after(arm):
     from bc2rl.hardware.openmanipulator_x import RobotFault
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from contextlib import contextmanager
 from functools import cached_property
 
@@ -55,6 +56,9 @@ EEPROM_SETTINGS = {m: {"Operating_Mode": (OperatingMode.CURRENT_POSITION if m ==
                        "Drive_Mode": TIME_BASED_PROFILE, "Return_Delay_Time": 0} for m in (*ARM, "gripper")}
 #: Sync reads tried before the bus counts as lost (a missed answer is retried once its stale bytes are dropped).
 READ_TRIES = 3
+#: After a missed answer the line is drained until it has been quiet this long (s), at most DRAIN_MOST: an
+#: answer that comes after dynamixel-sdk gave up on it would otherwise be read as the next exchange's.
+DRAIN_QUIET, DRAIN_MOST = 0.01, 0.2
 #: Hardware_Error_Status bits (X-series e-manual).
 HARDWARE_ERRORS = {0x01: "input voltage", 0x04: "overheating", 0x08: "motor encoder", 0x10: "electrical shock",
                    0x20: "overload"}
@@ -304,10 +308,21 @@ class OpenManipulatorX(Robot):
                 try:
                     return fn(*args, **kwargs)
                 except ConnectionError as e:
-                    self.bus.port_handler.ser.reset_input_buffer()
+                    self._drain()
                     if attempt == READ_TRIES - 1:
                         raise RobotFault(f"the servos on {self.config.port} stopped answering ({_sdk_reason(e)}): "
                                          "check the cable and the 12 V supply") from None
+
+    def _drain(self) -> None:
+        """Drop what the line holds until it has been quiet DRAIN_QUIET s (at most DRAIN_MOST s)."""
+        ser = self.bus.port_handler.ser
+        ser.reset_input_buffer()
+        quiet_since, end = time.monotonic(), time.monotonic() + DRAIN_MOST
+        while time.monotonic() < end and time.monotonic() - quiet_since < DRAIN_QUIET:
+            time.sleep(DRAIN_QUIET / 4)
+            if ser.in_waiting:
+                ser.reset_input_buffer()
+                quiet_since = time.monotonic()
 
     def _write(self, register: str, motor: str, value: int) -> None:
         self._exchange(self.bus.write, register, motor, value, normalize=False)
@@ -364,7 +379,7 @@ class OpenManipulatorX(Robot):
                 except (ConnectionError, IndexError) as e:
                     # A late answer stays in the input buffer, where the next exchange would take it for its own:
                     # a shorter one (another register's) even reads past its end in dynamixel-sdk's getData.
-                    self.bus.port_handler.ser.reset_input_buffer()
+                    self._drain()
                     if attempt == READ_TRIES - 1:
                         reason = _sdk_reason(e) if isinstance(e, ConnectionError) else "an answer of the wrong length"
                         raise RobotFault(f"the servos on {self.config.port} stopped answering ({reason}): the arm "
@@ -382,7 +397,10 @@ class OpenManipulatorX(Robot):
 
     def check_errors(self) -> None:
         """Raise :class:`RobotFault` if a servo reports a hardware error."""
-        errors = self._sync_read("Hardware_Error_Status", list(self.bus.motors))
+        errors = {m: bits for m, bits in self._sync_read("Hardware_Error_Status", list(self.bus.motors)).items() if bits}
+        if errors:  # read again on a quiet line: a servo's error stays set, a stale answer's bytes do not
+            self._drain()
+            errors = self._sync_read("Hardware_Error_Status", list(errors))
         for m, bits in errors.items():
             if bits:
                 raise RobotFault(f"servo {self.bus.motors[m].id} ({m}) reports {describe_hardware_error(bits)}: it has "
