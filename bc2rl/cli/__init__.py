@@ -10,7 +10,7 @@ import sys
 
 from rich.markup import escape
 
-from bc2rl.cli import collect, learn, experiments, data, robot, sysid  # noqa: F401, I001  (register the commands, in --help's order)
+from bc2rl.cli import collect, learn, experiments, data, robot, camera, sysid  # noqa: F401, I001  (register the commands, in --help's order)
 from bc2rl.cli.common import UserError, app, err_console
 
 __all__ = ["app", "main"]

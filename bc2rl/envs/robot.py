@@ -80,18 +80,23 @@ def grasp_urdf() -> Path:
 
 
 def _generated_urdf(stem: str, text: str) -> Path:
-    """A generated URDF's file: one per content (``<stem>_<hash>.urdf`` in the temp directory),
+    """A generated URDF's file (:func:`generated_file`)."""
+    return generated_file(stem, ".urdf", text.encode())
+
+
+def generated_file(stem: str, suffix: str, data: bytes) -> Path:
+    """A generated asset's file: one per content (``<stem>_<hash><suffix>`` in the temp directory),
     shared by every process, written whole and then renamed in."""
     import hashlib
     import os
     import tempfile
 
-    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-    path = Path(tempfile.gettempdir()) / "bc2rl" / f"{stem}_{digest}.urdf"
+    digest = hashlib.sha256(data).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / "bc2rl" / f"{stem}_{digest}{suffix}"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         part = path.with_name(f"{path.name}.{os.getpid()}.part")
-        part.write_text(text)
+        part.write_bytes(data)
         os.replace(part, path)
     return path
 
@@ -218,6 +223,13 @@ def valve_shape() -> ValveShape:
     cylinders = [(z, r, length) for z, r, length, _ in _handle_cylinders(ET.parse(VALVE_URDF_PATH).getroot())]
     (_, axle_r, _), (stem_z, stem_r, stem_len) = sorted(cylinders)
     return ValveShape(axle_radius=axle_r, stem_radius=stem_r, stem_length=stem_z + stem_len / 2)
+
+
+@lru_cache(maxsize=None)
+def axle_half_length() -> float:
+    """Half the axle's length as valve.urdf declares it (m): its ends, the hub faces, lie this far either
+    side of the arm's plane."""
+    return min(_handle_cylinders(ET.parse(VALVE_URDF_PATH).getroot()), key=lambda c: c[0])[2] / 2
 
 
 def sized_valve(handle_length: float | None = None, handle_radius: float | None = None,

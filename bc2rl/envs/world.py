@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,8 +23,11 @@ from bc2rl.envs.actuator import (BUS_READ, GRIP_CLOSE_WAIT, GRIPPER_M_PER_RAD, R
                                  reset_path)
 from bc2rl.envs.bullet import connect, p, pybullet_data
 from bc2rl.envs.kinematics import arm_geometry, tool_position
-from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_OPEN, OpenManipulatorX, Valve, ValveShape
+from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_OPEN, OpenManipulatorX, Valve, ValveShape, axle_half_length, generated_file
 from bc2rl.envs.tasks import VALVE_CENTRE
+
+if TYPE_CHECKING:
+    from bc2rl.envs.markers import CameraModel, MarkerLayout
 
 #: The world names that ``info["world"]`` and the datasets record.
 WORLDS: tuple[str, ...] = ("sim", "real")
@@ -128,6 +132,22 @@ RESET_HOLD = 0.25
 CAMERA_TARGET, CAMERA_DISTANCE, CAMERA_YAW, CAMERA_PITCH = (0.16, 0.0, 0.15), 0.55, 0.0, -15.0
 
 
+def _marker_quad(cells: int = 12) -> Path:
+    """A unit square in its x-y plane facing +z, its texture spanning it, split into ``cells`` × ``cells``
+    squares: PyBullet's TinyRenderer maps a texture affinely across each triangle, so a marker seen at an
+    angle bends along a coarse mesh's diagonal."""
+    n = cells
+    lines = [f"v {i / n - 0.5:.6f} {j / n - 0.5:.6f} 0" for j in range(n + 1) for i in range(n + 1)]
+    lines += [f"vt {i / n:.6f} {j / n:.6f}" for j in range(n + 1) for i in range(n + 1)]
+    lines.append("vn 0 0 1")
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i + 1
+            lines += [f"f {a}/{a}/1 {a + 1}/{a + 1}/1 {a + n + 2}/{a + n + 2}/1",
+                      f"f {a}/{a}/1 {a + n + 2}/{a + n + 2}/1 {a + n + 1}/{a + n + 1}/1"]
+    return generated_file("marker_quad", ".obj", ("\n".join(lines) + "\n").encode())
+
+
 class PyBulletWorld(World):
     """The simulated arm and valve: one PyBullet client, stepped in simulated time.
 
@@ -138,12 +158,16 @@ class PyBulletWorld(World):
     instead of PyBullet's ideal position motors. The joints then read as the servos' encoders do
     (offset and quantised), the tool and pinch points are where those readings put them (as the
     real arm's world computes them), and a step waits, as the real arm's does, until no joint is Moving.
+
+    ``markers``: a :class:`~bc2rl.envs.markers.MarkerLayout` whose fiducial markers the scene shows
+    (:meth:`marker_camera_image`); they change no physics.
     """
 
     name = "sim"
 
     def __init__(self, valve_shape: ValveShape, grasps: bool, locked: bool, time_step: float, substeps: int,
-                 gui: bool = False, actuator: ActuatorParams | None = None, settle: str = "moving") -> None:
+                 gui: bool = False, actuator: ActuatorParams | None = None, settle: str = "moving",
+                 markers: MarkerLayout | None = None) -> None:
         self.grasps, self.locked, self.substeps = grasps, locked, int(substeps)
         self.time_step = float(time_step)
         self.servos = ServoChain(actuator) if actuator is not None else None
@@ -162,6 +186,9 @@ class PyBulletWorld(World):
             self.client.setPhysicsEngineParameter(numSolverIterations=GRASP_PHYSICS.solver_iterations)
             self.robot.use_grasp_physics(GRASP_PHYSICS)
             self.valve.use_grasp_physics(GRASP_PHYSICS)
+        self._markers: dict | None = None  # the fiducial markers' layout and bodies (markers)
+        if markers is not None:
+            self._add_markers(markers)
         self._initial_state = self.client.saveState()
         self._contacts: tuple | None = None  # the arm's contacts with the valve since the last step
         self._servos_ran = False  # whether an episode has run (the servos then carry their state into the next)
@@ -436,6 +463,57 @@ class PyBulletWorld(World):
             width, height, view, proj, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    # ------------------------------------------------------------------ fiducial markers
+    def _add_markers(self, layout: MarkerLayout) -> None:
+        """Put ``layout``'s markers (:class:`bc2rl.envs.markers.MarkerLayout`) in the scene, visual only: the
+        handle marker on the hub face turning with the handle, the reference marker beside it, the base
+        marker upright beside the arm (:meth:`marker_camera_image` renders them)."""
+        import cv2
+
+        from bc2rl.envs.markers import marker_image, printed_scale
+
+        self._markers = {"layout": layout, "bodies": {}}
+        for role, marker_id, size in (("handle", layout.handle_id, layout.size),
+                                      ("reference", layout.reference_id, layout.size),
+                                      ("base", layout.base_id, layout.base_size)):
+            _, png = cv2.imencode(".png", cv2.cvtColor(marker_image(layout, marker_id, 24), cv2.COLOR_GRAY2RGB))
+            texture = self.client.loadTexture(str(generated_file(f"marker_{layout.dictionary}_{marker_id}", ".png",
+                                                                 png.tobytes())))
+            shape = self.client.createVisualShape(p.GEOM_MESH, fileName=str(_marker_quad()),
+                                                  meshScale=[size * printed_scale(layout)] * 3)
+            body = self.client.createMultiBody(0, -1, shape)
+            self.client.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1])
+            self._markers["bodies"][role] = body
+        self._place_markers()
+
+    def _place_markers(self) -> None:
+        """The markers where the valve is now: the handle's turned by its angle about the axle (+y)."""
+        layout, bodies = self._markers["layout"], self._markers["bodies"]
+        (x, _, z), _ = self.client.getBasePositionAndOrientation(self.valve.body)
+        hub = -axle_half_length() - 0.002  # on a 2 mm plate on the hub face, toward the camera's side
+        facing = self.client.getQuaternionFromEuler([math.pi / 2, 0.0, 0.0])  # markers.MARKER_AXES
+        turned = self.client.multiplyTransforms([0, 0, 0], self.client.getQuaternionFromAxisAngle(
+            [0, 1, 0], self.valve_angle()), [0, 0, 0], facing)[1]
+        dx, dz = layout.reference_offset
+        poses = {"handle": ([x, hub, z], turned), "reference": ([x + dx, hub, z + dz], facing),
+                 "base": (list(layout.base_position), facing)}
+        for role, (position, orientation) in poses.items():
+            self.client.resetBasePositionAndOrientation(bodies[role], position, orientation)
+
+    def marker_camera_image(self, camera: CameraModel, eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+        """An RGB image of the scene with its markers (the world's ``markers``) by ``camera``
+        (:class:`bc2rl.envs.markers.CameraModel`, no distortion) at ``eye`` looking at ``target`` (m), lit
+        evenly (a printed marker's white is white)."""
+        if self._markers is None:
+            raise ValueError("this world has no markers: build it with markers=MarkerLayout(...)")
+        self._place_markers()
+        view = self.client.computeViewMatrix(list(map(float, eye)), list(map(float, target)), list(map(float, up)))
+        _, _, rgba, _, _ = self.client.getCameraImage(
+            camera.width, camera.height, view, camera.projection(), renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK, lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
+            shadow=0)
+        return np.asarray(rgba, dtype=np.uint8).reshape(camera.height, camera.width, 4)[:, :, :3]
 
     def close(self) -> None:
         if getattr(self, "client", None) is not None:

@@ -17,13 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from bc2rl.envs.actuator import RESET_MAX_STEP
+from bc2rl.envs.markers import CameraModel, MarkerError, MarkerLayout
 from bc2rl.envs.tasks import VALVE_CENTRE
 
 #: The OpenManipulator-X's servo IDs as ROBOTIS ships the arm: joint1..joint4 then the gripper.
 DEFAULT_IDS: dict[str, int] = {"joint1": 11, "joint2": 12, "joint3": 13, "joint4": 14, "gripper": 15}
 #: Baud rates an X-series servo can run at (its Baud_Rate register's values).
 BAUD_RATES: tuple[int, ...] = (9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
-SENSORS: tuple[str, ...] = ("none", "dynamixel", "serial")
+SENSORS: tuple[str, ...] = ("none", "dynamixel", "serial", "camera")
 
 
 class SetupError(ValueError):
@@ -61,6 +62,30 @@ class SensorSetup:
     #: serial: two reference points [raw reading, handle angle in degrees] for a linear calibration.
     calibration: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (1.0, 1.0))
     timeout: float = 0.5  # s: no reading for this long is a fault
+    #: camera: LeRobot's OpenCVCamera index or device path, its frame size (px) and rate
+    camera: int | str = 0
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    #: camera: fx, fy, cx, cy (px) and OpenCV's distortion (k1, k2, p1, p2, k3), from `robot calibrate-camera`
+    intrinsics: tuple[float, float, float, float] | None = None
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    #: camera: the fiducial markers (bc2rl.envs.markers.MarkerLayout); None: the defaults
+    markers: MarkerLayout | None = None
+    max_turn_rate: float = 360.0  # camera: deg/s; a reading that jumps faster than the valve can turn is refused
+
+    @property
+    def layout(self) -> MarkerLayout:
+        """The camera's marker layout (the defaults where the file gives none)."""
+        return self.markers or MarkerLayout()
+
+    def camera_model(self) -> CameraModel:
+        """The camera's pinhole model (needs the intrinsics ``robot calibrate-camera`` measures)."""
+        if self.intrinsics is None:
+            raise SetupError("setup valve.sensor.intrinsics: is missing: calibrate the camera with "
+                             "`python cli.py robot calibrate-camera SETUP`")
+        fx, fy, cx, cy = self.intrinsics
+        return CameraModel(self.width, self.height, fx, fy, cx, cy, tuple(self.distortion))
 
 
 @dataclass(frozen=True)
@@ -169,6 +194,8 @@ def _sensor(data: Any, arm: ArmSetup) -> SensorSetup:
     if cal[0][0] == cal[1][0]:
         raise _fail("valve.sensor.calibration", "both points have the same raw reading",
                     "measure the readings at two different handle angles")
+    if kind == "camera":
+        d.update(_camera(d))
     sensor = SensorSetup(**{**d, "calibration": cal})
     if kind == "dynamixel":
         _number("valve.sensor.id", sensor.id, 0, 252, integer=True)
@@ -181,6 +208,43 @@ def _sensor(data: Any, arm: ArmSetup) -> SensorSetup:
         raise _fail("valve.sensor.port", f"{sensor.port!r} is not a port", "give a device path or leave it out")
     _number("valve.sensor.timeout", sensor.timeout, 0.01, 10)
     return sensor
+
+
+def _camera(d: dict) -> dict:
+    """The camera sensor's keys, checked (the intrinsics may still be missing: `robot calibrate-camera` adds them)."""
+    out = {}
+    camera = d.get("camera", SensorSetup.camera)
+    if isinstance(camera, bool) or not isinstance(camera, (int, str)) or camera == "":
+        raise _fail("valve.sensor.camera", f"{camera!r} is not a camera", "give its index (0) or device path (/dev/video0)")
+    for key, lo, hi in (("width", 64, 4096), ("height", 48, 4096), ("fps", 1, 240)):
+        if key in d:
+            out[key] = _number(f"valve.sensor.{key}", d[key], lo, hi, integer=True)
+    if d.get("intrinsics") is not None:
+        k = d["intrinsics"]
+        if not isinstance(k, (list, tuple)) or len(k) != 4:
+            raise _fail("valve.sensor.intrinsics", f"{k!r} is not [fx, fy, cx, cy]", "write four numbers in px "
+                        "(`python cli.py robot calibrate-camera SETUP` measures them)")
+        out["intrinsics"] = tuple(_number("valve.sensor.intrinsics", v, 1e-3) for v in k)
+    if "distortion" in d:
+        dist = d["distortion"]
+        if not isinstance(dist, (list, tuple)) or len(dist) not in (4, 5, 8):
+            raise _fail("valve.sensor.distortion", f"{dist!r} is not OpenCV's coefficients", "write [k1, k2, p1, p2, k3]")
+        out["distortion"] = tuple(_number("valve.sensor.distortion", v) for v in dist)
+    if d.get("markers") is not None:
+        m = d["markers"]
+        if not isinstance(m, dict):
+            raise _fail("valve.sensor.markers", f"is a {type(m).__name__}", "write a mapping of the layout's keys")
+        known = {f.name for f in fields(MarkerLayout)}
+        if set(m) - known:
+            raise _fail(f"valve.sensor.markers.{sorted(set(m) - known)[0]}", "is not a marker layout key",
+                        f"use one of {', '.join(sorted(known))}")
+        try:
+            out["markers"] = MarkerLayout(**{k: tuple(v) if isinstance(v, list) else v for k, v in m.items()})
+        except (MarkerError, TypeError) as e:
+            raise _fail("valve.sensor.markers", str(e), "see docs/REAL.md, \"A camera for the valve\"") from None
+    if "max_turn_rate" in d:
+        out["max_turn_rate"] = _number("valve.sensor.max_turn_rate", d["max_turn_rate"], 1, 10_000)
+    return out
 
 
 def _valve(data: Any, arm: ArmSetup) -> ValveSetup:
@@ -233,6 +297,91 @@ def load_setup(spec: str | Path) -> Setup:
     return parse_setup(data or {}, str(path))
 
 
+def update_setup_file(path: str | Path, section: tuple[str, ...], values: dict[str, Any]) -> Setup:
+    """Set ``values`` (keys of the mapping at ``section``, e.g. ("valve", "sensor")) in the setup file at
+    ``path``, keeping the rest of it as written (a YAML file's comments too), and return the setup it now
+    holds. The new file is checked before it replaces the old one, which stays beside it as ``.bak``."""
+    import os
+
+    path = Path(path)
+    old = path.read_text()
+    if path.suffix.lower() == ".json":
+        data = json.loads(old)
+        node = data
+        for key in section:
+            node = node.setdefault(key, {})
+        node.update(values)
+        new = json.dumps(data, indent=2) + "\n"
+    else:
+        new = _yaml_set(old, section, values)
+    import yaml
+
+    setup = parse_setup((json.loads(new) if path.suffix.lower() == ".json" else yaml.safe_load(new)) or {}, str(path))
+    node = asdict(setup)
+    for key in section:
+        node = node[key]
+    if any(_plain(node[k]) != _plain(v) for k, v in values.items()):
+        raise SetupError(f"setup file {path}: could not place {', '.join(values)} under {'.'.join(section)}: add "
+                         + "; ".join(f"{k}: {_flow(v)}" for k, v in values.items()) + " there by hand")
+    path.with_name(path.name + ".bak").write_text(old)
+    part = path.with_name(f"{path.name}.{os.getpid()}.part")
+    part.write_text(new)
+    os.replace(part, path)
+    return setup
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return round(float(value), 6) if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
+def _flow(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_flow(v) for v in value) + "]"
+    return repr(value) if isinstance(value, float) else json.dumps(value)
+
+
+def _yaml_set(text: str, section: tuple[str, ...], values: dict[str, Any]) -> str:
+    """``text`` (block-style YAML) with each key of ``values`` set in the mapping at ``section``: its line
+    replaced (its comment kept), or added as the mapping's first line; missing mappings are added."""
+    import re
+
+    lines = text.splitlines()
+    start, indent = 0, ""  # the mapping's first line, and its keys' indentation
+    end = len(lines)
+    for depth, key in enumerate(section):
+        found = None
+        for i in range(start, end):
+            m = re.match(rf"^({re.escape(indent)})({re.escape(key)}):\s*(#.*)?$", lines[i])
+            if m and len(m.group(1)) == len(indent):
+                found = i
+                break
+        if found is None:  # add the mapping at the end of its parent
+            lines[end:end] = [f"{indent}{key}:"]
+            found = end
+            end += 1
+        child = next((re.match(r"^(\s*)", lines[j]).group(1) for j in range(found + 1, len(lines))
+                      if lines[j].strip() and not lines[j].lstrip().startswith("#")), "")
+        if len(child) <= len(indent):
+            child = indent + "  "
+        block_end = found + 1
+        while block_end < len(lines) and (not lines[block_end].strip() or lines[block_end].lstrip().startswith("#")
+                                          or len(re.match(r"^(\s*)", lines[block_end]).group(1)) >= len(child)):
+            block_end += 1
+        start, end, indent = found + 1, block_end, child
+    for key, value in values.items():
+        for i in range(start, end):
+            m = re.match(rf"^({re.escape(indent)}){re.escape(key)}:\s*[^#]*?(\s*#.*)?$", lines[i])
+            if m and len(m.group(1)) == len(indent):
+                lines[i] = f"{indent}{key}: {_flow(value)}{m.group(2) or ''}"
+                break
+        else:
+            lines.insert(start, f"{indent}{key}: {_flow(value)}")
+            end += 1
+    return "\n".join(lines) + "\n"
+
+
 SETUP_TEMPLATE = """\
 # bc2rl: the real OpenManipulator-X and its valve (docs/REAL.md explains every key).
 arm:
@@ -253,9 +402,11 @@ valve:
   axle_radius: 0.012
   angle_tolerance_deg: 5.0    # reset checks the sensor reads the start angle within this
   sensor:
-    type: none                # none | dynamixel | serial
+    type: none                # none | dynamixel | serial | camera
     # dynamixel: id: 21, port: (leave out: on the arm's bus), zero_ticks: 2048, direction: 1
     # serial:    port: /dev/ttyACM0, baudrate: 115200, calibration: [[512, 0.0], [853, 60.0]]
+    # camera:    camera: 0, width: 640, height: 480, fps: 30, markers: {{size: 0.03}} (`robot markers` prints
+    #            them), intrinsics and distortion: `robot calibrate-camera` measures and writes them
 """
 
 

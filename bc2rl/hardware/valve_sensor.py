@@ -3,6 +3,9 @@
 Every sensor returns the handle's angle in radians, 0 upright and positive away from the arm (the
 simulated valve's convention).
 
+The camera sensor reads fiducial markers on the valve with a webcam (:mod:`bc2rl.envs.markers`: the
+layout, the reader), through LeRobot's camera; it also gives the axle's place (``robot locate``).
+
 The serial line sensor is a microcontroller reading a potentiometer on the axle (the thesis's
 valve, read through an ADC at 100 Hz) that prints one reading per line, as ASCII, at any rate:
 
@@ -159,6 +162,105 @@ class SerialLineSensor(ValveSensor):
         self.serial.close()
 
 
+class CameraSensor(ValveSensor):
+    """The valve's markers read by a camera (LeRobot's ``OpenCVCamera``, or ``camera``: any connected
+    LeRobot camera). A thread measures each new frame, so a step never waits on one; :meth:`angle` gives
+    the last good reading while it is younger than the setup's ``timeout`` (a missed frame holds it),
+    and a reading that jumps faster than ``max_turn_rate`` from the last good one is refused."""
+
+    kind = "camera"
+
+    def __init__(self, sensor: SensorSetup, camera=None) -> None:
+        from bc2rl.envs.markers import MarkerReader
+
+        self.setup = sensor
+        self.reader = MarkerReader(sensor.layout, sensor.camera_model())
+        if camera is None:
+            camera = open_camera(sensor)
+        self.camera = camera
+        self.last = None  # the last frame's MarkerReading
+        self.frames = self.refused = 0
+        self._good: tuple[float, float] | None = None  # (angle, monotonic time)
+        self._problem = "no frame yet"
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="valve-camera")
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.camera.async_read(timeout_ms=1000 * self.setup.timeout)
+            except TimeoutError:
+                self._problem = f"no frame from the camera for {self.setup.timeout:g} s"
+                continue
+            except Exception as e:  # the camera went away: readings stop, and angle() reports it
+                self._problem = f"the camera stopped ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+                return
+            self.take(self.reader.read(frame), time.monotonic())
+
+    def take(self, reading, now: float) -> None:
+        """One frame's reading at time ``now``: kept where valid and no faster than the valve can turn."""
+        with self._lock:
+            self.frames += 1
+            self.last = reading
+            if not reading.valid:
+                self._problem = reading.problem
+                return
+            if self._good is not None:
+                jump, dt = abs(math.degrees(reading.angle - self._good[0])), now - self._good[1]
+                if jump > self.setup.max_turn_rate * dt + JUMP_SLACK_DEG:
+                    self.refused += 1
+                    self._problem = (f"a jump of {jump:.0f}° in {1000 * dt:.0f} ms, faster than the valve turns "
+                                     f"(max_turn_rate {self.setup.max_turn_rate:g}°/s): a marker misread")
+                    return
+            self._good = (float(reading.angle), now)
+
+    def angle(self) -> float | None:
+        deadline = time.monotonic() + self.setup.timeout
+        while self._good is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        with self._lock:
+            good, problem = self._good, self._problem
+        if good is None or time.monotonic() - good[1] > self.setup.timeout:
+            raise SensorFault(f"the camera read no valve angle for {self.setup.timeout:g} s ({problem}): check "
+                              "the markers are in view and lit (`python cli.py robot locate SETUP` shows what it sees)")
+        return good[0]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        try:
+            self.camera.disconnect()
+        except Exception:  # already gone: nothing to release
+            pass
+
+
+#: A camera reading may move this much (degrees) beyond what max_turn_rate allows: the reading's own noise.
+JUMP_SLACK_DEG = 2.0
+
+
+def open_camera(sensor: SensorSetup):
+    """LeRobot's OpenCV camera the setup names, connected (its frames in RGB)."""
+    from pathlib import Path
+
+    from lerobot.cameras.opencv import OpenCVCamera, OpenCVCameraConfig
+
+    source = Path(sensor.camera) if isinstance(sensor.camera, str) else sensor.camera  # /dev/video0 or an index
+    config = OpenCVCameraConfig(index_or_path=source, fps=sensor.fps, width=sensor.width, height=sensor.height)
+    camera = OpenCVCamera(config)
+    try:
+        camera.connect()
+    except (ConnectionError, RuntimeError, TimeoutError) as e:
+        raise SensorFault(f"cannot open the valve camera {sensor.camera!r} at {sensor.width}×{sensor.height}, "
+                          f"{sensor.fps} fps ({str(e).splitlines()[0]}): check `lerobot-find-cameras opencv`") from None
+    if (camera.width, camera.height) != (sensor.width, sensor.height):
+        camera.disconnect()
+        raise SensorFault(f"the valve camera {sensor.camera!r} gives {camera.width}×{camera.height} frames, the setup "
+                          f"says {sensor.width}×{sensor.height}: set valve.sensor.width and height to its frames")
+    return camera
+
+
 def open_sensor(setup: Setup, robot=None) -> ValveSensor:
     """The valve sensor the setup selects (``robot``: the connected arm, for an encoder on its bus)."""
     s = setup.valve.sensor
@@ -166,6 +268,8 @@ def open_sensor(setup: Setup, robot=None) -> ValveSensor:
         return ValveSensor()
     if s.type == "serial":
         return SerialLineSensor(s)
+    if s.type == "camera":
+        return CameraSensor(s)
     if s.port in (None, setup.arm.port):
         if robot is None or robot.config.valve_id is None:
             raise SensorFault("the valve encoder on the arm's bus needs the arm's robot (valve_id) to read it")
