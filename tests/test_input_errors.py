@@ -60,6 +60,7 @@ WRONG_TYPES = {
     "actuator_ranges": ["omx", 3, {"backlash": 0.01}, {"backlash": ["a", 1]}],
     "settle": ["slow", 1, None],
     "target_lag_deadband": ["wide", None, [0.01]],
+    "valve_camera": ["yes", 3, [0.28], {"zoom": 2}, {"distance": "far"}],
 }
 
 

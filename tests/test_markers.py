@@ -255,3 +255,37 @@ def test_calibrate_camera_then_locate_write_the_camera_and_the_axle_into_the_set
     assert "+20." in result.output or "+19." in result.output  # the handle's angle, as the camera reads it
     axle = yaml.safe_load(path.read_text())["valve"]["axle"]
     assert 1000 * math.dist(axle, VALVE_CENTRE) < 5.0
+
+
+def test_the_valve_camera_option_observes_the_valve_through_rendered_markers_and_replays():
+    """With ``valve_camera`` the env observes (and rewards) the camera's reading of rendered frames, as the
+    real arm's camera sensor gives it: within a degree of the physics' angle, the same for the same seed."""
+    from bc2rl.envs import make_env
+    from bc2rl.envs.experts import make_expert
+
+    env = make_env("turn-valve", valve_camera={"distance": 0.3})
+    world, expert = env.unwrapped.world, make_expert(env)
+    readings, errors = [], []
+    for _ in range(2):
+        obs, info = env.reset(seed=4)
+        episode, done = [info["valve_angle"]], False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(expert(obs, info))
+            done = terminated or truncated
+            episode.append(info["valve_angle"])
+            errors.append(abs(math.degrees(info["valve_angle"] - world.true_valve_angle())))
+        readings.append(episode)
+    env.close()
+    assert np.percentile(errors, 95) <= 1.0 and max(errors) < 2.0
+    assert info["is_success"] and readings[0] == readings[1] and world.camera_misses == 0
+    assert readings[0][0] != 0.0 and len(set(readings[0])) > 5  # measured, not the physics' exact values
+
+
+@pytest.mark.parametrize("value, words", [({"zoom": 2}, "no setting 'zoom'"), ({"distance": 5}, "distance must be a number"),
+                                          ("yes", "must be true, false or an object")])
+def test_a_bad_valve_camera_is_refused_in_one_line(value, words):
+    from bc2rl.envs import make_env
+
+    with pytest.raises(ValueError, match=words) as e:
+        make_env("turn-valve", valve_camera=value)
+    assert "\n" not in str(e.value)

@@ -28,7 +28,7 @@ camera sensor reads a webcam (:mod:`bc2rl.hardware.valve_sensor`); both measure 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -149,6 +149,55 @@ def view_of_valve(axle_xz: tuple[float, float], hub_y: float, layout: MarkerLayo
     a, e = math.radians(off_axis), math.radians(elevation)
     direction = np.array([math.sin(a) * math.cos(e), -math.cos(a) * math.cos(e), math.sin(e)])
     return target + distance * direction, target
+
+
+@dataclass(frozen=True)
+class SimCamera:
+    """The simulated world's camera on the valve's markers (the env option ``valve_camera``): its image
+    (px, vertical field of view in degrees), its place (:func:`view_of_valve`), the markers' size (m),
+    and whether its frames are made like a webcam's (:func:`webcam_frame`)."""
+
+    width: int = 640
+    height: int = 480
+    fov: float = 50.0
+    distance: float = VIEW_DISTANCE
+    off_axis: float = VIEW_OFF_AXIS
+    elevation: float = VIEW_ELEVATION
+    size: float = 0.03
+    noise: bool = True
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("width", 64, 4096), ("height", 48, 4096), ("fov", 10.0, 120.0), ("distance", 0.05, 2.0),
+                             ("off_axis", -80.0, 80.0), ("elevation", -60.0, 60.0), ("size", 0.005, 0.3)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or not lo <= value <= hi:
+                raise MarkerError(f"its {name} must be a number in [{lo:g}, {hi:g}]")
+        if not isinstance(self.noise, bool):
+            raise MarkerError("its noise must be true or false")
+
+    @classmethod
+    def of(cls, option) -> "SimCamera | None":
+        """The camera an env option ``valve_camera`` asks for: None/false none, true the defaults, an object
+        of these fields."""
+        if option is None or option is False:
+            return None
+        if option is True:
+            return cls()
+        if not isinstance(option, dict):
+            raise MarkerError("it must be true, false or an object of camera settings")
+        unknown = sorted(set(option) - {f.name for f in fields(cls)})
+        if unknown:
+            raise MarkerError(f"it has no setting {unknown[0]!r} (the settings are {', '.join(f.name for f in fields(cls))})")
+        return cls(**option)
+
+    @property
+    def layout(self) -> MarkerLayout:
+        return MarkerLayout(size=self.size, reference_offset=(0.0, -1.5 * self.size))
+
+    @property
+    def model(self) -> CameraModel:
+        return CameraModel.from_fov(int(self.width), int(self.height), self.fov)
 
 
 #: A webcam's frame as the simulated camera makes it (:func:`webcam_frame`): blur σ (px), noise σ

@@ -37,7 +37,8 @@ MAX_DELTA = 0.5
 class Option:
     """What one env option accepts."""
 
-    # bool | number | int | range (a [lo, hi] pair) | choice | joints | joint_angles | actuator | actuator_ranges | world
+    # bool | number | int | range (a [lo, hi] pair) | choice | joints | joint_angles | actuator | actuator_ranges |
+    # valve_camera | world
     kind: str
     unit: str = ""  # shown with the value's description, e.g. "m"
     low: float | None = None  # the least value (of a range: of each end)
@@ -91,6 +92,8 @@ OPTIONS: dict[str, Option] = {
     # when a step's wait for the servos ends: with the actuator and on the real arm (SETTLE_RULES)
     "settle": Option("choice", example='"still"'),
     "target_lag_deadband": Option("number", "rad", low=0.0, high=TARGET_LAG_DEADBAND_MAX, example="0.04"),
+    # the valve's angle read by a simulated camera from rendered markers (bc2rl.envs.markers.SimCamera)
+    "valve_camera": Option("valve_camera", nullable=True, example='{"distance": 0.28}'),
     # where the arm and the valve are: an object only code can pass (bc2rl.hardware's real arm), never JSON
     "world": Option("world", nullable=True),
 }
@@ -249,6 +252,13 @@ def _check_one(name: str, value, opt: Option, choices: dict[str, tuple]) -> None
                     ActuatorParams.from_dict({key: end})
                 except ValueError as e:
                     raise ValueError(f"{name} {_show(value)}: {e}") from None
+    elif opt.kind == "valve_camera":
+        from bc2rl.envs.markers import MarkerError, SimCamera
+
+        try:
+            SimCamera.of(value)
+        except MarkerError as e:
+            raise ValueError(f"{name} {_show(value)}: {e}: e.g. {opt.example}, or true for the defaults") from None
     elif opt.kind == "world":
         from bc2rl.envs.world import World
 

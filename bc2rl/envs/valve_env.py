@@ -22,6 +22,7 @@ from gymnasium import spaces
 from bc2rl.envs.actuator import actuator_params, draw_params
 from bc2rl.envs.actions import DEFAULT_DELTA, action_space, from_increments, gripper_command, to_increments
 from bc2rl.envs.kinematics import ARM_JOINTS, arm_geometry, planar_ik
+from bc2rl.envs.markers import SimCamera
 from bc2rl.envs.observations import ObservationLayout
 from bc2rl.envs.options import RENDER_MODES, TURN_DIRECTIONS, check_env_options
 from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_CLOSED, GRIPPER_OPEN, sized_valve, valve_shape
@@ -103,6 +104,7 @@ class ValveEnv(gym.Env):
         actuator_ranges: dict | None = None,
         settle: str = "moving",
         target_lag_deadband: float = 0.0,
+        valve_camera: bool | dict | None = None,
         world: World | None = None,
     ) -> None:
         if task not in GOAL_ANGLE_DEG and task != "reach":
@@ -156,11 +158,14 @@ class ValveEnv(gym.Env):
         self.action_space = action_space(n, continuous, self.gripper_actions)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.obs_layout.dim,), dtype=np.float32)
 
+        camera = SimCamera.of(valve_camera)
         if world is None:
             world = PyBulletWorld(self.valve_shape, self.grasps, self.valve_locked, TIME_STEP, self.substeps,
-                                  gui=render_mode == "human", actuator=self.actuator, settle=settle)
+                                  gui=render_mode == "human", actuator=self.actuator, settle=settle, camera=camera)
         elif render_mode == "human":
             raise ValueError(f"render_mode 'human' opens the PyBullet window, which the {world.name} world has not")
+        elif camera is not None:
+            raise ValueError(f"valve_camera simulates a camera: the {world.name} world's valve sensor is its setup's")
         self.world = world
         self.valve_centre = VALVE_CENTRE.copy()
         self.handle_angle = 0.0

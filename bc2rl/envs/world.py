@@ -27,7 +27,7 @@ from bc2rl.envs.robot import GRASP_PHYSICS, GRIPPER_OPEN, OpenManipulatorX, Valv
 from bc2rl.envs.tasks import VALVE_CENTRE
 
 if TYPE_CHECKING:
-    from bc2rl.envs.markers import CameraModel, MarkerLayout
+    from bc2rl.envs.markers import CameraModel, MarkerLayout, SimCamera
 
 #: The world names that ``info["world"]`` and the datasets record.
 WORLDS: tuple[str, ...] = ("sim", "real")
@@ -160,14 +160,17 @@ class PyBulletWorld(World):
     real arm's world computes them), and a step waits, as the real arm's does, until no joint is Moving.
 
     ``markers``: a :class:`~bc2rl.envs.markers.MarkerLayout` whose fiducial markers the scene shows
-    (:meth:`marker_camera_image`); they change no physics.
+    (:meth:`marker_camera_image`); they change no physics. ``camera``: a
+    :class:`~bc2rl.envs.markers.SimCamera` that measures the valve's angle as the real camera sensor
+    does: :meth:`valve_angle` is then its reading of a rendered frame (the last good one where a frame
+    cannot be read), and :meth:`true_valve_angle` the physics'.
     """
 
     name = "sim"
 
     def __init__(self, valve_shape: ValveShape, grasps: bool, locked: bool, time_step: float, substeps: int,
                  gui: bool = False, actuator: ActuatorParams | None = None, settle: str = "moving",
-                 markers: MarkerLayout | None = None) -> None:
+                 markers: MarkerLayout | None = None, camera: SimCamera | None = None) -> None:
         self.grasps, self.locked, self.substeps = grasps, locked, int(substeps)
         self.time_step = float(time_step)
         self.servos = ServoChain(actuator) if actuator is not None else None
@@ -187,6 +190,15 @@ class PyBulletWorld(World):
             self.robot.use_grasp_physics(GRASP_PHYSICS)
             self.valve.use_grasp_physics(GRASP_PHYSICS)
         self._markers: dict | None = None  # the fiducial markers' layout and bodies (markers)
+        self.camera = camera
+        if camera is not None:
+            from bc2rl.envs.markers import MarkerReader
+
+            markers = camera.layout
+            self._reader = MarkerReader(markers, camera.model)
+        self._camera_state: dict = {"reading": None, "good": None, "rng": None}
+        #: the simulated camera's frames and the ones it could not read (held the last good reading)
+        self.camera_frames = self.camera_misses = 0
         if markers is not None:
             self._add_markers(markers)
         self._initial_state = self.client.saveState()
@@ -216,6 +228,12 @@ class PyBulletWorld(World):
             self.client.performCollisionDetection()
         self.valve.reset((config["valve_x"], config["valve_z"]), float(config["handle_angle"]),
                          config["valve_friction"], config["valve_damping"], self.locked)
+        if self.camera is not None:  # the camera's noise: one stream per episode's configuration, so it replays
+            import hashlib
+            import json
+
+            digest = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).digest()
+            self._camera_state = {"reading": None, "good": None, "rng": np.random.default_rng(int.from_bytes(digest[:8], "little"))}
         if self.servos is None:
             self.robot.reset(q0, gripper, finger_start=finger_start)
             for _ in range(settle_steps * self.substeps):
@@ -318,6 +336,7 @@ class PyBulletWorld(World):
         for _ in range(self.substeps):
             self.client.stepSimulation()
         self._contacts = None
+        self._camera_state["reading"] = None
         return {}
 
     def _settle_servos(self, gripper: bool = False) -> dict[str, Any]:
@@ -352,6 +371,8 @@ class PyBulletWorld(World):
 
     def step_physics(self, steps: int = 1) -> None:
         """Advance the physics ``steps`` time steps (the emulated servo bus runs it in real time)."""
+        if steps > 0:
+            self._camera_state["reading"] = None
         for _ in range(steps):
             if self.servos is not None:
                 self._actuate()
@@ -423,12 +444,43 @@ class PyBulletWorld(World):
         return self.robot.tool_position()
 
     def valve_angle(self) -> float:
+        return self.valve.angle() if self.camera is None else self._camera_reading()
+
+    def true_valve_angle(self) -> float:
+        """The valve's angle in the physics, whatever the camera reads."""
         return self.valve.angle()
+
+    def _camera_reading(self) -> float:
+        """The simulated camera's reading of the valve now (one frame per physics state), or the last good
+        one where this frame cannot be read; an episode's first frame must be read."""
+        state = self._camera_state
+        if state["reading"] is None:
+            from bc2rl.envs.markers import view_of_valve, webcam_frame
+
+            cam = self.camera
+            (x, _, z), _ = self.client.getBasePositionAndOrientation(self.valve.body)
+            view = view_of_valve((x, z), -axle_half_length(), cam.layout, cam.distance, cam.off_axis, cam.elevation)
+            for attempt in range(1 if state["good"] is not None else 5):  # a start must be seen: fresh frames
+                frame = self.marker_camera_image(cam.model, *view)
+                r = self._reader.read(webcam_frame(frame, state["rng"]) if cam.noise else frame)
+                self.camera_frames += 1
+                if r.valid:
+                    break
+            if r.valid:
+                state["good"] = r.angle
+            else:
+                self.camera_misses += 1
+                if state["good"] is None:
+                    raise ValueError(f"valve_camera: the simulated camera cannot read the valve at the episode's start "
+                                     f"({r.problem}): move it (distance, off_axis, elevation) or enlarge the markers (size)")
+            state["reading"] = state["good"]
+        return state["reading"]
 
     def set_valve_angle(self, angle: float) -> None:
         """Turn the handle to ``angle`` at rest (what an operator does by hand before an episode)."""
         self.client.resetJointState(self.valve.body, self.valve.joint, float(angle), 0.0)
         self._contacts = None
+        self._camera_state["reading"] = None
 
     def contacts(self) -> tuple:
         """The arm's contact points with the valve (computed once per physics step)."""
@@ -494,7 +546,7 @@ class PyBulletWorld(World):
         hub = -axle_half_length() - 0.002  # on a 2 mm plate on the hub face, toward the camera's side
         facing = self.client.getQuaternionFromEuler([math.pi / 2, 0.0, 0.0])  # markers.MARKER_AXES
         turned = self.client.multiplyTransforms([0, 0, 0], self.client.getQuaternionFromAxisAngle(
-            [0, 1, 0], self.valve_angle()), [0, 0, 0], facing)[1]
+            [0, 1, 0], self.valve.angle()), [0, 0, 0], facing)[1]
         dx, dz = layout.reference_offset
         poses = {"handle": ([x, hub, z], turned), "reference": ([x + dx, hub, z + dz], facing),
                  "base": (list(layout.base_position), facing)}
