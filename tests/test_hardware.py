@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -443,6 +444,41 @@ def test_turn_valve_grip_and_valve_encoder_on_the_emulated_arm(tmp_path):
             assert info["is_success"] and info["grip_held"] and not info["grip_lost"]
             assert info["valve_angle"] == pytest.approx(emu.arm.world.valve_angle(), abs=0.05)  # it turns on meanwhile
             assert info["valve_angle"] < -math.radians(85)  # turned toward the arm
+        finally:
+            env.close()
+
+
+def test_turn_valve_read_by_a_camera_on_the_emulated_arm(tmp_path):
+    """The emulator renders the setup's markers and serves the frames as LeRobot's ZMQ camera reads them;
+    the camera sensor reads the valve from them, and the scripted expert turns it as with an encoder."""
+    import socket
+
+    from bc2rl.envs.experts import make_expert
+    from bc2rl.envs.markers import CameraModel
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+
+    with socket.socket() as free:
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    k = CameraModel.from_fov(640, 480)
+    setup = parse_setup({"arm": {"port": str(tmp_path / "omx"), "calibration_dir": str(tmp_path / "cal"),
+                                 "latency_timer_ms": TESTS_LATENCY},
+                         "valve": {"sensor": {"type": "camera", "camera": f"zmq://127.0.0.1:{port}",
+                                              "intrinsics": [k.fx, k.fy, k.cx, k.cy], "timeout": 2.0}}})
+    with EmulatedSetup(setup, task="turn-valve", link=str(tmp_path / "omx")) as emu:
+        env = _calibrated_env("turn-valve", setup, emu)
+        try:
+            expert = make_expert(env)
+            obs, info = env.reset(seed=0)  # the valve still at the start: the reading is the valve's
+            assert abs(math.degrees(info["valve_angle"] - emu.arm.world.valve_angle())) < 1.0
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(expert(obs, info))
+                done = terminated or truncated
+            assert info["is_success"] and emu.camera.frames > 10
+            time.sleep(0.5)  # the turning valve's frames lag it (a frame period, the transport, the reading)
+            sensor = env.unwrapped.world.sensor
+            assert abs(math.degrees(sensor.angle() - emu.arm.world.valve_angle())) < 1.0 and sensor.refused == 0
         finally:
             env.close()
 

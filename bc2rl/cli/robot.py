@@ -255,6 +255,9 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
         console.print(f"emulated OpenManipulator-X ({arm_name} arm{'' if speed == 1 else f', {speed:g}× real time'}) on "
                       f"[bold]{emu.port}[/] (IDs {sorted(s.arm.ids.values())}, {s.arm.baudrate} baud); in your setup "
                       f"file: arm.port: {emu.port}. Ctrl-C stops.")
+        if emu.camera is not None:
+            console.print(f"the valve camera's rendered frames at [bold]{emu.camera.address}[/] (LeRobot's ZMQ camera; "
+                          "the setup's valve.sensor.camera)")
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())  # `kill`, systemd: stop cleanly too
         try:
             while not stop.is_set():

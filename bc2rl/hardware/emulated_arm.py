@@ -1,5 +1,6 @@
 """The emulated OpenManipulator-X: the servo bus emulator (:mod:`bc2rl.hardware.emulator`) backed
-by the simulated arm and valve, running in real time.
+by the simulated arm and valve, running in real time (and, for a camera sensor, the emulated camera:
+:mod:`bc2rl.hardware.emulated_camera`).
 
 Goal Position and Torque Enable reach the simulated joints; Present Position, Velocity, Current
 and Moving are read back from the physics; a valve encoder (setup sensor ``dynamixel``) reads the
@@ -50,8 +51,9 @@ class SimulatedArm:
         shape = sized_valve(v.handle_length, v.handle_radius, v.axle_radius)
         self.grasps = spec.kind in ("turn", "reach-turn")
         actuator = None if reality is None or reality.get("actuator") is None else ActuatorParams.from_dict(reality["actuator"])
+        markers = setup.valve.sensor.layout if setup.valve.sensor.type == "camera" else None  # a camera sees them
         self.world = PyBulletWorld(shape, self.grasps, locked=spec.kind == "reach", time_step=TIME_STEP,
-                                   substeps=SUBSTEPS, actuator=actuator)
+                                   substeps=SUBSTEPS, actuator=actuator, markers=markers)
         #: the gripper's true finger travel per servo radian (the driver assumes GRIPPER_M_PER_RAD)
         self._travel = actuator.gripper_m_per_rad if actuator is not None else GRIPPER_M_PER_RAD
         x, z = v.axle
@@ -209,12 +211,24 @@ class EmulatedSetup:
 
     def __init__(self, setup: Setup, task: str = "reach-valve", link: str | None = None, speed: float = 1.0,
                  response_delay: float = 0.0, valve_link: str | None = None, reality: dict | None = None) -> None:
+        s = setup.valve.sensor
+        if s.type == "camera" and not str(s.camera).startswith("zmq://"):
+            raise ValueError(f"the emulator serves the valve camera's frames over the network: set "
+                             f"valve.sensor.camera to zmq://127.0.0.1:5555 (not {s.camera!r}) to rehearse")
         self.arm = SimulatedArm(setup, task, speed, reality)
+        self.camera = None
+        if s.type == "camera":  # the valve camera's frames, served as LeRobot's ZMQ camera reads them
+            from bc2rl.hardware.emulated_camera import FrameServer
+
+            try:
+                self.camera = FrameServer(self.arm, setup)
+            except ValueError:
+                self.arm.close()
+                raise
         self.bus = ServoBusEmulator(self.arm.servos(), link=link, baudrate=setup.arm.baudrate,
                                     response_delay=response_delay)
         self.bus.plant = self.arm
         self.valve_bus = None
-        s = setup.valve.sensor
         if s.type == "dynamixel" and s.port not in (None, setup.arm.port):
             valve = EmulatedServo(s.id)
             self.valve_bus = ServoBusEmulator([valve], link=valve_link, baudrate=s.baudrate)
@@ -256,8 +270,12 @@ class EmulatedSetup:
         self.bus.start()
         if self.valve_bus is not None:
             self.valve_bus.start()
+        if self.camera is not None:
+            self.camera.start()
 
     def close(self) -> None:
+        if self.camera is not None:
+            self.camera.close()
         for bus in (self.bus, self.valve_bus):
             if bus is not None:
                 bus.close()

@@ -62,7 +62,8 @@ class SensorSetup:
     #: serial: two reference points [raw reading, handle angle in degrees] for a linear calibration.
     calibration: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.0), (1.0, 1.0))
     timeout: float = 0.5  # s: no reading for this long is a fault
-    #: camera: LeRobot's OpenCVCamera index or device path, its frame size (px) and rate
+    #: camera: LeRobot's OpenCVCamera index or device path, or a frame server's zmq://HOST:PORT[/NAME] (LeRobot's
+    #: ZMQCamera: the emulator's), its frame size (px) and rate
     camera: int | str = 0
     width: int = 640
     height: int = 480
@@ -210,12 +211,26 @@ def _sensor(data: Any, arm: ArmSetup) -> SensorSetup:
     return sensor
 
 
+def zmq_address(camera: str) -> tuple[str, int, str]:
+    """(host, port, camera name) of a ``zmq://HOST:PORT[/NAME]`` camera (LeRobot's ZMQ camera; the emulator's)."""
+    rest = camera.removeprefix("zmq://")
+    address, _, name = rest.partition("/")
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise _fail("valve.sensor.camera", f"{camera!r} is not a frame server's address", "write zmq://HOST:PORT, "
+                    "e.g. zmq://127.0.0.1:5555 (what `python cli.py robot emulate` prints)")
+    return host, int(port), name or "valve"
+
+
 def _camera(d: dict) -> dict:
     """The camera sensor's keys, checked (the intrinsics may still be missing: `robot calibrate-camera` adds them)."""
     out = {}
     camera = d.get("camera", SensorSetup.camera)
     if isinstance(camera, bool) or not isinstance(camera, (int, str)) or camera == "":
-        raise _fail("valve.sensor.camera", f"{camera!r} is not a camera", "give its index (0) or device path (/dev/video0)")
+        raise _fail("valve.sensor.camera", f"{camera!r} is not a camera", "give its index (0), its device path "
+                    "(/dev/video0) or a frame server's zmq://HOST:PORT")
+    if isinstance(camera, str) and camera.startswith("zmq://"):
+        zmq_address(camera)  # a SetupError naming the fix
     for key, lo, hi in (("width", 64, 4096), ("height", 48, 4096), ("fps", 1, 240)):
         if key in d:
             out[key] = _number(f"valve.sensor.{key}", d[key], lo, hi, integer=True)

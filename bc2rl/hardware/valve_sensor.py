@@ -241,14 +241,24 @@ JUMP_SLACK_DEG = 2.0
 
 
 def open_camera(sensor: SensorSetup):
-    """LeRobot's OpenCV camera the setup names, connected (its frames in RGB)."""
+    """LeRobot's camera the setup names, connected (its frames in RGB): an OpenCV camera, or the ZMQ camera of
+    a frame server (``zmq://HOST:PORT``: the emulator's)."""
     from pathlib import Path
 
-    from lerobot.cameras.opencv import OpenCVCamera, OpenCVCameraConfig
+    if isinstance(sensor.camera, str) and sensor.camera.startswith("zmq://"):
+        from lerobot.cameras.zmq import ZMQCamera, ZMQCameraConfig
 
-    source = Path(sensor.camera) if isinstance(sensor.camera, str) else sensor.camera  # /dev/video0 or an index
-    config = OpenCVCameraConfig(index_or_path=source, fps=sensor.fps, width=sensor.width, height=sensor.height)
-    camera = OpenCVCamera(config)
+        from bc2rl.hardware.setup import zmq_address
+
+        host, port, name = zmq_address(sensor.camera)
+        camera = ZMQCamera(ZMQCameraConfig(server_address=host, port=port, camera_name=name,
+                                           timeout_ms=max(1, int(1000 * sensor.timeout))))
+    else:
+        from lerobot.cameras.opencv import OpenCVCamera, OpenCVCameraConfig
+
+        source = Path(sensor.camera) if isinstance(sensor.camera, str) else sensor.camera  # /dev/video0 or an index
+        camera = OpenCVCamera(OpenCVCameraConfig(index_or_path=source, fps=sensor.fps, width=sensor.width,
+                                                 height=sensor.height))
     try:
         camera.connect()
     except (ConnectionError, RuntimeError, TimeoutError) as e:
