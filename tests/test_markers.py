@@ -289,3 +289,18 @@ def test_a_bad_valve_camera_is_refused_in_one_line(value, words):
     with pytest.raises(ValueError, match=words) as e:
         make_env("turn-valve", valve_camera=value)
     assert "\n" not in str(e.value)
+
+
+def test_with_the_valve_camera_the_env_records_the_frame_its_reading_came_from():
+    from bc2rl.envs import make_env
+    from bc2rl.envs.markers import SimCamera
+
+    env = make_env("turn-valve", valve_camera=True)
+    try:
+        _, info = env.reset(seed=1)
+        frame = env.unwrapped.camera_image(640, 480)  # what `record --camera` stores, at the camera's own size
+        camera = SimCamera()
+        assert MarkerReader(camera.layout, camera.model).read(frame).angle == info["valve_angle"]
+        assert env.unwrapped.camera_image(64, 48).shape == (48, 64, 3)
+    finally:
+        env.close()

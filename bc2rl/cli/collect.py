@@ -77,7 +77,8 @@ def record(
     noise: float = typer.Option(0.0, min=0.0, max=1.0, help="Expert source: probability of a random action."),
     expert_style: str = typer.Option("precise", help="Expert source: precise (the expert itself) | human (a "
                                      "keyboard operator model: overshoot, slips, hesitations; docs/guide/recording.md)."),
-    camera: bool = typer.Option(False, help="Record observation.images.front (video)."),
+    camera: bool = typer.Option(False, help="Record observation.images.front (video): the valve camera's frames with "
+                                "a camera sensor (--robot) or valve_camera (--env-kwargs), else a side view."),
     camera_size: int = typer.Option(128, min=16, help="Camera image height and width, pixels."),
     gui: bool | None = typer.Option(None, help="Show the PyBullet GUI window (default: when a display exists)."),
     display: bool = typer.Option(True, help="Show the live operator panel."),
@@ -126,9 +127,12 @@ def record(
     show_gui = (has_display() and robot is None) if gui is None else gui
     if show_gui and not has_display():
         raise UserError("--gui needs a display (none found): drop --gui")
-    if robot is not None and (show_gui or camera):
-        raise UserError("--robot records the real arm: drop --gui and --camera (no camera is set up)")
+    if robot is not None and show_gui:
+        raise UserError("--robot records the real arm: drop --gui")
     setup = load(robot) if robot is not None else None
+    if setup is not None and camera and setup.valve.sensor.type != "camera":
+        raise UserError(f"--camera on the arm records the valve camera's frames: {robot}'s valve.sensor is "
+                        f"{setup.valve.sensor.type}, not a camera (docs/REAL.md, \"A camera for the valve\"); drop --camera")
     keys = None
     if setup is not None:  # the keys are the operator's on the real arm from the first reset on
         try:

@@ -113,7 +113,8 @@ class World(ABC):
         """Whether a link other than the gripper touches the valve."""
 
     def camera_image(self, width: int, height: int) -> np.ndarray:
-        """An RGB image (height, width, 3) of the arm's plane from the side."""
+        """An RGB image (height, width, 3): the valve camera's frame where the world has one, else the arm's
+        plane from the side."""
         raise NotImplementedError(f"the {self.name} world has no camera")
 
     def close(self) -> None:
@@ -196,7 +197,7 @@ class PyBulletWorld(World):
 
             markers = camera.layout
             self._reader = MarkerReader(markers, camera.model)
-        self._camera_state: dict = {"reading": None, "good": None, "rng": None}
+        self._camera_state: dict = {"reading": None, "good": None, "rng": None, "frame": None}
         #: the simulated camera's frames and the ones it could not read (held the last good reading)
         self.camera_frames = self.camera_misses = 0
         if markers is not None:
@@ -233,7 +234,8 @@ class PyBulletWorld(World):
             import json
 
             digest = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).digest()
-            self._camera_state = {"reading": None, "good": None, "rng": np.random.default_rng(int.from_bytes(digest[:8], "little"))}
+            self._camera_state = {"reading": None, "good": None, "frame": None,
+                                  "rng": np.random.default_rng(int.from_bytes(digest[:8], "little"))}
         if self.servos is None:
             self.robot.reset(q0, gripper, finger_start=finger_start)
             for _ in range(settle_steps * self.substeps):
@@ -462,7 +464,8 @@ class PyBulletWorld(World):
             view = view_of_valve((x, z), -axle_half_length(), cam.layout, cam.distance, cam.off_axis, cam.elevation)
             for attempt in range(1 if state["good"] is not None else 5):  # a start must be seen: fresh frames
                 frame = self.marker_camera_image(cam.model, *view)
-                r = self._reader.read(webcam_frame(frame, state["rng"]) if cam.noise else frame)
+                state["frame"] = frame = webcam_frame(frame, state["rng"]) if cam.noise else frame
+                r = self._reader.read(frame)
                 self.camera_frames += 1
                 if r.valid:
                     break
@@ -507,6 +510,11 @@ class PyBulletWorld(World):
         return any(c[3] not in self.robot.tool_link_ids for c in self.contacts())
 
     def camera_image(self, width: int, height: int) -> np.ndarray:
+        if self.camera is not None:  # the valve camera's frame the reading came from, as the real arm records it
+            import cv2
+
+            self._camera_reading()
+            return cv2.resize(self._camera_state["frame"], (width, height), interpolation=cv2.INTER_AREA)
         view = self.client.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=list(CAMERA_TARGET), distance=CAMERA_DISTANCE, yaw=CAMERA_YAW, pitch=CAMERA_PITCH,
             roll=0.0, upAxisIndex=2)

@@ -179,6 +179,7 @@ class CameraSensor(ValveSensor):
             camera = open_camera(sensor)
         self.camera = camera
         self.last = None  # the last frame's MarkerReading
+        self.frame = None  # the last frame (RGB)
         self.frames = self.refused = 0
         self._good: tuple[float, float] | None = None  # (angle, monotonic time)
         self._problem = "no frame yet"
@@ -197,6 +198,7 @@ class CameraSensor(ValveSensor):
             except Exception as e:  # the camera went away: readings stop, and angle() reports it
                 self._problem = f"the camera stopped ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
                 return
+            self.frame = frame  # what a recording stores beside the state (bc2rl.hardware.world.RealWorld.camera_image)
             self.take(self.reader.read(frame), time.monotonic())
 
     def take(self, reading, now: float) -> None:

@@ -177,6 +177,16 @@ class RealWorld(World):
         force = 2 * GRASP_PHYSICS.contact_force if stalled else 0.0  # a pressing finger, as the monitor counts it
         return force, force
 
+    def camera_image(self, width: int, height: int) -> np.ndarray:
+        """The valve camera's last frame (a camera sensor's), resized to ``width`` × ``height``."""
+        frame = getattr(self.sensor, "frame", None)
+        if frame is None:
+            raise NotImplementedError("the real world's camera is its camera sensor's: this setup's valve.sensor is "
+                                      f"{self.setup.valve.sensor.type}, or it has sent no frame yet")
+        import cv2
+
+        return cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+
     def forbidden_contact(self) -> bool:
         """Whether the measured pose puts an arm link on the valve (the geometry stands in for contact sensing)."""
         problem = self.guard.problem(self.joint_positions(), self.valve_angle())
