@@ -124,6 +124,31 @@ def test_an_overload_and_a_brownout_drop_torque_as_the_servos_do(arm):
     assert before != 0 and emu.bus[11].get("Profile_Velocity") == 0  # RAM back to its power-on values
 
 
+def test_after_a_brownout_the_session_stops_and_never_switches_torque_back_on(arm):
+    """A power dip reboots the servos with torque off: the next step's check ends the session in one line,
+    every command is refused after it, and the clean-up leaves torque off; a new session connects again."""
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX, RobotFault
+
+    emu, robot = arm
+    robot.check_torque()  # a session's servos, torque on
+    with FaultInjector(emu.bus, [Fault("brownout", 0.0)]):
+        time.sleep(0.1)
+    with pytest.raises(RobotFault, match=r"servo 11 \(joint1\), .* have torque off.*robot check SETUP") as e:
+        robot.check_torque()
+    assert "\n" not in str(e.value)
+    with pytest.raises(RobotFault, match="torque off"):
+        robot.send_action({"joint2.pos": -0.5})
+    robot.disconnect()
+    assert all(s.get("Torque_Enable") == 0 for s in emu.bus.servos.values())  # not switched back on behind the back
+    again = OpenManipulatorX(robot.config)  # a new session, after the operator's check
+    again.connect(calibrate=False)
+    try:
+        again.check_torque()
+    finally:
+        again.disconnect()
+    robot.connect(calibrate=False)  # for the fixture's own clean-up
+
+
 def test_the_port_vanishing_is_one_line_and_robot_emulate_injects_a_schedule(arm, tmp_path):
     import json
 

@@ -491,9 +491,18 @@ def test_turn_valve_read_by_a_camera_on_the_emulated_arm_and_its_frames_recorded
                 obs, _, terminated, truncated, info = env.step(expert(obs, info))
                 done = terminated or truncated
             assert info["is_success"] and emu.camera.frames > 10
-            time.sleep(0.5)  # the turning valve's frames lag it (a frame period, the transport, the reading)
-            sensor = env.unwrapped.world.sensor
-            assert abs(math.degrees(sensor.angle() - emu.arm.world.valve_angle())) < 1.0
+            # the turning valve's frames lag it (a frame period, the transport, the reading): once it is still,
+            # the reading is the valve's, its turn followed past ±180° where it goes there
+            sensor, before = env.unwrapped.world.sensor, math.inf
+            for _ in range(40):
+                time.sleep(0.1)
+                with emu.arm.lock:
+                    now = emu.arm.world.valve_angle()
+                if abs(now - before) < 1e-3:
+                    break
+                before = now
+            time.sleep(0.4)
+            assert abs(math.degrees(sensor.angle() - now)) < 1.0
         finally:
             env.close()
     ds = open_dataset(out)

@@ -172,6 +172,9 @@ def test_a_camera_reading_faster_than_the_valve_turns_is_refused():
         sensor.take(read(40), 0.1)  # 30° in 0.1 s, past 90°/s and the slack: a misread
         sensor.take(read(13), 0.2)  # 3° in 0.2 s: the valve turning
         assert sensor.refused == 1 and math.degrees(sensor._good[0]) == pytest.approx(13)
+        for t, degrees in ((2.0, 170), (2.2, -175)):  # on past 180°: the marker wraps, the valve turns on
+            sensor.take(read(degrees), t)
+        assert sensor.refused == 1 and math.degrees(sensor._good[0]) == pytest.approx(185)
     finally:
         sensor.close()
 

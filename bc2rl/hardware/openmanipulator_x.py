@@ -406,6 +406,22 @@ class OpenManipulatorX(Robot):
                 raise RobotFault(f"servo {self.bus.motors[m].id} ({m}) reports {describe_hardware_error(bits)}: it has "
                                  "switched its torque off; the others hold. Power-cycle the arm after finding the cause")
 
+    def check_torque(self) -> None:
+        """Raise :class:`RobotFault` if a servo's torque is off where this session switched it on: a dip of the
+        12 V supply reboots the servos with torque off and their RAM settings lost, and the arm may have
+        dropped. Nothing more is sent (nor is torque switched back on, not even on disconnect) until a new
+        session has checked the arm."""
+        if self.unverified:
+            raise RobotFault(self.unverified)
+        off = [m for m, on in self._sync_read("Torque_Enable", list(self.motors)).items() if not on]
+        if off:
+            ids = ", ".join(f"{self.bus.motors[m].id} ({m})" for m in off)
+            self.unverified = (f"servo {ids} {'has' if len(off) == 1 else 'have'} torque off, which bc2rl did not "
+                               "switch off: a power dip rebooted them, or they shut down; the arm may have dropped and "
+                               "nothing more is sent. Check the 12 V supply, then `python cli.py robot check SETUP` "
+                               "before a new session")
+            raise RobotFault(self.unverified)
+
     def read_state(self) -> dict[str, dict[str, float]]:
         """Positions, whether each motor moves (its Moving flag) and the gripper's current (raw units)."""
         self.check_errors()

@@ -209,14 +209,17 @@ class CameraSensor(ValveSensor):
             if not reading.valid:
                 self._problem = reading.problem
                 return
+            angle = float(reading.angle)
             if self._good is not None:
-                jump, dt = abs(math.degrees(reading.angle - self._good[0])), now - self._good[1]
+                # the marker's angle wraps at ±180°, the valve does not: the turn nearest the last good reading
+                angle = self._good[0] + math.remainder(angle - self._good[0], 2 * math.pi)
+                jump, dt = abs(math.degrees(angle - self._good[0])), now - self._good[1]
                 if jump > self.setup.max_turn_rate * dt + JUMP_SLACK_DEG:
                     self.refused += 1
                     self._problem = (f"a jump of {jump:.0f}° in {1000 * dt:.0f} ms, faster than the valve turns "
                                      f"(max_turn_rate {self.setup.max_turn_rate:g}°/s): a marker misread")
                     return
-            self._good = (float(reading.angle), now)
+            self._good = (angle, now)
 
     def angle(self) -> float | None:
         deadline = time.monotonic() + self.setup.timeout

@@ -230,6 +230,7 @@ class RealWorld(World):
             time.sleep(POLL)
         elapsed = time.monotonic() - start
         self.settle_times.append(elapsed)
+        self.robot.check_torque()  # once a step: a servo that lost torque (a brown-out) ends the session
         return {"settle_time": elapsed, "settle_timeout": elapsed >= self.setup.arm.settle_timeout}
 
     # ------------------------------------------------------------------ reset
