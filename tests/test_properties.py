@@ -1,6 +1,6 @@
 """Generated inputs (Hypothesis) for what reads bytes and text from outside: the Protocol 2.0 packets the
-emulator and the driver exchange, the serial valve sensor's lines, and the setup file. Nothing may fail
-other than with the documented error."""
+emulator and the driver exchange, the serial valve sensor's lines, the setup file, and a dataset's files
+cut short or overwritten. Nothing may fail other than with the documented error."""
 
 from __future__ import annotations
 
@@ -110,3 +110,39 @@ def test_any_setup_file_loads_or_is_refused_in_one_line(data):
 @given(st.sampled_from(ARM_KEYS), st.floats(allow_nan=True, allow_infinity=True))
 def test_a_setup_number_is_finite_or_refused(key, number):
     test_any_setup_file_loads_or_is_refused_in_one_line.hypothesis.inner_test({"arm": {key: number}})
+
+
+def _files(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+@settings(max_examples=15, deadline=None, derandomize=True,  # the same files damaged on every run; LeRobot's open: 0.5 s
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_a_truncated_or_corrupted_dataset_reads_or_is_refused_in_one_line(expert_dataset, tmp_path_factory, data):
+    """Any of a recorded dataset's files cut short or with bytes overwritten: the reader gives the frames
+    or a DatasetError of one line, never another exception."""
+    import shutil
+
+    import numpy as np
+
+    from bc2rl.datasets.lerobot_io import DatasetError, load_arrays, open_dataset
+
+    source = expert_dataset("reach-valve", 2)
+    files = _files(source)
+    name = data.draw(st.sampled_from(files), label="file")
+    root = tmp_path_factory.mktemp("damaged") / "ds"
+    shutil.copytree(source, root)
+    raw = (root / name).read_bytes()
+    if data.draw(st.booleans(), label="truncate"):
+        damaged = raw[:data.draw(st.integers(0, max(0, len(raw) - 1)), label="length")]
+    else:
+        at = data.draw(st.integers(0, max(0, len(raw) - 1)), label="at")
+        damaged = raw[:at] + data.draw(st.binary(min_size=1, max_size=16), label="bytes") + raw[at + 16:]
+    (root / name).write_bytes(damaged)
+    try:
+        arrays = load_arrays(open_dataset(root))
+    except DatasetError as e:
+        assert "\n" not in str(e).strip(), str(e)
+    else:
+        assert len({len(v) for v in arrays.values()}) == 1 and np.all(np.isfinite(arrays["action"]))

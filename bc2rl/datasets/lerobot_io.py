@@ -181,24 +181,45 @@ def _comparable_features(features: dict) -> dict:
     return {k: {"dtype": v["dtype"], "shape": list(v["shape"]), "names": v.get("names")} for k, v in features.items()}
 
 
+def _damaged(path: Path, e: Exception) -> DatasetError:
+    reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return DatasetError(f"{path} is damaged ({type(e).__name__}: {reason}): restore the dataset from a copy, "
+                        "or record it again")
+
+
+def _read_json(path: Path) -> Any:
+    """A JSON file of the dataset's, or a one-line DatasetError where it cannot be read."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise _damaged(path, e) from None
+
+
 def _info_total(root: Path) -> int:
     """LeRobot's committed episode count (``meta/info.json``)."""
     path = Path(root) / "meta" / "info.json"
     if not path.exists():
         raise DatasetError(f"{root} is not a LeRobot dataset (no meta/info.json)")
-    return int(json.loads(path.read_text())["total_episodes"])
+    info = _read_json(path)
+    try:
+        return int(info["total_episodes"])
+    except (TypeError, KeyError, ValueError) as e:
+        raise _damaged(path, e) from None
 
 
 def _has_uncommitted_frames(root: Path, total: int) -> bool:
     """Whether the episode log lists more episodes than ``meta/info.json`` commits (a publication
     a crash cut off, whose frames may already be in the data files)."""
     log = Path(root) / EPISODE_LOG
-    return log.exists() and len(_parse_log(log.read_text())) > total
+    return log.exists() and len(_log_lines(root)) > total
 
 
 def _parse_log(text: str) -> list[dict]:
     """The episode log's complete lines (a last line without its newline was cut off by a crash)."""
-    return [json.loads(line) for line in text.split("\n")[:-1]]
+    lines = [json.loads(line) for line in text.split("\n")[:-1]]
+    if not all(isinstance(line, dict) for line in lines):
+        raise ValueError("a line is not an object")
+    return lines
 
 
 def _log_text(lines: list[dict]) -> str:
@@ -207,7 +228,12 @@ def _log_text(lines: list[dict]) -> str:
 
 def _log_lines(root: Path) -> list[dict]:
     path = Path(root) / EPISODE_LOG
-    return _parse_log(path.read_text()) if path.exists() else []
+    if not path.exists():
+        return []
+    try:
+        return _parse_log(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise _damaged(path, e) from None
 
 
 def read_sidecar(root: Path) -> dict | None:
@@ -215,7 +241,9 @@ def read_sidecar(root: Path) -> dict | None:
     path = Path(root) / SIDECAR
     if not path.exists():
         return None
-    data = json.loads(path.read_text())
+    data = _read_json(path)
+    if not isinstance(data, dict):
+        raise _damaged(path, ValueError("not an object"))
     if data.get("format") != SIDECAR_FORMAT:
         raise DatasetError(f"{path} is in bc2rl's sidecar format {data.get('format')}; this version reads format "
                            f"{SIDECAR_FORMAT}: record the dataset again")
@@ -384,8 +412,10 @@ def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[i
         episodes = list(range(total))
     try:
         return _lerobot()(repo_id or repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
-    except Exception as e:  # LeRobot raises many kinds; the user needs one line
-        raise DatasetError(f"{root} could not be opened as a LeRobot dataset: {type(e).__name__}: {e}") from None
+    except Exception as e:  # LeRobot raises many kinds, some over several lines; the user needs one
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise DatasetError(f"{root} could not be opened as a LeRobot dataset ({type(e).__name__}: {first}): restore "
+                           "it from a copy, or record it again") from None
 
 
 class DatasetWriter:
