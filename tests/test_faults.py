@@ -170,3 +170,21 @@ def test_the_port_vanishing_is_one_line_and_robot_emulate_injects_a_schedule(arm
                                       str(tmp_path / "vanish.json")])
     assert result.exit_code == 0, result.output
     assert "injecting 1 faults (vanish)" in result.output and "faults injected: vanish 1" in result.output
+
+
+def test_a_short_soak_ends_every_session_in_one_line_and_loses_no_saved_episode(tmp_path):
+    """`benchmarks/fault_soak.py`'s loop, seeded and short: sessions of the real arm's recording under faults of
+    every kind, each ended by its documented stop or by finishing, never by a traceback; every episode a session
+    saved is in the dataset, read frame for frame."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import fault_soak
+
+    r = fault_soak.soak(minutes=0.2, seed=0, every=1.5, root=tmp_path, episodes=1)
+    ends = [s["end"] for s in r["sessions"]]
+    assert "traceback" not in ends, [s["line"] for s in r["sessions"] if s["end"] == "traceback"]
+    assert all(s["lines"] == 1 for s in r["sessions"] if s["end"] == "fault")
+    assert sum(r["injected"].values()) >= 5 and r["saved"] > 0
+    assert r["readable"] == r["saved"] and not r["problem"]

@@ -190,15 +190,24 @@ class OpenManipulatorX(Robot):
         self.bus.port_handler.baudrate = self.config.baudrate
         for attempt in range(READ_TRIES):  # a ping missed once (a busy USB adapter) is not a missing servo
             try:
-                self.bus.connect()
+                with self._port():  # the adapter unplugged mid-handshake: termios's EIO, as one line
+                    self.bus.connect()
                 break
+            except RobotFault:
+                if self.bus.port_handler.is_open:
+                    self._close_port()
+                raise
             except (ConnectionError, RuntimeError) as e:
+                alarmed = self._alarmed_servo() if "Missing motor IDs" in str(e) else None
                 if self.bus.port_handler.is_open:
                     self.bus.port_handler.closePort()
+                if alarmed is not None:
+                    raise RobotFault(alarmed) from None
                 if attempt == READ_TRIES - 1 or "Missing motor IDs" not in str(e):
                     raise RobotFault(_first_problem(str(e) or repr(e.__cause__), self.config.port)) from None
-        self.bus.set_baudrate(self.config.baudrate)
         try:
+            with self._port():
+                self.bus.set_baudrate(self.config.baudrate)
             self.unverified = None if self.is_calibrated else (
                 f"the calibration of '{self.id}' ({self.calibration_fpath}) "
                 f"{'does not match the servos' if self.calibration else 'is missing'}: run "
@@ -216,6 +225,23 @@ class OpenManipulatorX(Robot):
             cam.connect()
         _CONNECTED[self.id] = self
         logger.info("%s connected", self)
+
+    def _alarmed_servo(self) -> str | None:
+        """Why the handshake missed a servo that does answer, its status's alert bit up (LeRobot counts such a
+        servo as missing): its hardware error, in one line; None if every missing servo is silent."""
+        if not self.bus.port_handler.is_open:
+            return None
+        from lerobot.motors.dynamixel.tables import X_SERIES_CONTROL_TABLE
+
+        address = X_SERIES_CONTROL_TABLE["Hardware_Error_Status"][0]
+        for m, motor in self.bus.motors.items():
+            _, comm, error = self.bus.packet_handler.ping(self.bus.port_handler, motor.id)
+            if comm == 0 and error & 0x80:  # COMM_SUCCESS, the alert bit
+                bits, comm, _ = self.bus.packet_handler.read1ByteTxRx(self.bus.port_handler, motor.id, address)
+                what = describe_hardware_error(bits) if comm == 0 else "a hardware error"
+                return (f"servo {motor.id} ({m}) reports {what}: it keeps its torque off until the arm is power-cycled; "
+                        "find the cause, power-cycle it, then `python cli.py robot check SETUP`")
+        return None
 
     @property
     def is_calibrated(self) -> bool:
