@@ -217,6 +217,16 @@ def test_the_arm_env_reads_a_servo_resting_off_its_goal_as_at_rest_unless_told_o
             env.close()
 
 
+def test_a_policy_trained_with_the_simulated_camera_runs_on_the_arm_with_the_setup_s_sensor(rig):
+    from bc2rl.hardware import make_real_env
+
+    env = make_real_env("reach-valve", rig["setup"], _Hands(rig["emu"]), "random", env_kwargs={"valve_camera": True})
+    try:  # the simulated camera is dropped: the arm's valve is read by its setup's sensor
+        assert env.unwrapped.world.name == "real" and "valve_camera" not in (env.unwrapped.spec.kwargs or {})
+    finally:
+        env.close()
+
+
 def test_an_unplugged_adapter_is_one_fault_and_the_clean_up_never_raises(tmp_path):
     from bc2rl.hardware import make_real_env
     from bc2rl.hardware.emulated_arm import EmulatedSetup

@@ -307,3 +307,4 @@ def test_with_the_valve_camera_the_env_records_the_frame_its_reading_came_from()
         assert env.unwrapped.camera_image(64, 48).shape == (48, 64, 3)
     finally:
         env.close()
+

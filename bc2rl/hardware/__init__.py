@@ -9,9 +9,10 @@ from __future__ import annotations
 from bc2rl.envs.options import with_defaults
 from bc2rl.hardware.setup import Setup, SetupError, load_setup
 
-#: Env options a setup fixes or the real arm is itself: the valve's place and friction, the servos.
+#: Env options a setup fixes or the real arm is itself: the valve's place and friction, the servos, the valve's
+#: sensor (a policy trained with the simulated camera reads the setup's sensor on the arm).
 SETUP_FIXED_OPTIONS = ("valve_x_range", "valve_z_range", "valve_friction_range", "valve_damping_range", "actuator",
-                       "actuator_ranges")
+                       "actuator_ranges", "valve_camera")
 
 
 #: What the env on the real arm observes and waits for unless told otherwise, on the tasks of
