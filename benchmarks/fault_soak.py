@@ -137,6 +137,9 @@ def soak(minutes: float, seed: int, every: float, root: Path, episodes: int = SE
     emu.close()
     saved = sum(s["saved"] for s in sessions)
     readable, frames, problem = 0, 0, ""
+    if saved == 0 and not (dataset / "meta" / "info.json").exists():
+        return {"schedule": planned, "injected": injected, "sessions": sessions, "saved": 0, "readable": 0,
+                "frames": 0, "problem": ""}
     try:
         ds = open_dataset(dataset)
         arrays = load_arrays(ds)

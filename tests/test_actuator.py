@@ -352,13 +352,13 @@ def test_the_emulated_gripper_held_open_by_the_handle_draws_its_goal_current_whi
     """Current-based position mode: fingers far from their goal (held open by the handle) draw the Goal
     Current cap whatever their speed, so the real world's stalled-close check reads a grip the fingers hold;
     at the goal the current falls away."""
-    from bc2rl.envs.actuator import VELOCITY_UNIT, reality_options
+    from bc2rl.envs.actuator import VELOCITY_UNIT
     from bc2rl.envs.robot import GRIPPER_CLOSED
     from bc2rl.hardware.emulated_arm import SimulatedArm
     from bc2rl.hardware.openmanipulator_x import to_ticks
     from bc2rl.hardware.setup import parse_setup
 
-    arm = SimulatedArm(parse_setup({"arm": {"port": "/dev/null"}}), task="turn-valve", reality=reality_options("omx"))
+    arm = SimulatedArm(parse_setup({"arm": {"port": "/dev/null"}}), task="turn-valve")
     try:
         gripper = next(s for s in arm.servos() if s.id == arm.ids["gripper"])
         gripper.set("Goal_Current", 200)

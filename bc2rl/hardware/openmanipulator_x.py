@@ -190,13 +190,8 @@ class OpenManipulatorX(Robot):
         self.bus.port_handler.baudrate = self.config.baudrate
         for attempt in range(READ_TRIES):  # a ping missed once (a busy USB adapter) is not a missing servo
             try:
-                with self._port():  # the adapter unplugged mid-handshake: termios's EIO, as one line
-                    self.bus.connect()
+                self.bus.connect()
                 break
-            except RobotFault:
-                if self.bus.port_handler.is_open:
-                    self._close_port()
-                raise
             except (ConnectionError, RuntimeError) as e:
                 alarmed = self._alarmed_servo() if "Missing motor IDs" in str(e) else None
                 if self.bus.port_handler.is_open:
@@ -205,6 +200,9 @@ class OpenManipulatorX(Robot):
                     raise RobotFault(alarmed) from None
                 if attempt == READ_TRIES - 1 or "Missing motor IDs" not in str(e):
                     raise RobotFault(_first_problem(str(e) or repr(e.__cause__), self.config.port)) from None
+            except PORT_ERRORS as e:  # the adapter unplugged mid-handshake: termios's EIO (a wrong port is above)
+                self._close_port()
+                raise RobotFault(_port_gone(self.config.port, e)) from None
         try:
             with self._port():
                 self.bus.set_baudrate(self.config.baudrate)
@@ -315,10 +313,7 @@ class OpenManipulatorX(Robot):
         try:
             yield
         except PORT_ERRORS as e:
-            reason = e.args[-1] if e.args else type(e).__name__
-            raise RobotFault(f"the port {self.config.port} is gone ({reason}): the USB adapter was unplugged or lost "
-                             "power; the servos keep their last goals. Plug it back in, then run `python cli.py robot "
-                             "check` on the setup") from None
+            raise RobotFault(_port_gone(self.config.port, e)) from None
 
     def _close_port(self) -> None:
         try:
@@ -514,6 +509,14 @@ def connected_robot(robot_id: str | None = None) -> OpenManipulatorX | None:
     if robot_id is not None:
         return _CONNECTED.get(robot_id)
     return next(iter(_CONNECTED.values())) if len(_CONNECTED) == 1 else None
+
+
+def _port_gone(port: str, e: BaseException) -> str:
+    """The one line of a port that went away (its reason's first line: LeRobot's run over several)."""
+    reason = str(e.args[-1] if e.args else type(e).__name__).strip()
+    reason = next((line.strip() for line in reason.splitlines() if line.strip()), type(e).__name__)
+    return (f"the port {port} is gone ({reason}): the USB adapter was unplugged or lost power; the servos keep "
+            "their last goals. Plug it back in, then run `python cli.py robot check` on the setup")
 
 
 def _sdk_reason(e: Exception) -> str:
