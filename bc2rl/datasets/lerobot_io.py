@@ -38,6 +38,7 @@ import numpy as np
 
 from bc2rl.envs import get_task
 from bc2rl.envs.actions import command_names
+from bc2rl.messages import first_line
 
 SIDECAR = Path("meta") / "bc2rl.json"
 EPISODE_LOG = Path("meta") / "bc2rl_episodes.jsonl"
@@ -182,8 +183,7 @@ def _comparable_features(features: dict) -> dict:
 
 
 def _damaged(path: Path, e: Exception) -> DatasetError:
-    reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    return DatasetError(f"{path} is damaged ({type(e).__name__}: {reason}): restore the dataset from a copy, "
+    return DatasetError(f"{path} is damaged ({type(e).__name__}: {first_line(e)}): restore the dataset from a copy, "
                         "or record it again")
 
 
@@ -413,8 +413,8 @@ def open_dataset(root: Path | str, video_backend: str = "pyav", episodes: list[i
     try:
         return _lerobot()(repo_id or repo_id_for(root), root=root, video_backend=video_backend, episodes=episodes)
     except Exception as e:  # LeRobot raises many kinds, some over several lines; the user needs one
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise DatasetError(f"{root} could not be opened as a LeRobot dataset ({type(e).__name__}: {first}): restore "
+        raise DatasetError(f"{root} could not be opened as a LeRobot dataset ({type(e).__name__}: {first_line(e)}): "
+                           "restore "
                            "it from a copy, or record it again") from None
 
 

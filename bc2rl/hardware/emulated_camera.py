@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -28,8 +29,7 @@ def render_model(sensor: SensorSetup) -> CameraModel:
     """The camera the emulator renders with: the setup's intrinsics (no distortion), or an ideal one."""
     if sensor.intrinsics is None:
         return CameraModel.from_fov(sensor.width, sensor.height, 50.0)
-    fx, fy, cx, cy = sensor.intrinsics
-    return CameraModel(sensor.width, sensor.height, fx, fy, cx, cy)
+    return replace(sensor.camera_model(), distortion=(0.0,) * 5)  # the renderer draws a pinhole image
 
 
 class FrameServer:

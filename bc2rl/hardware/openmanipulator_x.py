@@ -36,6 +36,7 @@ from bc2rl.envs.actuator import GRIPPER_M_PER_RAD, OMX_JOINT_SETTINGS, TIME_BASE
 from bc2rl.envs.kinematics import arm_geometry
 from bc2rl.envs.robot import GRIPPER_CLOSED, GRIPPER_OPEN
 from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+from bc2rl.messages import first_line
 
 logger = logging.getLogger(__name__)
 
@@ -513,8 +514,7 @@ def connected_robot(robot_id: str | None = None) -> OpenManipulatorX | None:
 
 def _port_gone(port: str, e: BaseException) -> str:
     """The one line of a port that went away (its reason's first line: LeRobot's run over several)."""
-    reason = str(e.args[-1] if e.args else type(e).__name__).strip()
-    reason = next((line.strip() for line in reason.splitlines() if line.strip()), type(e).__name__)
+    reason = (first_line(str(e.args[-1])) if e.args else "") or type(e).__name__
     return (f"the port {port} is gone ({reason}): the USB adapter was unplugged or lost power; the servos keep "
             "their last goals. Plug it back in, then run `python cli.py robot check` on the setup")
 

@@ -24,6 +24,7 @@ import threading
 import time
 
 from bc2rl.hardware.setup import SensorSetup, Setup
+from bc2rl.messages import first_line
 
 
 class SensorFault(RuntimeError):
@@ -196,7 +197,7 @@ class CameraSensor(ValveSensor):
                 self._problem = f"no frame from the camera for {self.setup.timeout:g} s"
                 continue
             except Exception as e:  # the camera went away: readings stop, and angle() reports it
-                self._problem = f"the camera stopped ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+                self._problem = f"the camera stopped ({first_line(e)})"
                 return
             self.frame = frame  # what a recording stores beside the state (bc2rl.hardware.world.RealWorld.camera_image)
             self.take(self.reader.read(frame), time.monotonic())
@@ -268,7 +269,7 @@ def open_camera(sensor: SensorSetup):
         camera.connect()
     except (ConnectionError, RuntimeError, TimeoutError) as e:
         raise SensorFault(f"cannot open the valve camera {sensor.camera!r} at {sensor.width}×{sensor.height}, "
-                          f"{sensor.fps} fps ({str(e).splitlines()[0]}): check `lerobot-find-cameras opencv`") from None
+                          f"{sensor.fps} fps ({first_line(e)}): check `lerobot-find-cameras opencv`") from None
     if (camera.width, camera.height) != (sensor.width, sensor.height):
         camera.disconnect()
         raise SensorFault(f"the valve camera {sensor.camera!r} gives {camera.width}×{camera.height} frames, the setup "
