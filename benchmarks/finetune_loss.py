@@ -67,6 +67,7 @@ def _cells() -> dict[str, Cell]:
     out["reach-turn-sparse-20-residual"] = Cell("reach-turn-valve", "sparse", method=("--residual", "bc"))
     # candidates against the loss, each an option first (docs/RESULTS.md, "Does fine-tuning keep what it has?")
     out["reach-turn-sparse-20-conservative"] = Cell("reach-turn-valve", "sparse", method=("--conservative-weight", "1.0"))
+    out["reach-turn-sparse-20-anchor"] = Cell("reach-turn-valve", "sparse", method=("--anchor-weight", "1.0"))
     return out
 
 

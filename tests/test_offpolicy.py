@@ -135,7 +135,8 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     out = tmp_path / "dqn"
     # no --algo: a sparse reward, Discrete actions and demonstrations make DQN finetune's default
     r = run_cli("finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset",
-                str(dataset), "--timesteps", "200", "--out", str(out), "--conservative-weight", "0.5", *SMALL)
+                str(dataset), "--timesteps", "200", "--out", str(out), "--conservative-weight", "0.5", "--anchor-weight",
+                "0.5", "--select", "best", *SMALL)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "--algo dqn: the reward is sparse" in r.stdout
     config = json.loads((out / "config.json").read_text())
@@ -144,8 +145,13 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     assert config["warm_start_report"]["demo_transitions"] > 0 and config["result"]["env_steps"] == 200
     rows = (out / "curve.csv").read_text().splitlines()
     assert [int(x.split(",")[0]) for x in rows[1:]] == [0, 100, 200]
-    assert "train/margin_loss" in (out / "progress.csv").read_text() and "train/conservative_loss" in (out / "progress.csv").read_text()
-    assert config["offpolicy"]["conservative_weight"] == 0.5
+    progress = (out / "progress.csv").read_text()
+    assert all(f"train/{term}_loss" in progress for term in ("margin", "conservative", "anchor"))
+    assert config["offpolicy"]["conservative_weight"] == 0.5 and config["offpolicy"]["anchor_weight"] == 0.5
+    # --select best: the folder names the curve's best checkpoint, and finetune says so first
+    assert config["select"] == "best" and config["result"]["selected"] == "best_model.zip"
+    assert load_model(out, "reach-valve").file == out / "best_model.zip"
+    assert f"the run's model is its selected checkpoint {out / 'best_model.zip'}" in " ".join(r.stdout.split())
     for name in ("dqn.zip", "best_model.zip", "start_model.zip"):
         model = DQN.load(str(out / name), device="cpu")  # SB3's own load opens it
         assert model.margin == 0.8 and model.double_q
@@ -154,7 +160,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     first = float(rows[1].split(",")[1])
     again = evaluate(start.policy, "reach-valve", config["env_kwargs"], config["eval_episodes"],
                      modes=("deterministic",), seed=CURVE_SEED_BASE)["deterministic"]["success_rate"]
-    final_weights = th.nn.utils.parameters_to_vector(load_model(out, "reach-valve").policy.policy.parameters())
+    final_weights = th.nn.utils.parameters_to_vector(load_model(out / "dqn.zip", "reach-valve").policy.policy.parameters())
     assert again == first and not th.equal(th.nn.utils.parameters_to_vector(start.policy.policy.parameters()), final_weights)
     # by default the rate decays linearly from 3e-4 toward 0 over the run
     final = DQN.load(str(out / "dqn.zip"), device="cpu")
@@ -163,7 +169,7 @@ def test_dqn_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
     assert any((out / "checkpoints").iterdir()) and (out / "tensorboard").is_dir()
     r = run_cli("eval", str(out), "--episodes", "2")
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "DQN" in r.stdout and "deterministic" in r.stdout
+    assert "DQN" in r.stdout and "best_model.zip" in "".join(r.stdout.split()) and "deterministic" in r.stdout
 
 
 def test_sac_trains_saves_loads_and_evaluates(dataset, tmp_path, run_cli):
@@ -237,6 +243,8 @@ def test_the_network_starts_from_the_bc_actor(algo, continuous, dataset, tmp_pat
     (["--n-step", "3"], "--n-step, --dataset are for --algo dqn or sac"),  # the shaped reward: PPO by default
     (["--env-kwargs", '{"reward_mode": "sparse"}', "--ent-coef", "0.01"], "--dataset is for --algo dqn or sac"),
     (["--algo", "dqn", "--task", "push-valve"], "holds reach-valve episodes, not push-valve"),
+    (["--algo", "dqn", "--anchor-weight", "1", "--pretrain-steps", "0"], "--anchor-weight holds the run to its start"),
+    (["--algo", "dqn", "--select", "last"], "unknown --select 'last': choose final or best"),
 ])
 def test_refused_combinations_fail_in_one_line(args, message, dataset, tmp_path, run_cli):
     task = [] if "--task" in args else ["--task", "reach-valve"]
@@ -300,3 +308,33 @@ def test_the_conservative_term_pushes_down_what_the_data_did_not_take():
         resolve_offpolicy("dqn", {"conservative_weight": -1.0})
     with pytest.raises(OffPolicyError, match="not sac's"):
         resolve_offpolicy("sac", {"conservative_weight": 1.0})
+
+
+def test_the_anchor_holds_the_online_greedy_actions_to_the_start(make):
+    import copy
+
+    from bc2rl.rl.offpolicy import recorded_offpolicy
+
+    def greedy_agreement(anchor_weight: float) -> float:
+        env = DummyVecEnv([lambda: make("reach-valve")])
+        params = resolve_offpolicy("dqn", {"batch_size": 32, "learning_starts": 20, "learning_rate": 3e-3,
+                                           "anchor_weight": anchor_weight})
+        model = build_offpolicy("dqn", params, env, {"hidden": [64, 64]}, seed=0)
+        attach_demonstrations(model, _fake_transitions(40, env.observation_space.shape[0], 7.0), 0.25)
+        model.set_logger(Logger(None, []))
+        model.pretrain(20)
+        start = copy.deepcopy(model.q_net)
+        model.learn(80)
+        seen = th.as_tensor(model.replay_buffer.observations[:80, 0])
+        with th.no_grad():
+            return float((model.q_net(seen).argmax(1) == start(seen).argmax(1)).float().mean())
+
+    # the anchor is a margin loss on the online rows toward the start's greedy action: with it the
+    # online updates keep far more of what the start does on the states the run visited
+    free, held = greedy_agreement(0.0), greedy_agreement(5.0)
+    assert held > 0.9 and held > free + 0.2, (free, held)
+    assert resolve_offpolicy("dqn")["anchor_weight"] == 0.0  # off by default: every figure as it was
+    assert recorded_offpolicy("dqn", {"learning_rate": 3e-4})["anchor_weight"] == 0.0
+    with pytest.raises(OffPolicyError, match="--anchor-weight -1"):
+        resolve_offpolicy("dqn", {"anchor_weight": -1.0})
+

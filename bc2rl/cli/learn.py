@@ -139,7 +139,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
              overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
              residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 0,
              demo_resets: dict | None = None, jsrl: dict | None = None, algo: str = "ppo",
-             offpolicy: dict | None = None, demos: list[Path] | None = None) -> None:
+             offpolicy: dict | None = None, demos: list[Path] | None = None, select: str = "final") -> None:
     from bc2rl.rl.offpolicy import model_file
     from bc2rl.rl.training import START_MODEL, RunConfig, RunError, resolve_ppo, run_training
 
@@ -154,7 +154,7 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
                     n_envs=n_envs, vec_env=vec_env, torch_threads=torch_threads or None, seed=seed,
                     eval_freq=eval_freq, eval_episodes=eval_episodes, eval_deterministic=None if stochastic_eval is None else not stochastic_eval,
                     checkpoint_freq=checkpoint_freq, demo_resets=demo_resets, jsrl=jsrl, algo=algo, offpolicy=offpolicy,
-                    demos=[str(d) for d in demos] if demos else None)
+                    demos=[str(d) for d in demos] if demos else None, select=select)
     final = out / model_file(algo)
     try:
         summary = run_training(cfg, out, overwrite=overwrite)
@@ -180,13 +180,13 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
                       f"stage changes at env steps {changes}")
     console.print(f"saved {final}, {out / 'best_model.zip'}, {out / START_MODEL} (before the first update), "
                   f"{out / 'curve.csv'}")
-    for line in curve_verdict(summary["curve"], final, out):
+    for line in curve_verdict(summary["curve"], final, out, summary.get("selected")):
         console.print(line, soft_wrap=True)  # whole lines: the command copies as it is
 
 
-def curve_verdict(curve: list[dict], final: Path, out: Path) -> list[str]:
+def curve_verdict(curve: list[dict], final: Path, out: Path, selected: str | None = None) -> list[str]:
     """What a finished run's curve says of its models (its own evaluation seeds, not held-out ones) and
-    which file to evaluate."""
+    which file to evaluate: the final model, or the checkpoint ``selected`` (``finetune --select best``)."""
     if not curve:
         return []
     first, last = curve[0], curve[-1]
@@ -194,6 +194,11 @@ def curve_verdict(curve: list[dict], final: Path, out: Path) -> list[str]:
     kept = max(curve, key=lambda r: r["mean_return"])  # SB3's EvalCallback keeps the first best mean return
     lines = [f"curve (its own evaluation seeds): start {first['success_rate']:.0%}, best {best['success_rate']:.0%} at "
              f"{int(best['env_steps']):,} env steps, last {last['success_rate']:.0%}"]
+    if selected is not None and selected != final.name:
+        return [f"the run's model is its selected checkpoint {out / selected} (--select best: "
+                f"{kept['success_rate']:.0%} at {int(kept['env_steps']):,} env steps on the curve's own seeds, the "
+                f"best mean return); the final weights, {last['success_rate']:.0%} there, are {final}", *lines,
+                f"evaluate on held-out seeds: python cli.py eval {out}"]
     gap = round(100 * (best["success_rate"] - last["success_rate"]))
     if gap > 3:
         lines.append(f"[yellow]the final model ends {gap} points below the curve's best[/]; {out / 'best_model.zip'} "
@@ -247,7 +252,7 @@ FINETUNE_PANELS = {
                                     "curriculum_window", "task_start_share", "jsrl_horizon"),
     "Residual PPO": ("residual", "residual_temperature", "residual_std"),
     "Off-policy learning (dqn, sac)": ("dataset", "demo_share", "n_step", "pretrain_steps", "margin", "margin_weight",
-                                       "conservative_weight", "q_from_bc", "actor_from_bc", "gradient_steps", "train_freq",
+                                       "conservative_weight", "anchor_weight", "q_from_bc", "actor_from_bc", "gradient_steps", "train_freq",
                                        "buffer_size",
                                        "learning_starts", "target_update_interval", "tau", "exploration_eps",
                                        "exploration_final_eps", "exploration_fraction", "n_critics", "target_subset",
@@ -270,6 +275,10 @@ def finetune(
                                      "are the demonstrations and its architecture the networks')."),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of training."),
+    select: str = typer.Option("final", help="The model the run names (its folder opens it, `eval RUN` "
+                               "evaluates it): final (the last weights) | best (the curve's best checkpoint, "
+                               "best_model.zip, chosen on the curve's own evaluation seeds; the final weights stay "
+                               "beside it)."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
@@ -337,6 +346,9 @@ def finetune(
     margin_weight: Annotated[float | None, typer.Option(help="dqn: the weight λ of DQfD's margin loss (0: off). " + OFF_HELP)] = None,
     conservative_weight: Annotated[float | None, typer.Option(help="dqn: the weight of CQL's regulariser, logsumexp Q − "
                                                               "Q of the batch's action (0: off). " + OFF_HELP)] = None,
+    anchor_weight: Annotated[float | None, typer.Option(help="dqn: the weight of DQfD's margin loss on the online "
+                                                        "transitions, toward the start's greedy action (the Q network "
+                                                        "after pre-training; 0: off). " + OFF_HELP)] = None,
     q_from_bc: Annotated[bool | None, typer.Option("--q-from-bc/--no-q-from-bc", help="dqn: start the Q network "
                                                    "from the --init BC actor's layers. " + OFF_HELP)] = None,
     actor_from_bc: Annotated[bool | None, typer.Option("--actor-from-bc/--no-actor-from-bc", help="sac: start the "
@@ -394,7 +406,8 @@ def finetune(
     if algo not in ALGOS:
         raise UserError(f"unknown --algo {algo!r}: choose {', '.join(ALGOS)}")
     off = {"demo_share": demo_share, "n_step": n_step, "pretrain_steps": pretrain_steps, "margin": margin,
-           "margin_weight": margin_weight, "conservative_weight": conservative_weight, "q_from_bc": q_from_bc,
+           "margin_weight": margin_weight, "conservative_weight": conservative_weight,
+           "anchor_weight": anchor_weight, "q_from_bc": q_from_bc,
            "actor_from_bc": actor_from_bc,
            "gradient_steps": gradient_steps,
            "train_freq": train_freq, "buffer_size": buffer_size, "learning_starts": learning_starts,
@@ -419,7 +432,7 @@ def finetune(
         _run_ppo(task, out, timesteps, init, variant, preset, n_envs or 1, seed, eval_freq, eval_episodes,
                  stochastic_eval, checkpoint_freq, overwrite, {}, dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
                  env_kwargs, vec_env=vec_env, torch_threads=torch_threads, algo=algo, offpolicy=overrides,
-                 demos=dataset)
+                 demos=dataset, select=select)
         return
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
@@ -446,7 +459,7 @@ def finetune(
                                        n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
              stabilisers, warm_start, env_kwargs,
              residual=spec, vec_env=vec_env, torch_threads=torch_threads,
-             demo_resets=explore if demo_resets else None, jsrl=explore if jsrl else None)
+             demo_resets=explore if demo_resets else None, jsrl=explore if jsrl else None, select=select)
 
 
 def _exploration_options(demo_resets: bool, jsrl: bool, stages, threshold, window, share, horizon) -> dict | None:
@@ -616,7 +629,7 @@ def eval_cmd(
             writer.abort()
         env.close()
     where = f" on the real arm ({robot})" if robot is not None else ""
-    _print_eval(f"{kind.upper()} {model} on {run_task}{where}", metrics)
+    _print_eval(f"{kind.upper()} {loaded.file or model} on {run_task}{where}", metrics)
     if video:
         console.print(f"video: {video}")
 

@@ -30,6 +30,7 @@ class LoadedModel:
     env_kwargs: dict
     kind: str  # "bc", "ppo", "dqn", "sac", "residual" or "lerobot-<type>" (e.g. "lerobot-diffusion")
     residual: ResidualSpec | None = None
+    file: Path | None = None  # the SB3 model file opened (a run folder names its final or selected one)
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -78,7 +79,7 @@ def load_model(path, task: str | None = None) -> LoadedModel:
             policy, meta = load_bc(path)
         except BCError as e:
             raise ModelError(str(e)) from None
-        kind, run_task, env_kwargs, residual = "bc", meta["task"], meta["env_kwargs"], None
+        kind, run_task, env_kwargs, residual, opened = "bc", meta["task"], meta["env_kwargs"], None, None
         source = (path if path.is_dir() else path.parent) / META_FILE
     else:
         folder = path if path.is_dir() else path.parent
@@ -86,12 +87,12 @@ def load_model(path, task: str | None = None) -> LoadedModel:
         cfg = json.loads(config.read_text()) if config else {}
         algo = cfg.get("algo", "ppo")
         if path.is_dir():
-            from bc2rl.rl.offpolicy import model_file
+            from bc2rl.rl.offpolicy import selected_model
 
-            name = model_file(algo)
-            if not (path / name).exists():
-                raise ModelError(f"{path} holds neither {name} nor {META_FILE}")
-            path = path / name
+            named = selected_model(path, cfg)  # the run's final model, or the checkpoint it selected
+            if not named.exists():
+                raise ModelError(f"{path} holds neither {named.name} nor {META_FILE}")
+            path = named
         if path.suffix != ".zip":
             raise ModelError(f"{path} is not a model .zip or a BC run")
         cls = _model_class(algo)
@@ -105,13 +106,13 @@ def load_model(path, task: str | None = None) -> LoadedModel:
         except (ResidualError, TypeError) as e:
             raise ModelError(f"{config} has a bad residual entry ({e})") from None
         kind = algo if residual is None else "residual"
-        source = config or path
+        source, opened = config or path, path
     if run_task is None:
         raise ModelError(f"{path} does not say its task: pass --task")
     if task is not None and task != run_task:
         raise ModelError(f"{path} was trained for {run_task}, not {task}: pass --task {run_task}")
     _check_recorded(source, run_task, env_kwargs)
-    return LoadedModel(policy, run_task, env_kwargs, kind, residual)
+    return LoadedModel(policy, run_task, env_kwargs, kind, residual, opened)
 
 
 def _check_recorded(source: Path, task: str, env_kwargs: dict) -> None:

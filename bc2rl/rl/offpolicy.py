@@ -19,6 +19,7 @@ out of its zips), so a saved model opens with ``DemoDQN.load`` / ``DemoSAC.load`
 from __future__ import annotations
 
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,9 @@ from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 #: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor; SAC's
 #: ``ent_coef``: None for SB3's "auto", or "auto_0.01" with ``actor_from_bc`` (SB3's initial 1 would widen the
 #: copied actor: docs/RESULTS.md, "SAC with its actor from BC"); DQN's ``conservative_weight``: CQL's
-#: regulariser (Kumar et al. 2020, CQL(H) for discrete actions) on every batch, 0 off. One gradient
+#: regulariser (Kumar et al. 2020, CQL(H) for discrete actions) on every batch, 0 off; DQN's ``anchor_weight``:
+#: DQfD's margin loss on the online rows of every batch too, toward the greedy action of the Q network as
+#: the first online update found it (:meth:`DemoDQN.train`), 0 off. One gradient
 #: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -58,7 +61,7 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
             "demo_share": 0.5, "pretrain_steps": 5_000, "margin": 0.8, "margin_weight": 1.0, "double_q": True,
             "exploration_initial_eps": 0.1, "exploration_final_eps": 0.01, "exploration_fraction": 0.1,
             "max_grad_norm": 10.0, "q_from_bc": False, "takeover_penalty": 0.0, "learning_rate_end": None,
-            "average_last": None, "conservative_weight": 0.0},
+            "average_last": None, "conservative_weight": 0.0, "anchor_weight": 0.0},
     "sac": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 256, "buffer_size": 200_000, "learning_starts": 1_000,
             "train_freq": 1, "gradient_steps": 1, "tau": 0.005, "n_step": 3, "demo_share": 0.5, "pretrain_steps": 0,
             "n_critics": 4, "target_subset": 2, "layer_norm": True, "ent_coef": None, "takeover_penalty": 0.0,
@@ -85,6 +88,19 @@ def model_file(algo: str) -> str:
     return f"{algo}.zip"
 
 
+#: How a run may name its model (``finetune --select``, RunConfig.select), and its best checkpoint's file.
+SELECTS = ("final", "best")
+BEST_MODEL = "best_model.zip"
+
+
+def selected_model(folder: Path, config: dict) -> Path:
+    """The model file a run folder names: its curve's best checkpoint where the run selected it
+    (``select: best``, and the checkpoint saved), else its final model (:func:`model_file`)."""
+    if config.get("select", "final") == "best" and (folder / BEST_MODEL).exists():
+        return folder / BEST_MODEL
+    return folder / model_file(config.get("algo", "ppo"))
+
+
 class OffPolicyError(Exception):
     """Off-policy settings that cannot run; the message says why and what to do."""
 
@@ -108,8 +124,9 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
     for key in ("batch_size", "n_step", "train_freq"):
         if params[key] < 1:
             raise OffPolicyError(f"--{key.replace('_', '-')} must be at least 1, got {params[key]}")
-    if params.get("conservative_weight", 0.0) < 0:
-        raise OffPolicyError(f"--conservative-weight {params['conservative_weight']} must be >= 0 (0: off)")
+    for key in ("conservative_weight", "anchor_weight"):
+        if params.get(key, 0.0) < 0:
+            raise OffPolicyError(f"--{key.replace('_', '-')} {params[key]} must be >= 0 (0: off)")
     if params["pretrain_steps"] < 0 or params["gradient_steps"] < 1 or params["learning_starts"] < 1:
         raise OffPolicyError("--pretrain-steps must be >= 0, --gradient-steps and --learning-starts >= 1")
     if params["learning_rate_end"] is None:  # resolved, so a run's config.json says what it used
@@ -152,9 +169,9 @@ def decays_by_default(env_kwargs: dict | None) -> bool:
 
 def recorded_offpolicy(algo: str, recorded: dict) -> dict:
     """The off-policy settings a run's config.json records, with those it predates filled as they
-    were then (a constant learning rate, no weight averaging, no conservative term)."""
+    were then (a constant learning rate, no weight averaging, no conservative or anchor term)."""
     legacy = {"learning_rate_end": recorded.get("learning_rate"),
-              **({"average_last": 0.0, "conservative_weight": 0.0} if algo == "dqn" else {
+              **({"average_last": 0.0, "conservative_weight": 0.0, "anchor_weight": 0.0} if algo == "dqn" else {
                   "critic_hidden": None, "critic_activation": None, "actor_from_bc": False})}
     return {**legacy, **recorded}
 
@@ -311,22 +328,40 @@ class DemoDQN(WeightAveraging, DQN):
     :meth:`pretrain` on the demonstrations alone, and with ``average_last`` > 0 the uniform average of
     the Q network's weights after every online gradient step of the run's last ``average_last``
     (:class:`~bc2rl.rl.averaging.WeightAveraging`), which the Q network and its target take when
-    ``learn`` ends."""
+    ``learn`` ends. With ``anchor_weight`` > 0 the margin loss also holds the rows of every batch
+    without a demonstrated action (the online ones) to the greedy action of the Q network as the first online update found it (the start, after
+    any pre-training: no update comes between them), so the online TD updates must outweigh it to
+    change what the start does; the anchor is not saved with the model."""
 
     def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True,
-                 average_last: float = 0.0, conservative_weight: float = 0.0, **kwargs) -> None:
+                 average_last: float = 0.0, conservative_weight: float = 0.0, anchor_weight: float = 0.0,
+                 **kwargs) -> None:
         self.margin, self.margin_weight, self.double_q = float(margin), float(margin_weight), bool(double_q)
-        self.conservative_weight = float(conservative_weight)
+        self.conservative_weight, self.anchor_weight = float(conservative_weight), float(anchor_weight)
+        self._anchor: th.nn.Module | None = None
         self._init_averaging(average_last)
         super().__init__(*args, **kwargs)
 
     def _averaged_networks(self):
         return self.q_net, [self.q_net, self.q_net_target]
 
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_anchor"]
+
+    def _anchor_actions(self, observations: th.Tensor) -> th.Tensor:
+        """The start's greedy actions on ``observations`` (the anchor taken on the first online update)."""
+        if self._anchor is None:
+            import copy
+
+            self._anchor = copy.deepcopy(self.q_net).eval().requires_grad_(False)
+        with th.no_grad():
+            return self._anchor(observations).argmax(dim=1, keepdim=True)
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
-        td_losses, margin_losses, conservative_losses = [], [], []
+        td_losses, margin_losses, conservative_losses, anchor_losses = [], [], [], []
+        pretraining = getattr(self.replay_buffer, "_demo_only", False)  # the anchor is the start: taken after it
         for _ in range(gradient_steps):
             if isinstance(self.replay_buffer, MixedReplayBuffer):
                 data, labelled = self.replay_buffer.sample_mixed(batch_size, env=self._vec_normalize_env)
@@ -354,6 +389,10 @@ class DemoDQN(WeightAveraging, DQN):
                 gap = conservative_loss(q_all, data.actions)
                 loss = loss + self.conservative_weight * gap
                 conservative_losses.append(gap.item())
+            if self.anchor_weight > 0 and not pretraining and bool((~labelled).any()):
+                held = large_margin_loss(q_all, self._anchor_actions(data.observations), ~labelled, self.margin)
+                loss = loss + self.anchor_weight * held
+                anchor_losses.append(held.item())
             td_losses.append(td.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -367,6 +406,8 @@ class DemoDQN(WeightAveraging, DQN):
             self.logger.record("train/margin_loss", float(np.mean(margin_losses)))
         if conservative_losses:
             self.logger.record("train/conservative_loss", float(np.mean(conservative_losses)))
+        if anchor_losses:
+            self.logger.record("train/anchor_loss", float(np.mean(anchor_losses)))
 
     def pretrain(self, steps: int) -> dict:
         """``steps`` gradient steps on batches of demonstrations alone, the target network following
@@ -536,7 +577,7 @@ def build_offpolicy(algo: str, params: dict, env, arch: dict | None, seed: int):
                        exploration_final_eps=p["exploration_final_eps"], max_grad_norm=p["max_grad_norm"],
                        policy_kwargs=net, margin=p["margin"], margin_weight=p["margin_weight"],
                        double_q=p["double_q"], average_last=p["average_last"],
-                       conservative_weight=p["conservative_weight"], **common)
+                       conservative_weight=p["conservative_weight"], anchor_weight=p["anchor_weight"], **common)
     arch_of = {"pi": list(arch["hidden"]), "qf": list(p["critic_hidden"] or arch["hidden"])}
     return DemoSAC(LayerNormSACPolicy, env, ent_coef=p["ent_coef"], target_subset=p["target_subset"],
                    policy_kwargs={**net, "net_arch": arch_of, "n_critics": p["n_critics"], "layer_norm": p["layer_norm"],

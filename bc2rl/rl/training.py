@@ -40,9 +40,9 @@ from bc2rl.policy.network import architecture, policy_kwargs
 from bc2rl.rl.averaging import schedule_problem
 from bc2rl.rl.exploration import (CurriculumCallback, DemoResets, ExplorationError, GuideRollIn, StageSchedule,
                                    curriculum_of, demonstration_episodes)
-from bc2rl.rl.offpolicy import (ALGOS, FROM_BC, OffPolicyError, attach_demonstrations, build_offpolicy,
+from bc2rl.rl.offpolicy import (ALGOS, FROM_BC, SELECTS, OffPolicyError, attach_demonstrations, build_offpolicy,
                                  check_action_space, load_from_bc, model_file, penalise_takeovers, resolve_offpolicy,
-                                 starts_from_bc)
+                                 selected_model, starts_from_bc)
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
 
@@ -143,6 +143,10 @@ class RunConfig:
     #: The BC policy acts for the first h steps of each training episode, h shrinking as success rises
     #: (Curriculum's fields and ``horizon``, None: the demonstrations' median length); None: off.
     jsrl: dict | None = None
+    #: The model the run names, which its folder opens (:func:`selected_model`): ``final``, its last
+    #: weights; ``best``, its curve's best checkpoint (``best_model.zip``: SB3's first best mean return
+    #: on the curve's own seeds, never held-out ones).
+    select: str = "final"
 
 
 #: Defaults of the exploration curricula (``finetune --demo-resets`` / ``--jsrl`` and compare's methods).
@@ -556,6 +560,9 @@ def offpolicy_inputs(cfg: RunConfig):
         option = FROM_BC[cfg.algo].replace("_", "-")
         raise RunError(f"--{option} starts the {'Q network' if cfg.algo == 'dqn' else 'actor'} from a BC run's "
                        "actor: pass --init BC_RUN")
+    if params.get("anchor_weight", 0) > 0 and not (params["pretrain_steps"] > 0 or starts_from_bc(cfg.algo, params)):
+        raise RunError("--anchor-weight holds the run to its start, and this one starts untrained: pre-train it "
+                       "(--pretrain-steps > 0, with demonstrations) or start it from BC (--q-from-bc), or drop it")
     uses = [flag for flag, on in (("--demo-share", params["demo_share"] > 0), ("--pretrain-steps", params["pretrain_steps"] > 0),
                                   ("--margin-weight", params.get("margin_weight", 0) > 0)) if on]
     if not roots:
@@ -609,6 +616,8 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         raise RunError(f"unknown --vec-env {cfg.vec_env!r}: choose {', '.join(VEC_ENVS)}")
     if cfg.algo not in ALGOS:
         raise RunError(f"unknown --algo {cfg.algo!r}: choose {', '.join(ALGOS)}")
+    if cfg.select not in SELECTS:
+        raise RunError(f"unknown --select {cfg.select!r}: choose {' or '.join(SELECTS)}")
     if cfg.algo != "ppo":
         params, transitions, bc_policy = offpolicy_inputs(cfg)
         cfg.offpolicy = params
@@ -729,6 +738,8 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
             summary["curriculum"] = schedule.state()
         if getattr(model, "average_last", 0):  # weight averaging: how many updates the final model averages
             summary["averaged_updates"] = model.averaged_updates
+        if cfg.select == "best":  # the curve's best checkpoint is the run's model; the final weights stay beside it
+            summary["selected"] = selected_model(out, config).name
         config["result"] = {k: v for k, v in summary.items() if k != "curve"}
         (out / "config.json").write_text(json.dumps(config, indent=1))
         if interrupted:
