@@ -36,6 +36,17 @@ nav:
       - Setup, emulator and sim-to-real: REAL.md
   - Results:
       - Results: RESULTS.md
+      - What the policy must observe: results/observation.md
+      - A warm start that keeps learning: results/warm-start.md
+      - "BC's training budget": results/bc.md
+      - Demonstration quality: results/demo-quality.md
+      - The grasp tasks: results/grasp.md
+      - Residual PPO: results/residual.md
+      - "LeRobot's imitation policies": results/lerobot-policies.md
+      - Few demonstrations: results/few-demos.md
+      - The reality gap: results/reality-gap.md
+      - System identification: results/sysid.md
+      - Learning from corrections: results/corrections.md
       - Archive: results-archive.md
       - Success maps: MAPS.md
       - Benchmarks: BENCHMARKS.md
