@@ -7,7 +7,7 @@ For 3, 20 and 100 expert demonstrations on each task's random variant (recorded 
 ``cli.py compare`` records them, so the demonstration-quality matrix's datasets), trains BC with
 each budget below on seeds 0 … S−1 and evaluates it greedily on the held-out episodes (IQM over
 seeds with 95 % intervals). Resumable: finished BC runs under ``runs/bc_budget`` are kept. The
-table goes into docs/RESULTS.md between this script's markers.
+table goes into docs/results/bc.md between this script's markers.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from report import REPO, machine, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "bc.md"
 DEMOS = (3, 20, 100)
 #: Each budget's BCConfig fields over BC's defaults (bc2rl.bc.trainer).
 BUDGETS: dict[str, dict] = {

@@ -7,7 +7,7 @@ success, on reach-turn-valve, reach-valve and push-valve (random variants).
 
 Each (task, variant) pair is one ``cli.py compare --methods bc`` folder
 (``runs/rare/<task>/<variant>``; reach-turn-valve with the sparse reward, as its fine-tunes run);
-rerun the same command and finished runs are kept. The table goes into docs/RESULTS.md between this
+rerun the same command and finished runs are kept. The table goes into docs/results/few-demos.md between this
 script's markers.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from report import NLL_BC, REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "few-demos.md"
 #: BC's settings per variant, as compare options (a variant named as a class weighting: MSE with it).
 VARIANTS = {
     "none": ["--bc-class-weighting", "none"],

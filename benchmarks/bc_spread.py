@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "bc.md"
 #: bc2rl's BC variants: the flags each adds to `cli.py bc`.
 VARIANTS = {"mse": [], "mse-sqrt": ["--class-weighting", "sqrt"], "mse-inverse": ["--class-weighting", "inverse"],
             "nll": ["--loss", "nll", "--val-fraction", "0"]}

@@ -9,7 +9,7 @@ demonstrations, BC→PPO on the shaped reward, ``finetune``'s sparse default; tr
 into the same folders), all trained with the exact angle. Each is evaluated on the same held-out seeds
 (from 1,000,000) both ways; the difference is paired episode by episode (bootstrap interval, McNemar's
 test). Rendered images, not a real webcam's: docs/REAL.md, "A camera for the valve". Writes its table
-into docs/RESULTS.md. Target: within 3 points of the encoder's success on every task and policy.
+into docs/results/reality-gap.md. Target: within 3 points of the encoder's success on every task and policy.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from late_gap import paired
 from reality_gap import LABELS, RECIPES, train
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "reality-gap.md"
 #: The most the camera may cost a policy, in success-rate points.
 WITHIN = 3.0
 

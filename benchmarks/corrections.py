@@ -11,7 +11,7 @@ interval, the operator-labelled frames (a demonstration's every frame, a correct
 and the takeover rate of each round. ``--bc`` chooses every BC's loss (:data:`BC_VARIANTS`: the
 thesis's MSE with BC's validation split, or the negative log-likelihood on every frame); DAgger's
 rounds retrain with their first BC's. Resumable: finished runs under ``runs/corrections`` (MSE) or
-``runs/corrections-<variant>`` are kept. The table goes into docs/RESULTS.md between this script's
+``runs/corrections-<variant>`` are kept. The table goes into docs/results/corrections.md between this script's
 markers (``corrections``, or ``corrections-<variant>``), the takeover-rate plot into
 docs/results/corrections_takeovers[-<variant>].png.
 """
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from report import NLL_BC, REPO, bc_text, machine, write_section
+from report import NLL_BC, REPO, bc_text, doc_link, machine, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "corrections.md"
 PLOT = REPO / "docs" / "results" / "corrections_takeovers.png"
 DEMOS = (20, 50, 100)
 EPISODES_PER_ROUND = 5
@@ -125,7 +125,7 @@ def main() -> None:
                          f"{episodes} | {probe} |")
         lines.append("")
     _plot(curves, plot)
-    lines.append(f"![takeover rate per round](results/{plot.name})")
+    lines.append(f"![takeover rate per round]({doc_link(plot, DOC)})")
     write_section(f"corrections{suffix}", "\n".join(lines), doc=DOC)
     print("wrote", DOC)
 

@@ -8,7 +8,7 @@ starts, generalised).
 Each cell is one ``cli.py compare`` folder (``runs/quality/<task>/<cell>``, methods bc and
 bc_ppo); PPO from scratch, which uses no demonstrations, runs once per task
 (``runs/quality/<task>/scratch``) and is shared by every cell. Everything is resumable: rerun the
-same command and finished runs are kept. The table goes into docs/RESULTS.md between this script's
+same command and finished runs are kept. The table goes into docs/results/demo-quality.md between this script's
 markers (one section per task), with the commands, the thesis's figures and the issue's targets
 checked.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "demo-quality.md"
 #: The cells: name → compare options (the demonstrations and BC's epochs).
 CELLS: dict[str, dict] = {
     "20 expert, BC to early stopping": {"demos": 20},

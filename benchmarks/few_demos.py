@@ -9,8 +9,8 @@ BC of ``--bc-class-weighting inverse``, or the negative log-likelihood on every 
 ``--bc-loss nll --bc-val-fraction 0``) and any options of their own. PPO from scratch uses no
 demonstrations and runs once, with the ``today`` group (``runs/few/scratch``). Resumable: rerun
 the same command and finished runs are kept. The whole table (every setting and group, with
-``--reach``) goes into docs/RESULTS.md between this script's markers; a part of it into
-``<out>/few_demos.md``, or with ``--section NAME`` into RESULTS.md under markers of its own; each
+``--reach``) goes into docs/results/few-demos.md between this script's markers; a part of it into
+``<out>/few_demos.md``, or with ``--section NAME`` into docs/results/few-demos.md under markers of its own; each
 with every row's command, and the issue's targets checked: from 20 demonstrations ≥ 95 %
 held-out (IQM) with every seed ≥ 90 % within the budget; from 5, ≥ 90 %; the final model within
 3 points of its best checkpoint; PPO from scratch ≤ 20 %.
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from report import NLL_BC, REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "few-demos.md"
 TASK = "reach-turn-valve"
 ENV_KWARGS = {"reward_mode": "sparse"}
 #: The demonstrations of each setting (compare options).
@@ -47,7 +47,7 @@ GROUPS: dict[str, dict] = {
     # policy the average of its weights over the run's second half (what held DQN's final model near its best)
     "nll-average": {"options": {**NLL_OPTIONS,
                                 "ppo_kwargs": {"learning_rate_end": 0.0, "average_last": 0.5}}, "methods": ["bc", "bc_ppo"]},
-    # residual PPO over the NLL BC (RESULTS.md, "Residual PPO over the NLL BC")
+    # residual PPO over the NLL BC (docs/results/few-demos.md, "Residual PPO over the NLL BC")
     "nll-residual": {"options": NLL_OPTIONS, "methods": ["bc", "residual_bc"]},
     "weighted": {"options": {"bc_class_weighting": "inverse"},
                  "methods": ["bc", "bc_ppo", "bc_ppo_resets", "bc_ppo_jsrl"]},
@@ -197,11 +197,11 @@ def main() -> None:
                     help="report the seeds each compare has finished, run nothing (groups with none are left out)")
     ap.add_argument("--out", type=Path, default=Path("runs/few"))
     ap.add_argument("--section", default=None,
-                    help="write a part of the table into docs/RESULTS.md under its own markers, 'few_demos SECTION' "
+                    help="write a part of the table into docs/results/few-demos.md under its own markers, 'few_demos SECTION' "
                          "(without it a part goes to <out>/few_demos.md; the whole table always replaces 'few_demos')")
     add_backend_options(ap)
     args = ap.parse_args()
-    # only the whole table replaces RESULTS.md's: a run of some settings or groups would shrink it
+    # only the whole table replaces the page's: a run of some settings or groups would shrink it
     whole = (set(args.settings) == set(SETTINGS) and set(args.groups) == set(GROUPS) and args.reach
              and not args.methods)
     if whole and args.section:
@@ -252,7 +252,7 @@ def main() -> None:
     name = f"few_demos {args.section}" if args.section else "few_demos"  # never both: refused above
     doc = DOC if whole or args.section else args.out / "few_demos.md"
     write_section(name, "\n".join(lines), doc=doc)
-    print("wrote", doc, "" if whole or args.section else "(a part of the table: RESULTS.md takes the whole, every "
+    print("wrote", doc, "" if whole or args.section else "(a part of the table: docs/results/few-demos.md takes the whole, every "
           "setting and group with --reach, e.g. with --finished-only, or a part with --section)")
 
 

@@ -4,7 +4,7 @@
 
 One ``cli.py compare --methods bc`` per demonstration count (``runs/grasp_bc/<n>``, resumable):
 BC trained with 5 seeds on the expert's demonstrations, each scored on the held-out episodes in
-both modes. Writes its table into docs/RESULTS.md between this script's markers.
+both modes. Writes its table into docs/results/grasp.md between this script's markers.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from report import REPO, add_backend_options, heldout_iqm, machine, rerun_comman
 
 from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "grasp.md"
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ Each row rebuilds the envs with one setting changed and plays the experts on the
 of turn-valve and reach-turn-valve (seeds 1,000 on), counting a success only when the valve
 reached the goal with the grip kept. One more row applies the grasp tasks' pads to reach-valve's
 thesis variant, which is why they are not the reach and push tasks' model. Writes its table into
-docs/RESULTS.md between this script's markers.
+docs/results/grasp.md between this script's markers.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from bc2rl.envs.experts import make_expert
 from bc2rl.envs.robot import GRASP_PHYSICS
 from bc2rl.envs.rollout import run_episodes, wilson_interval
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "grasp.md"
 #: Row label → (GraspPhysics changes, the turn expert's lead in degrees or None for its default).
 ROWS: dict[str, tuple[dict, float | None]] = {
     "as shipped": ({}, None),

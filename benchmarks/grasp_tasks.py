@@ -6,7 +6,7 @@
 
 Each (task, reward) pair is one ``cli.py compare`` folder (``runs/grasp/<task>/<reward>``) with
 20 expert demonstrations and the default warm start; rerun the same command and finished runs are
-kept. The tables go into docs/RESULTS.md between this script's markers (one section per task),
+kept. The tables go into docs/results/grasp.md between this script's markers (one section per task),
 with the commands and the issue's targets checked:
 
 - sparse reward: BC→PPO ≥ 90 % held-out while PPO from scratch stays ≤ 20 % at the same budget;
@@ -21,9 +21,10 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import REPO, add_backend_options, heldout_iqm, machine, rerun_command, run_compare, steps, write_section
+from report import (REPO, add_backend_options, doc_link, heldout_iqm, machine, rerun_command, run_compare, steps,
+                    write_section)
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "grasp.md"
 REWARDS = ("sparse", "shaped")
 
 
@@ -92,7 +93,7 @@ def main() -> None:
             curves.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(args.out / task / reward / "curves.png", curves)
             commands.append(f"- {reward}: `python cli.py {shlex.join(cmd)}`; curves: "
-                            f"[{curves.name}](grasp/{curves.name})")
+                            f"[{curves.name}]({doc_link(curves, DOC)})")
         lines += ["", f"Held-out: {first['episodes_per_seed']} {first['mode']} episodes per seed from seed "
                   f"{first['first_seed']:,}. Each row's command:", "", *commands, ""]
         section = f"grasp_tasks {task}" + ("" if args.demos == 20 else f" {args.demos} demos")

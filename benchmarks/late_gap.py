@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "few-demos.md"
 BOOTSTRAP = 10_000
 #: The issue's bound on the final model's loss from its best checkpoint, in success-rate points.
 TARGET_POINTS = 3.0
@@ -101,7 +101,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", nargs="+", required=True, metavar="FOLDER:METHOD",
                     help="compare folders and the method whose runs to replay, e.g. runs/few/5-expert/offpolicy-decay:dqn_demo")
-    ap.add_argument("--no-write", action="store_true", help="print the table, leave docs/RESULTS.md as it is")
+    ap.add_argument("--no-write", action="store_true", help="print the table, leave docs/results/few-demos.md as it is")
     args = ap.parse_args()
     rows = []
     for spec in args.runs:

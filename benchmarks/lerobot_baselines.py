@@ -5,11 +5,11 @@
 Each task is one ``cli.py compare`` folder (``runs/lerobot/<task>``) running BC, BC→PPO and
 LeRobot's Diffusion policy (``lerobot-train`` with bc2rl.lerobot_env.train.CPU_SETTINGS) — and ACT
 with ``--methods bc bc_ppo lerobot_diffusion lerobot_act`` — on the random variant, with the settings
-of docs/RESULTS.md's demonstration-quality compare (``runs/quality/<task>/20_expert``). That
+of docs/results/demo-quality.md's demonstration-quality compare (``runs/quality/<task>/20_expert``). That
 compare's dataset and its BC and BC→PPO runs are copied when they exist (a compare is
 deterministic per seed, so rerunning them gives the same runs); rerun the same command and
 finished runs are kept. Every method's policy time per step is then measured on the same 20
-held-out episodes of seed 0's policy. The table goes into docs/RESULTS.md between this script's
+held-out episodes of seed 0's policy. The table goes into docs/results/lerobot-policies.md between this script's
 markers.
 """
 
@@ -22,7 +22,7 @@ from pathlib import Path
 from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, machine, rerun_command, run_compare,
                     write_section)
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "lerobot-policies.md"
 #: task → (PPO env steps, the compare whose BC and BC→PPO runs are reused).
 TASK_SETTINGS = {"reach-valve": (80_000, "runs/quality/reach-valve/20_expert"),
                  "push-valve": (20_000, "runs/quality/push-valve/20_expert")}

@@ -26,7 +26,7 @@ from report import REPO, add_backend_options, backend_args, machine, rerun_comma
 DOC = REPO / "docs" / "MAPS.md"
 HEADER = ("# Success maps\n\nWhere each policy succeeds, over the valve's parameters. Each section is written by "
           "`benchmarks/maps.py`; rerun the command beside it to refresh it.\n")
-#: The budgets of demo_quality's commands in docs/RESULTS.md, whose seed-0 policies are mapped.
+#: The budgets of demo_quality's commands in docs/results/demo-quality.md, whose seed-0 policies are mapped.
 BUDGETS = {"reach-valve": 80_000, "push-valve": 20_000}
 #: The handle-angle sweep of each task: beyond the training range on both sides.
 ANGLES = {"reach-valve": (-3.6, 0.6), "push-valve": (-0.45, 0.45)}

@@ -5,7 +5,7 @@ without the valve's pose (``observe_valve``) and the joint targets' lag (``obser
 
 Each row is a ``cli.py compare`` folder under ``runs/observation/<task>/`` (resumable): BC alone on
 push-valve; BC, BC→PPO and PPO from scratch on reach-valve. Held-out success, greedy and
-stochastic, IQM over seeds with 95 % intervals, goes into docs/RESULTS.md between this script's
+stochastic, IQM over seeds with 95 % intervals, goes into docs/results/observation.md between this script's
 markers, with how the greedy reach policies fail.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, steps, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "observation.md"
 SETTINGS: dict[str, dict[str, dict]] = {
     "reach-valve": {"valve pose + target lag (the random variant's)": {}, "valve pose, no target lag": {"observe_targets": False},
                     "neither": {"observe_valve": False, "observe_targets": False}},

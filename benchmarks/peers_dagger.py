@@ -17,7 +17,7 @@ The table gives the IQM over seeds with its 95 % interval and the expert-labelle
 bc2rl's HG-DAgger from ``benchmarks/corrections.py``'s runs when they are there. Resumable: a
 seed's finished run under ``runs/peers_dagger`` is kept (an unfinished one is run again: imitation's
 own checkpoints do not load on torch >= 2.6, whose torch.load loads weights only). The table goes into
-docs/RESULTS.md between this script's markers, the raw numbers into ``<out>/results.json``.
+docs/results/corrections.md between this script's markers, the raw numbers into ``<out>/results.json``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import numpy as np
 from peers import ExpertPolicy, LastObservation, demo_trajectories, expert_frames, require_imitation
 from report import REPO, bc_text, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "corrections.md"
 DEMOS = 20
 EPISODES_PER_ROUND = 5  # as benchmarks/corrections.py
 

@@ -17,7 +17,7 @@ target network every 10,000 steps, epsilon 1 → 0.05 over the first 10 %), the 
 the run. Curves: greedy success on the curve episodes (bc2rl's ``CurveCallback``, compare's 50
 episodes every 2,000 steps); final: greedy on the held-out episodes (bc2rl's ``evaluate``, 200
 per seed). Resumable: a finished run under ``runs/peers_sqil`` is kept. The table goes into
-docs/RESULTS.md between this script's markers (``peers_sqil``, or ``peers_sqil human`` for the
+docs/results/few-demos.md between this script's markers (``peers_sqil``, or ``peers_sqil human`` for the
 human-like demonstrations), the raw numbers into ``<out>/results.json`` (``results_human.json``).
 """
 
@@ -35,7 +35,7 @@ from bc2rl.envs.experts import EXPERT_STYLES
 from peers import demo_trajectories, expert_frames, require_imitation
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "few-demos.md"
 SPARSE = {"reward_mode": "sparse"}
 
 

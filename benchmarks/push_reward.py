@@ -6,7 +6,7 @@ Records 20 expert demonstrations of push-valve (random variant), trains BC on th
 BC→PPO (weights only) and PPO from scratch with ``push_min_improvement`` 0 (the thesis's
 +1 + 10·improvement on every new best, taken literally) and 0.05 (the default), in parallel
 processes. Reports, per run, the stochastic success on the fixed evaluation episodes and SB3's
-training-episode success and return at the start and the end. Writes a table into docs/RESULTS.md.
+training-episode success and return at the start and the end. Writes a table into docs/results/warm-start.md.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from report import machine, write_section
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
+DOC = Path(__file__).resolve().parent.parent / "docs" / "results" / "warm-start.md"
 
 
 def one(tmp: str, min_improvement: float, method: str, timesteps: int, seed: int) -> dict:

@@ -19,7 +19,7 @@ episodes on the emulated ``omx`` arm and replays each in the nominal simulator: 
 deviation a user's ``datasets replay`` would report.
 
 Resumable: every run and every evaluation is kept under ``--out`` and skipped when rerun. The table
-goes into docs/RESULTS.md between this script's markers, with the command that made it.
+goes into docs/results/reality-gap.md between this script's markers, with the command that made it.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from report import REPO, machine, rerun_command, write_section
 from bc2rl.envs import get_task
 from bc2rl.hardware import ARM_DEFAULT_KINDS, ARM_ENV_DEFAULTS, SIM_ENV_SETTINGS
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "reality-gap.md"
 RECIPES = ("bc", "bc_ppo", "sparse")
 LABELS = {"bc": "BC", "bc_ppo": "BC→PPO (shaped)", "sparse": "finetune's sparse default"}
 SPARSE = {"reward_mode": "sparse"}

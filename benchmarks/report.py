@@ -1,9 +1,10 @@
-"""What the benchmarks share: the machine line, writing a section of docs/BENCHMARKS.md or
-docs/RESULTS.md (leaving the other sections as they are), and running `cli.py compare`."""
+"""What the benchmarks share: the machine line, writing a section of docs/BENCHMARKS.md or of a results page
+under docs/results/ (leaving the other sections as they are), and running `cli.py compare`."""
 
 from __future__ import annotations
 
 import json
+import os
 import platform
 import re
 import shutil
@@ -16,7 +17,7 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 DOC = REPO / "docs" / "BENCHMARKS.md"
 HEADER = "# Benchmarks\n\nEach section is written by the script it names; rerun the command beside it to refresh it.\n"
-#: BC where a rare key decides (docs/RESULTS.md, "BC that keeps the rare keys"), as BCConfig fields:
+#: BC where a rare key decides (docs/results/few-demos.md, "BC that keeps the rare keys"), as BCConfig fields:
 #: the demonstrated key's log-likelihood, every demonstration trained on (no validation split).
 NLL_BC = {"loss": "nll", "val_fraction": 0}
 
@@ -44,6 +45,11 @@ def write_section(name: str, body: str, doc: Path = DOC, header: str = HEADER) -
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text(text)
     return doc
+
+
+def doc_link(target: Path, doc: Path) -> str:
+    """A link from the page ``doc`` to the file ``target`` (a plot under docs/), relative as MkDocs resolves it."""
+    return Path(os.path.relpath(target, doc.parent)).as_posix()
 
 
 #: Options that choose where jobs run, not what they compute: left out of the rerun command.

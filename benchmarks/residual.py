@@ -7,7 +7,7 @@ Each configuration is one ``cli.py compare`` folder (``runs/residual/<config>``)
 expert, PPO from scratch, BC (20 expert demonstrations), BC→PPO (the default warm start), and
 residual PPO over the expert and over BC (the compare's residual defaults: temperature 1, the
 critic alone for the first 5,000 steps); rerun the same command and finished runs are kept. The
-table goes into docs/RESULTS.md between this script's markers, with the issue's target checked
+table goes into docs/results/residual.md between this script's markers, with the issue's target checked
 where the expert is below 95 %: residual PPO over the expert ends above both the expert and PPO
 from scratch (held-out IQM over seeds) and reaches 90 % in ≤ 1/5 of scratch's steps.
 """
@@ -20,10 +20,10 @@ import shlex
 import shutil
 from pathlib import Path
 
-from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, machine, rerun_command, run_compare,
-                    steps, write_section)
+from report import (REPO, add_backend_options, copy_finished_runs, doc_link, heldout_iqm, machine, rerun_command,
+                    run_compare, steps, write_section)
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "residual.md"
 _WIDE = {"valve_x_range": [-0.03, 0.03], "valve_z_range": [-0.03, 0.03]}
 #: name → (task, env options on top of the random variant, in words, compare's residual options).
 CONFIGS: dict[str, tuple[str, dict, str, list[str]]] = {
@@ -117,7 +117,7 @@ def main() -> None:
         curves = REPO / "docs" / "residual" / f"{name}.png"
         curves.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(args.out / name / "curves.png", curves)
-        commands.append(f"- {name}: `python cli.py {shlex.join(cmd)}`; curves: [{curves.name}](residual/{curves.name})")
+        commands.append(f"- {name}: `python cli.py {shlex.join(cmd)}`; curves: [{curves.name}]({doc_link(curves, DOC)})")
     reused = [f"{n} (from {REUSES[n]})" for n in args.configs if n in REUSES]
     lines += ["", f"Held-out: {first['episodes_per_seed']} {first['mode']} episodes per seed from seed "
               f"{first['first_seed']:,}."

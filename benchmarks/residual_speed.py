@@ -9,7 +9,7 @@ from scratch and residual PPO over the expert only, the residual at each of ``--
 with ``--value-warmup`` env steps of the critic alone. Each configuration and temperature is one
 ``cli.py compare`` folder (``runs/residual_speed/<config>`` for the first temperature,
 ``<config>-t<T>`` for the others, resumable). The table goes into
-docs/RESULTS.md between this script's markers, with the issue's target: residual PPO over the
+docs/results/residual.md between this script's markers, with the issue's target: residual PPO over the
 expert ends above both the expert and PPO from scratch and reaches 90 % in ≤ 1/5 of scratch's
 steps.
 """
@@ -24,7 +24,7 @@ from report import (REPO, add_backend_options, copy_finished_runs, heldout_iqm, 
                     write_section)
 from residual import CONFIGS, compare_args, target
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "residual.md"
 METHODS = ("expert", "ppo", "residual_expert")
 
 

@@ -5,7 +5,7 @@
 
 For each compare folder (its dataset and its per-seed BC policies are reused) and seed, fine-tunes
 the BC policy with each stabiliser setting below on the same budget, hyper-parameters and
-evaluation episodes, in parallel processes, and writes a table into docs/RESULTS.md.
+evaluation episodes, in parallel processes, and writes a table into docs/results/warm-start.md.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ SETTINGS = {
     "warm-up 2k + ramp 4k + BC 0.1 constant": {"critic_warmup_steps": 2000, "actor_lr_ramp_steps": 4000,
                                                "bc_reg_weight": 0.1, "bc_reg_steps": 0},
 }
-DOC = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
+DOC = Path(__file__).resolve().parent.parent / "docs" / "results" / "warm-start.md"
 
 
 def one(folder: str, seed: int, name: str, timesteps: int) -> dict:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "sysid.md"
 #: How close (relative) a fitted parameter must come to the truth, and how much the deviation must fall.
 TARGET_ERROR, TARGET_REDUCTION = 0.20, 5.0
 

@@ -8,7 +8,7 @@ architecture; no pre-training, which does not change an update's cost), fills it
 ``learning_starts`` env steps, then times ``--updates`` of its
 own ``train`` (one gradient step each: a batch drawn half from the demonstrations, the loss, the
 backward pass, the target update). A run of few demonstrations makes one such step per env step
-(docs/RESULTS.md, "Few demonstrations"): the column "50,000 updates" is that run's training
+(docs/results/few-demos.md, "Few demonstrations"): the column "50,000 updates" is that run's training
 compute alone, on one core of an otherwise idle machine. Writes its table into docs/BENCHMARKS.md.
 """
 

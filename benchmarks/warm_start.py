@@ -7,7 +7,7 @@ epoch), fine-tunes with each warm-start preparation or regulariser below (``cli.
 ``runs/warm_start/<task>/``, resumable), and reports held-out success (IQM over seeds with 95 %
 intervals) and what SB3 logs over PPO's first updates (entropy, approx KL, clip fraction,
 explained variance, value loss; from each run's ``progress.csv``), beside PPO from scratch. The
-tables go into docs/RESULTS.md between this script's markers.
+tables go into docs/results/warm-start.md between this script's markers.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from report import REPO, add_backend_options, heldout_iqm, machine, run_compare, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "warm-start.md"
 #: Each preparation's compare options (flag → value) beyond the defaults of ``cli.py compare``.
 NO_TERM = {"bc_reg_weight": 0}
 SETTINGS: dict[str, dict] = {
