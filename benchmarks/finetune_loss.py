@@ -27,7 +27,7 @@ import numpy as np
 from late_gap import paired
 from report import REPO, machine, rerun_command, write_section
 
-DOC = REPO / "docs" / "RESULTS.md"
+DOC = REPO / "docs" / "results" / "few-demos.md"
 #: ``finetune``'s default budget (its --timesteps).
 DEFAULT_BUDGET = 100_000
 #: The targets, in success-rate points: the final model no more than this below its start, and below its best.
@@ -65,7 +65,7 @@ def _cells() -> dict[str, Cell]:
     out["reach-turn-sparse-20-recorded-sparse"] = Cell("reach-turn-valve", "sparse", recorded="sparse")
     out["reach-turn-sparse-20-ppo"] = Cell("reach-turn-valve", "sparse", method=("--algo", "ppo"))
     out["reach-turn-sparse-20-residual"] = Cell("reach-turn-valve", "sparse", method=("--residual", "bc"))
-    # candidates against the loss, each an option first (docs/RESULTS.md, "Does fine-tuning keep what it has?")
+    # candidates against the loss, each an option first (docs/results/few-demos.md, "Does fine-tuning keep what it has?")
     out["reach-turn-sparse-20-conservative"] = Cell("reach-turn-valve", "sparse", method=("--conservative-weight", "1.0"))
     out["reach-turn-sparse-20-anchor"] = Cell("reach-turn-valve", "sparse", method=("--anchor-weight", "1.0"))
     return out
@@ -175,7 +175,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/finetune_loss"))
     ap.add_argument("--budget", type=int, default=None,
                     help=f"The 1× budget, env steps (default: finetune's own, {DEFAULT_BUDGET:,}; less for a quick look).")
-    ap.add_argument("--no-write", action="store_true", help="print the tables, leave docs/RESULTS.md as it is")
+    ap.add_argument("--no-write", action="store_true", help="print the tables, leave docs/results/few-demos.md as it is")
     args = ap.parse_args()
     results = {}
     for name in args.cells:

@@ -9,7 +9,7 @@ gave sharper policies (entropy 0.08–0.18 nats against 0.2–0.29) that PPO imp
 makes no validation split of fewer than
 ``MIN_VAL_EPISODES`` episodes (an early stop on one episode's loss stops where one handle angle's
 loss turns, and costs a third of three demonstrations). Without a split it trains the whole
-budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/RESULTS.md
+budget: the training loss of two minibatches an epoch is too noisy to stop on. docs/results/bc.md
 ("BC's training budget", ``benchmarks/bc_budget.py``) measures both.
 """
 

@@ -36,7 +36,7 @@ LOSSES = ("mse", "nll")
 #: How BC weighs each demonstrated action's frames (Discrete actions): ``none`` as recorded (the
 #: thesis's MSE); ``sqrt`` and ``inverse`` by the inverse square root, or the inverse, of how often
 #: the action was demonstrated, so a rare key that decides the task (the gripper's close) is not
-#: drowned by the frequent joint keys around it. docs/RESULTS.md, "BC that keeps the rare keys".
+#: drowned by the frequent joint keys around it. docs/results/few-demos.md, "BC that keeps the rare keys".
 CLASS_WEIGHTINGS = {"none": 0.0, "sqrt": 0.5, "inverse": 1.0}
 
 

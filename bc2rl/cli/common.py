@@ -226,17 +226,17 @@ MODEL_ENV_KWARGS_HELP = ("Env options over the model's (and --variant's), as JSO
                          "(docs/guide/tasks.md, \"Env options\", lists them).")
 ENV_KWARGS_HELP = ("Env options on top of the variant's, as JSON, e.g. '{\"reward_mode\": \"sparse\"}' "
                    "(docs/guide/tasks.md, \"Env options\", lists them).")
-STABILISER_HELP = "(default: off; docs/RESULTS.md says why)"
+STABILISER_HELP = "(default: off; docs/results/warm-start.md says why)"
 BC_REG_WHEN_HELP = ("always | unfinished (only over a BC run cut short while its loss still fell, e.g. --epochs 1 "
                     "of bc: the term then finishes its training on the demonstrations).")
 BC_LOSS_HELP = ("mse (the thesis: on action probabilities or Gaussian means) | nll (the demonstrated action's "
                 "negative log-likelihood)")
 CLASS_WEIGHTING_HELP = ("Discrete actions: none (as demonstrated) | sqrt | inverse: each frame weighed by its "
                         "demonstrated action's frequency to that power, so rare keys (the gripper's) count.")
-BC_TERM_HELP = "(default: bc2rl.rl.training.STABILISER_DEFAULTS, BC's loss on the demonstrations; docs/RESULTS.md says why)"
+BC_TERM_HELP = "(default: bc2rl.rl.training.STABILISER_DEFAULTS, BC's loss on the demonstrations; docs/results/warm-start.md says why)"
 BC_REG_TARGET_HELP = ("what the BC term pulls toward: bc (the frozen BC policy's outputs) | demos (the demonstrated "
                       "actions: BC keeps training on them while PPO learns, as in DAPG).")
-WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/RESULTS.md says why)"
+WARM_START_HELP = "(default: bc2rl.rl.training.WARM_START_DEFAULTS; docs/results/warm-start.md says why)"
 RESIDUAL_TEMPERATURE_HELP = ("the base's logits are divided by this before the residual's are added "
                              "(below 1: rollouts keep closer to the base).")
 RESIDUAL_STD_HELP = "the residual's initial standard deviation (the residual's mean starts at 0)."

@@ -401,7 +401,7 @@ def finetune(
                                                    bool(init or dataset))
         if algo != "ppo":
             console.print(f"--algo {algo}: the reward is sparse and the actions Discrete, where DQN with the "
-                          "demonstrations kept measured best (docs/RESULTS.md, \"Few demonstrations\"); "
+                          "demonstrations kept measured best (docs/results/few-demos.md, \"Few demonstrations\"); "
                           "--algo ppo for PPO", highlight=False)
     if algo not in ALGOS:
         raise UserError(f"unknown --algo {algo!r}: choose {', '.join(ALGOS)}")

@@ -26,7 +26,7 @@ class GraspPhysics:
     """The contact model that lets the closed fingers hold the handle and turn it (grasp tasks).
 
     Each value was checked by changing it alone and playing the scripted experts on the grasp
-    tasks' random variants (``python benchmarks/grasp_physics.py``, docs/RESULTS.md, "What made
+    tasks' random variants (``python benchmarks/grasp_physics.py``, docs/results/grasp.md, "What made
     the grasp hold"):
 
     - ``lateral_friction`` of the finger pads and the handle: the pads' friction carries the

@@ -67,7 +67,7 @@ class TaskSpec:
     #: valve then varies, so the policy observes its pose (``observe_valve``), and the joint
     #: targets' lag (``observe_targets``), without which a greedy policy pressed against the handle
     #: cannot tell that it is held there: push policies stall, and reach policies stop short of the
-    #: grip point (docs/RESULTS.md, "What the policy must observe").
+    #: grip point (docs/results/observation.md, "What the policy must observe").
     random_kwargs: dict = field(default_factory=dict)
     #: Whether learning curves evaluate the greedy policy even when the policy does not observe the
     #: joint targets. Without them, greedy push policies (BC's and PPO's alike) lock into repeating

@@ -19,7 +19,7 @@ SETUP_FIXED_OPTIONS = ("valve_x_range", "valve_z_range", "valve_friction_range",
 #: ARM_DEFAULT_KINDS: a joint target's lag within 0.04 rad reads as 0 (a servo rests off its goal, where a
 #: sim-trained policy saw 0 at rest), and a step waits until no reading changes for 20 ms. Neither changes
 #: the simulator's defaults; on the emulated omx arms they bring reach-valve's recipes most of the way back
-#: and cost the grasp tasks' (docs/RESULTS.md, "The reality gap"), which run with the simulator's settings.
+#: and cost the grasp tasks' (docs/results/reality-gap.md, "The reality gap"), which run with the simulator's settings.
 #: ``--env-kwargs '{"target_lag_deadband": 0, "settle": "moving"}'`` turns them off. A policy trained with the
 #: servo model (its env options name an ``actuator``) observed a servo's lag already and gets none of them.
 ARM_ENV_DEFAULTS = {"target_lag_deadband": 0.04, "settle": "still"}

@@ -49,11 +49,11 @@ from bc2rl.rl.averaging import WeightAveraging, schedule_problem
 #: "Off-policy update cost"); None in a run recorded before them: the actor's, BC's architecture); DQN's
 #: ``q_from_bc`` and SAC's ``actor_from_bc``: the Q network or the actor starts from a BC run's actor; SAC's
 #: ``ent_coef``: None for SB3's "auto", or "auto_0.01" with ``actor_from_bc`` (SB3's initial 1 would widen the
-#: copied actor: docs/RESULTS.md, "SAC with its actor from BC"); DQN's ``conservative_weight``: CQL's
+#: copied actor: docs/results/few-demos.md, "SAC with its actor from BC"); DQN's ``conservative_weight``: CQL's
 #: regulariser (Kumar et al. 2020, CQL(H) for discrete actions) on every batch, 0 off; DQN's ``anchor_weight``:
 #: DQfD's margin loss on the online rows of every batch too, toward the greedy action of the Q network as
 #: the first online update found it (:meth:`DemoDQN.train`), 0 off. One gradient
-#: step per env step, of batch 128 for DQN: the settings measured in docs/RESULTS.md, "Few
+#: step per env step, of batch 128 for DQN: the settings measured in docs/results/few-demos.md, "Few
 #: demonstrations" (``benchmarks/few_demos.py``).
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     "dqn": {"learning_rate": 3e-4, "gamma": 0.99, "batch_size": 128, "buffer_size": 200_000, "learning_starts": 1_000,
@@ -75,7 +75,7 @@ ACTION_SPACE_OF = {"dqn": "Discrete", "sac": "Box"}
 def default_algo(env_kwargs: dict, demonstrations: bool) -> str:
     """The learner ``finetune`` uses when none is named: ``dqn`` where the trained env's reward is
     sparse, its actions Discrete and there are demonstrations to keep in every batch (there PPO
-    lowered the BC policy it started from and DQN with the demonstrations held it: docs/RESULTS.md,
+    lowered the BC policy it started from and DQN with the demonstrations held it: docs/results/few-demos.md,
     "Few demonstrations"); ``ppo`` otherwise (the thesis's learner, and every shaped-reward figure's)."""
     from bc2rl.envs.options import with_defaults
 
@@ -153,14 +153,14 @@ def resolve_offpolicy(algo: str, overrides: dict | None = None, env_kwargs: dict
 
 
 #: DQN's default ``average_last`` where its rate decays to 0: the second half of the run
-#: (docs/RESULTS.md, "Every method on the same demonstrations and budget").
+#: (docs/results/few-demos.md, "Every method on the same demonstrations and budget").
 AVERAGE_LAST = 0.5
 
 
 def decays_by_default(env_kwargs: dict | None) -> bool:
     """Whether DQN's learning rate decays to 0 by default: where the trained reward is sparse (there
     the final model held its level better than at a constant rate), not where it is shaped (on
-    reach-valve the decay stalled learning); docs/RESULTS.md, "Few demonstrations". SAC's stays
+    reach-valve the decay stalled learning); docs/results/few-demos.md, "Few demonstrations". SAC's stays
     constant (the decay was not measured on it)."""
     from bc2rl.envs.options import with_defaults
 

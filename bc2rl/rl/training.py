@@ -68,7 +68,7 @@ NO_STABILISERS = {k: 0 for k in STABILISED}
 #: training was cut short while its loss still fell (e.g. ``--epochs 1``), BC's own loss on the
 #: demonstrated actions (MSE, weight 5.0 decaying to 0 over 20,000 env steps) joins PPO's, so BC
 #: keeps training while PPO learns (DAPG's demo term); over a finished BC policy, nothing. In the
-#: demonstration matrix (5 seeds, docs/RESULTS.md) it took the 1-epoch policy to 90 % in 6,000
+#: demonstration matrix (5 seeds, docs/results/demo-quality.md) it took the 1-epoch policy to 90 % in 6,000
 #: steps on every seed on reach random, ending at 96.0 % (weight 1.0: 6,000–10,000 steps and 92.2 %),
 #: and in 3,600 on push random (weight 1.0: 4,800), where without it 1 seed of 5 got there in
 #: 40,000 on reach; over a finished BC policy it holds PPO near BC while it lasts and measured no

@@ -1,6 +1,6 @@
 """Warm start: the BC actor's parameters loaded into SB3 PPO and checked, then prepared for PPO.
 
-Two preparations, each measured in docs/RESULTS.md ("A warm start that keeps learning"):
+Two preparations, each measured in docs/results/warm-start.md ("A warm start that keeps learning"):
 
 - :func:`temper_actor`: an MSE-cloned softmax is nearly one-hot, so PPO's rollouts barely explore;
   dividing the logits by a temperature that reaches a target entropy keeps every greedy action and
