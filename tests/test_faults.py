@@ -188,3 +188,49 @@ def test_a_short_soak_ends_every_session_in_one_line_and_loses_no_saved_episode(
     assert all(s["lines"] == 1 for s in r["sessions"] if s["end"] == "fault")
     assert sum(r["injected"].values()) >= 5 and r["saved"] > 0
     assert r["readable"] == r["saved"] and not r["problem"]
+
+
+def _wait_for(check, seconds: float = 3.0):
+    deadline = time.monotonic() + seconds
+    while not check():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def test_the_serial_valve_sensor_rides_out_garbage_jumps_and_short_stops_and_a_long_stop_is_one_line(tmp_path):
+    import math
+
+    from bc2rl.hardware.emulated_sensor import SerialSensorEmulator
+    from bc2rl.hardware.emulator import ServoBusEmulator
+    from bc2rl.hardware.setup import SensorSetup
+    from bc2rl.hardware.valve_sensor import SensorFault, SerialLineSensor
+
+    valve = [30.0]  # degrees, as the operator's hand sets it
+    line = SensorSetup(type="serial", port=str(tmp_path / "valve"), baudrate=115_200,
+                       calibration=((100.0, 0.0), (700.0, 60.0)), timeout=0.3)
+    with SerialSensorEmulator(lambda: math.radians(valve[0]), line, link=str(tmp_path / "valve")) as emu, \
+            ServoBusEmulator([]) as bus:
+        assert emu.raw(30.0) == 400.0
+        sensor = SerialLineSensor(line)
+        try:
+            assert math.degrees(sensor.angle()) == pytest.approx(30.0)
+            schedule = [Fault("sensor_garbage", 0.0, duration=0.2), Fault("sensor_jump", 0.25, duration=0.2, delay=0.5),
+                        Fault("sensor_stop", 0.5, duration=0.2)]
+            with FaultInjector(bus, schedule, seed=1, sensor=emu) as injector:
+                readings = []
+                while injector._now() < 0.8:  # every fault shorter than the timeout: ridden out on the last good reading
+                    readings.append(math.degrees(sensor.angle()))
+                    time.sleep(0.01)
+            assert injector.injected["sensor_garbage"] == injector.injected["sensor_jump"] == 1
+            assert max(abs(r - 30.0) for r in readings) < 0.01 and sensor._bad > 0 and sensor.refused > 0
+            valve[0] = 32.0  # a real turn, slower than max_turn_rate, is followed
+            _wait_for(lambda: abs(math.degrees(sensor.angle()) - 32.0) < 0.01)
+            emu.stop_for(2.0)  # past the timeout: one line naming the port and the fix
+            time.sleep(0.4)
+            with pytest.raises(SensorFault, match=r"sent no good reading for 0.3 s .*check its cable") as e:
+                sensor.angle()
+            assert "\n" not in str(e.value)
+        finally:
+            sensor.close()
+        with pytest.raises(FaultError, match="sensor_stop needs a serial valve sensor"):
+            FaultInjector(bus, [Fault("sensor_stop", 1.0)])

@@ -575,7 +575,7 @@ def test_serial_line_valve_sensor(tmp_path):
         time.sleep(0.1)
         assert math.degrees(sensor.angle()) == pytest.approx(30.0)
         time.sleep(0.3)
-        with pytest.raises(SensorFault, match="sent no reading for 0.2 s"):
+        with pytest.raises(SensorFault, match="sent no good reading for 0.2 s"):
             sensor.angle()
     finally:
         sensor.close()

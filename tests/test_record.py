@@ -216,7 +216,10 @@ def _cli(*args, **kw):
     return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO, **kw)
 
 
-def test_sigkill_leaves_a_readable_dataset(tmp_path):
+@pytest.mark.parametrize("kind", ["SIGKILL", "SIGHUP"])
+def test_sigkill_or_a_closed_terminal_leaves_a_readable_dataset(tmp_path, kind):
+    """SIGKILL loses at most the episode under way; a hang-up (the operator's terminal closed) ends the
+    session as Ctrl-C does: the episode under way discarded, exit 130, not the hang-up's silent death."""
     ds_dir = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, str(REPO / "cli.py"), "record", "--task", "reach-valve", "--dataset",
                              str(ds_dir), "--episodes", "100000", "--source", "expert", "--no-display"],
@@ -228,9 +231,10 @@ def test_sigkill_leaves_a_readable_dataset(tmp_path):
             if side and len(side["episodes"]) >= 3:
                 break
             time.sleep(0.2)
-        os.kill(proc.pid, signal.SIGKILL)
+        os.kill(proc.pid, getattr(signal, kind))
     finally:
-        proc.wait()
+        code = proc.wait(timeout=60)
+    assert code == (-signal.SIGKILL if kind == "SIGKILL" else 130)
     ds = open_dataset(ds_dir)
     assert ds.num_episodes >= 3
     assert len(load_arrays(ds)["action"]) == ds.num_frames

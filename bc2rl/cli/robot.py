@@ -29,15 +29,50 @@ def load(spec: str):
 
 
 @contextlib.contextmanager
+def stop_signals():
+    """SIGHUP (the operator's terminal closed) and SIGTERM (`kill`, systemd) end a session as Ctrl-C does
+    (KeyboardInterrupt: the episode under way discarded, the arm stopped its documented way, the saved
+    episodes kept). After a hang-up the session's output goes to /dev/null: the terminal that would show
+    it is gone, and a write to it would fail mid-clean-up. A second signal during the clean-up is ignored."""
+    import os
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
+        yield
+        return
+    kinds = (signal.SIGHUP, signal.SIGTERM)
+
+    def stop(signum, frame) -> None:
+        for kind in kinds:
+            signal.signal(kind, signal.SIG_IGN)
+        if signum == signal.SIGHUP:
+            null = os.open(os.devnull, os.O_RDWR)
+            for fd in (0, 1, 2):
+                os.dup2(null, fd)
+            os.close(null)
+        raise KeyboardInterrupt
+
+    previous = {kind: signal.signal(kind, stop) for kind in kinds}
+    try:
+        yield
+    finally:
+        for kind, handler in previous.items():
+            signal.signal(kind, handler)
+
+
+@contextlib.contextmanager
 def robot_faults():
-    """Faults of the arm, its sensor or the operator's stop: one line and exit code 1 (data kept)."""
+    """Faults of the arm, its sensor or the operator's stop: one line and exit code 1 (data kept); a
+    hang-up or SIGTERM ends the session as Ctrl-C does (:func:`stop_signals`)."""
     from bc2rl.hardware.openmanipulator_x import RobotFault
     from bc2rl.hardware.setup import SetupError
     from bc2rl.hardware.valve_sensor import SensorFault
     from bc2rl.hardware.world import EmergencyStop
 
     try:
-        yield
+        with stop_signals():
+            yield
     except SetupError as e:
         raise UserError(str(e)) from None
     except (RobotFault, SensorFault, EmergencyStop) as e:
@@ -199,7 +234,8 @@ def load_reality(spec: str, seed: int | None) -> dict | None:
 def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default: the defaults)."),
             link: str = typer.Option("/tmp/omx", help="The emulated port: a symlink to its pseudo-terminal."),
             task: str = typer.Option("reach-valve", help="The task whose physics the simulated arm runs."),
-            valve_link: str | None = typer.Option(None, help="A valve encoder on its own bus: its port's symlink."),
+            valve_link: str | None = typer.Option(None, help="A valve encoder on its own bus, or a serial valve "
+                                                  "sensor: its port's symlink (the setup's valve.sensor.port)."),
             reality: str = typer.Option("ideal", help="The arm: ideal (PyBullet's ideal motors), omx (the documented "
                                         "servo model), worn (a stress profile) or an env-options file "
                                         "(docs/REAL.md, \"The actuator model\")."),
@@ -234,11 +270,14 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
                             response_delay=latency_ms / 1000)
     except ValueError as e:
         raise UserError(str(e)) from None
-    from bc2rl.hardware.faults import FaultError, FaultInjector, load_schedule
+    from bc2rl.hardware.faults import FAULT_KINDS, SENSOR_FAULTS, FaultError, FaultInjector, load_schedule
 
+    kinds = (*FAULT_KINDS, *SENSOR_FAULTS) if emu.sensor is not None else FAULT_KINDS
     try:
-        schedule = load_schedule(faults) if faults else []
+        schedule = load_schedule(faults, kinds) if faults else []
+        injector = FaultInjector(emu.bus, schedule, seed=fault_seed, sensor=emu.sensor) if schedule else None
     except FaultError as e:
+        emu.close()
         raise UserError(str(e)) from None
     stop = threading.Event()
 
@@ -247,14 +286,18 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
         stop.set()
 
     with emu:
-        injector = FaultInjector(emu.bus, schedule, seed=fault_seed, on_vanish=vanished).start() if schedule else None
         if injector is not None:
+            injector.on_vanish = vanished
+            injector.start()
             kinds = sorted({f.kind for f in schedule})
             console.print(f"injecting {len(schedule)} faults ({', '.join(kinds)}) from now, seeded {fault_seed}")
         arm_name = reality if reality_seed is None else f"{reality}, seed {reality_seed}"
         console.print(f"emulated OpenManipulator-X ({arm_name} arm{'' if speed == 1 else f', {speed:g}× real time'}) on "
                       f"[bold]{emu.port}[/] (IDs {sorted(s.arm.ids.values())}, {s.arm.baudrate} baud); in your setup "
                       f"file: arm.port: {emu.port}. Ctrl-C stops.")
+        for part, what in ((emu.valve_bus, "valve encoder's bus"), (emu.sensor, "serial valve sensor")):
+            if part is not None:
+                console.print(f"the {what} on [bold]{part.port}[/] (the setup's valve.sensor.port)")
         if emu.camera is not None:
             console.print(f"the valve camera's rendered frames at [bold]{emu.camera.address}[/] (LeRobot's ZMQ camera; "
                           "the setup's valve.sensor.camera)")

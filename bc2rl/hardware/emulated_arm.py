@@ -161,6 +161,11 @@ class SimulatedArm:
                 servo.set("Present_Current", int(round(current)))
                 servo.set("Moving", int(is_moving))
 
+    def valve_angle(self) -> float:
+        """The simulated handle's angle (rad), as a sensor on the axle reads it."""
+        with self.lock:
+            return float(self.world.valve_angle())
+
     # ------------------------------------------------------------------ the operator's hands
     def set_valve_angle(self, angle: float) -> None:
         """Turn the simulated handle to ``angle`` (rad), as the operator sets the real one by hand."""
@@ -206,8 +211,10 @@ class EmulatorHands(Operator):
 
 
 class EmulatedSetup:
-    """The emulator of a whole setup: the arm's bus on a pty (``port``), and a valve encoder on a bus
-    of its own where the setup puts it there; ``with EmulatedSetup(setup) as emu:`` runs it."""
+    """The emulator of a whole setup: the arm's bus on a pty (``port``), a valve encoder on a bus of
+    its own where the setup puts it there or a serial valve sensor on a pty of its own (``valve_link``: a
+    symlink to that bus or line), the valve camera's frames; ``with
+    EmulatedSetup(setup) as emu:`` runs it."""
 
     def __init__(self, setup: Setup, task: str = "reach-valve", link: str | None = None, speed: float = 1.0,
                  response_delay: float = 0.0, valve_link: str | None = None, reality: dict | None = None) -> None:
@@ -228,7 +235,16 @@ class EmulatedSetup:
         self.bus = ServoBusEmulator(self.arm.servos(), link=link, baudrate=setup.arm.baudrate,
                                     response_delay=response_delay)
         self.bus.plant = self.arm
-        self.valve_bus = None
+        self.valve_bus = self.sensor = None
+        if s.type == "serial":
+            from bc2rl.hardware.emulated_sensor import SerialSensorEmulator
+
+            try:
+                self.sensor = SerialSensorEmulator(self.arm.valve_angle, s, link=valve_link)
+            except ValueError:
+                self.bus.close()
+                self.arm.close()
+                raise
         if s.type == "dynamixel" and s.port not in (None, setup.arm.port):
             valve = EmulatedServo(s.id)
             self.valve_bus = ServoBusEmulator([valve], link=valve_link, baudrate=s.baudrate)
@@ -270,12 +286,15 @@ class EmulatedSetup:
         self.bus.start()
         if self.valve_bus is not None:
             self.valve_bus.start()
+        if self.sensor is not None:
+            self.sensor.start()
         if self.camera is not None:
             self.camera.start()
 
     def close(self) -> None:
-        if self.camera is not None:
-            self.camera.close()
+        for part in (self.camera, self.sensor):
+            if part is not None:
+                part.close()
         for bus in (self.bus, self.valve_bus):
             if bus is not None:
                 bus.close()

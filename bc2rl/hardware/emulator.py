@@ -388,6 +388,60 @@ _SPEEDS: dict[int, int] = {
 _ANSWERED_AT_LEVEL = {0: {Instruction.PING}, 1: {Instruction.PING, Instruction.READ}}
 
 
+def open_pty(speed: int) -> tuple[int, int, str]:
+    """A raw pseudo-terminal at termios ``speed``: (its master end, non-blocking; its slave end; the slave's name)."""
+    master, slave = pty.openpty()
+    try:
+        tty.setraw(master)
+        tty.setraw(slave)
+        attrs = termios.tcgetattr(slave)
+        attrs[4] = attrs[5] = speed
+        termios.tcsetattr(slave, termios.TCSANOW, attrs)
+        os.set_blocking(master, False)
+        return master, slave, os.ttyname(slave)
+    except BaseException:
+        os.close(master)
+        os.close(slave)
+        raise
+
+
+def termios_speed(baudrate: int) -> int:
+    """termios's constant for ``baudrate`` bps (ValueError where it has none)."""
+    speed = {bps: const for const, bps in _SPEEDS.items()}.get(baudrate)
+    if speed is None:
+        raise ValueError(f"no termios speed for {baudrate} bps")
+    return speed
+
+
+def make_link(target: str, link: str) -> str:
+    """Point the symlink ``link`` at the pty ``target`` (returned: ``link``); a stale link to a pty is
+    replaced, anything else refused (ValueError): a live link elsewhere is someone's real device."""
+    if os.path.lexists(link):
+        if not os.path.islink(link):
+            raise ValueError(f"{link} exists and is not a symlink: refusing to replace it")
+        current = os.readlink(link)
+        if os.path.exists(link) and not current.startswith("/dev/pts/"):
+            raise ValueError(f"{link} is a symlink to {current}, not to an emulator's pty: refusing to replace it")
+    # Made aside and renamed over: replacing a stale link is atomic for whoever opens it meanwhile.
+    tmp = f"{link}.{os.getpid()}.{threading.get_ident()}.tmp"
+    try:
+        os.symlink(target, tmp)
+        os.replace(tmp, link)
+    except OSError as e:
+        if os.path.islink(tmp):
+            os.unlink(tmp)
+        if isinstance(e, PermissionError):
+            raise ValueError(f"cannot create the symlink {link}: {e}") from e
+        raise
+    return link
+
+
+def remove_link(link: str | None, target: str) -> None:
+    """Remove the symlink ``link`` if it still points at ``target`` (another emulator may have taken it over)."""
+    if link and os.path.islink(link) and os.readlink(link) == target:
+        os.unlink(link)
+
+
 class ServoBusEmulator:
     """Servos on a pseudo-terminal; ``with ServoBusEmulator([EmulatedServo(11), ...]) as bus:`` serves them.
 
@@ -408,9 +462,7 @@ class ServoBusEmulator:
         response_delay: float = 0.0,
         plant: Plant | None = None,
     ) -> None:
-        speed = {bps: const for const, bps in _SPEEDS.items()}.get(baudrate)
-        if speed is None:
-            raise ValueError(f"no termios speed for {baudrate} bps")
+        speed = termios_speed(baudrate)
         self.lock = threading.RLock()
         self.response_delay = response_delay
         self.plant = plant
@@ -426,44 +478,16 @@ class ServoBusEmulator:
         self._closed = False
         self._link: str | None = None
 
-        self._master, self._slave = pty.openpty()
+        self._master, self._slave, self.slave_name = open_pty(speed)
         # Written to by close() to wake the serving thread's select().
         self._wake_r, self._wake_w = os.pipe()
         try:
-            tty.setraw(self._master)
-            tty.setraw(self._slave)
-            attrs = termios.tcgetattr(self._slave)
-            attrs[4] = attrs[5] = speed
-            termios.tcsetattr(self._slave, termios.TCSANOW, attrs)
-            os.set_blocking(self._master, False)
-            self.slave_name = os.ttyname(self._slave)
             if link is not None:
-                self._make_link(os.fspath(link))
+                self._link = make_link(self.slave_name, os.fspath(link))
         except BaseException:
             for fd in (self._master, self._slave, self._wake_r, self._wake_w):
                 os.close(fd)
             raise
-
-    def _make_link(self, link: str) -> None:
-        if os.path.lexists(link):
-            if not os.path.islink(link):
-                raise ValueError(f"{link} exists and is not a symlink: refusing to replace it")
-            target = os.readlink(link)
-            # A live link to something other than a pty is someone's real device: leave it.
-            if os.path.exists(link) and not target.startswith("/dev/pts/"):
-                raise ValueError(f"{link} is a symlink to {target}, not to an emulator's pty: refusing to replace it")
-        # Made aside and renamed over: replacing a stale link is atomic for whoever opens it meanwhile.
-        tmp = f"{link}.{os.getpid()}.{id(self)}.tmp"
-        try:
-            os.symlink(self.slave_name, tmp)
-            os.replace(tmp, link)
-        except OSError as e:
-            if os.path.islink(tmp):
-                os.unlink(tmp)
-            if isinstance(e, PermissionError):
-                raise ValueError(f"cannot create the symlink {link}: {e}") from e
-            raise
-        self._link = link
 
     # --- servos ------------------------------------------------------------------------------------------
     @property
@@ -524,8 +548,7 @@ class ServoBusEmulator:
             self._thread.join(timeout=5)
         for fd in (self._master, self._slave, self._wake_r, self._wake_w):
             os.close(fd)
-        if self._link and os.path.islink(self._link) and os.readlink(self._link) == self.slave_name:
-            os.unlink(self._link)
+        remove_link(self._link, self.slave_name)
         if self._error is not None:
             raise RuntimeError("the servo-bus emulator's thread failed") from self._error
 

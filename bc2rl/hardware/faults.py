@@ -9,7 +9,11 @@ A :class:`FaultInjector` works on a running :class:`~bc2rl.hardware.emulator.Ser
   daisy-chain connector), ``overload`` (the servo's Overload bit, and its torque off, as an XM430 does
   after seconds near its current limit), ``brownout`` (every servo reboots: torque off, RAM settings
   back to their power-on values, as on a sagging 12 V supply);
-- on the port: ``vanish`` (the adapter unplugged: the pty closes, the host's reads and writes fail).
+- on the port: ``vanish`` (the adapter unplugged: the pty closes, the host's reads and writes fail);
+- on a serial valve sensor (:class:`~bc2rl.hardware.emulated_sensor.SerialSensorEmulator`), for
+  ``duration``: ``sensor_stop`` (no lines), ``sensor_garbage`` (lines of random bytes), ``sensor_jump``
+  (its readings offset by ``delay`` × 360°, a wiper lifting off its track). A valve encoder going silent
+  is ``silent`` on its servo.
 
 A schedule is a list of :class:`Fault` (``at`` seconds after :meth:`FaultInjector.start`), written out
 or drawn by :func:`random_schedule` from a seed. :attr:`FaultInjector.injected` counts what happened.
@@ -28,6 +32,9 @@ from pathlib import Path
 PACKET_FAULTS = ("corrupt", "truncate", "stray", "late")
 SERVO_FAULTS = ("silent", "overload", "brownout")
 FAULT_KINDS = (*PACKET_FAULTS, *SERVO_FAULTS, "vanish")
+#: The serial valve sensor's faults, apart: a schedule drawn without ``kinds`` stays the arm's (seeded as before).
+SENSOR_FAULTS = ("sensor_stop", "sensor_garbage", "sensor_jump")
+ALL_KINDS = (*FAULT_KINDS, *SENSOR_FAULTS)
 #: The XM430's Hardware Error Status bit for an overload (e-Manual, address 70: bit 5).
 OVERLOAD_BIT = 0x20
 
@@ -50,8 +57,8 @@ class Fault:
     servo: int | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise FaultError(f"unknown fault {self.kind!r}: choose from {', '.join(FAULT_KINDS)}")
+        if self.kind not in ALL_KINDS:
+            raise FaultError(f"unknown fault {self.kind!r}: choose from {', '.join(ALL_KINDS)}")
         if self.at < 0 or self.duration < 0 or not 0 <= self.rate <= 1 or self.delay < 0:
             raise FaultError(f"fault {self.kind} at {self.at} s: at, duration and delay must be >= 0 and rate in [0, 1]")
 
@@ -76,15 +83,16 @@ def random_schedule(seed: int, seconds: float, kinds: tuple[str, ...] = FAULT_KI
     return sorted(out, key=lambda f: f.at)
 
 
-def load_schedule(spec: str) -> list[Fault]:
-    """A schedule from a JSON file (a list of faults' fields), or ``random:SEED:SECONDS[:EVERY]``."""
+def load_schedule(spec: str, kinds: tuple[str, ...] = FAULT_KINDS) -> list[Fault]:
+    """A schedule from a JSON file (a list of faults' fields), or ``random:SEED:SECONDS[:EVERY]`` drawing
+    faults of ``kinds``."""
     if spec.startswith("random:"):
         parts = spec.split(":")[1:]
         try:
             seed, seconds, *rest = int(parts[0]), float(parts[1]), *map(float, parts[2:3])
         except (ValueError, IndexError):
             raise FaultError(f"--faults {spec}: write random:SEED:SECONDS[:EVERY], e.g. random:0:1800:10") from None
-        return random_schedule(seed, seconds, every=rest[0] if rest else 10.0)
+        return random_schedule(seed, seconds, kinds, every=rest[0] if rest else 10.0)
     path = Path(spec)
     try:
         data = json.loads(path.read_text())
@@ -106,11 +114,15 @@ class FaultInjector:
     :meth:`start` to :meth:`stop`, seeded by ``seed`` (which packets a rate hits and how); ``on_vanish`` is
     called once a ``vanish`` fault has closed the port."""
 
-    def __init__(self, bus, schedule: list[Fault], seed: int = 0, on_vanish=None) -> None:
-        self.bus, self.schedule = bus, sorted(schedule, key=lambda f: f.at)
+    def __init__(self, bus, schedule: list[Fault], seed: int = 0, on_vanish=None, sensor=None) -> None:
+        self.bus, self.schedule, self.sensor = bus, sorted(schedule, key=lambda f: f.at), sensor
+        wanted = sorted({f.kind for f in self.schedule if f.kind in SENSOR_FAULTS})
+        if wanted and sensor is None:
+            raise FaultError(f"{', '.join(wanted)} need{'s' if len(wanted) == 1 else ''} a serial valve sensor: set "
+                             "valve.sensor.type: serial in the setup, or drop them from the schedule")
         self.on_vanish = on_vanish  # called once the port has vanished
         self.rng = random.Random(seed)
-        self.injected: dict[str, int] = {k: 0 for k in FAULT_KINDS}
+        self.injected: dict[str, int] = {k: 0 for k in ALL_KINDS}
         self.log: list[dict] = []
         self._t0: float | None = None
         self._stop = threading.Event()
@@ -182,6 +194,15 @@ class FaultInjector:
                     if self.on_vanish is not None:
                         self.on_vanish()
                     return
+                if fault.kind in SENSOR_FAULTS:
+                    if fault.kind == "sensor_stop":
+                        self.sensor.stop_for(fault.duration)
+                    elif fault.kind == "sensor_garbage":
+                        self.sensor.garble_for(fault.duration)
+                    else:
+                        self.sensor.jump_for(fault.duration, 360.0 * fault.delay * self.rng.choice((-1, 1)))
+                    self._note(fault, "valve sensor")
+                    continue
                 servos = self.bus.servos
                 servo = servos.get(fault.servo) or next(iter(servos.values()), None)
                 if servo is None:

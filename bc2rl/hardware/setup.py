@@ -73,7 +73,7 @@ class SensorSetup:
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     #: camera: the fiducial markers (bc2rl.envs.markers.MarkerLayout); None: the defaults
     markers: MarkerLayout | None = None
-    max_turn_rate: float = 360.0  # camera: deg/s; a reading that jumps faster than the valve can turn is refused
+    max_turn_rate: float = 360.0  # camera, serial: deg/s; a reading that jumps faster than the valve can turn is refused
 
     @property
     def layout(self) -> MarkerLayout:
@@ -192,9 +192,11 @@ def _sensor(data: Any, arm: ArmSetup) -> SensorSetup:
         if isinstance(e, SetupError):
             raise
         raise _fail("valve.sensor.calibration", f"{cal!r} is not two points", "write [[raw, degrees], [raw, degrees]]") from None
-    if cal[0][0] == cal[1][0]:
-        raise _fail("valve.sensor.calibration", "both points have the same raw reading",
+    if cal[0][0] == cal[1][0] or cal[0][1] == cal[1][1]:
+        raise _fail("valve.sensor.calibration", f"both points have the same {'raw reading' if cal[0][0] == cal[1][0] else 'angle'}",
                     "measure the readings at two different handle angles")
+    if "max_turn_rate" in d:
+        d["max_turn_rate"] = _number("valve.sensor.max_turn_rate", d["max_turn_rate"], 1, 10_000)
     if kind == "camera":
         d.update(_camera(d))
     sensor = SensorSetup(**{**d, "calibration": cal})
@@ -257,8 +259,6 @@ def _camera(d: dict) -> dict:
             out["markers"] = MarkerLayout(**{k: tuple(v) if isinstance(v, list) else v for k, v in m.items()})
         except (MarkerError, TypeError) as e:
             raise _fail("valve.sensor.markers", str(e), "see docs/REAL.md, \"A camera for the valve\"") from None
-    if "max_turn_rate" in d:
-        out["max_turn_rate"] = _number("valve.sensor.max_turn_rate", d["max_turn_rate"], 1, 10_000)
     return out
 
 

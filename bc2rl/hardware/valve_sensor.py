@@ -107,7 +107,10 @@ def parse_line(line: str) -> float | None:
 
 class SerialLineSensor(ValveSensor):
     """A microcontroller printing readings line by line (see the module's docstring); a thread keeps
-    the latest, and a reading older than the setup's ``timeout`` is a fault."""
+    the latest good one, and a good reading older than the setup's ``timeout`` is a fault. A line
+    without a number is skipped, and a reading that jumps from the last good one faster than the
+    valve can turn (``max_turn_rate``) is refused, as the camera's are: noise that parses as a number,
+    or a wiper lifting off its track."""
 
     kind = "serial"
 
@@ -122,8 +125,8 @@ class SerialLineSensor(ValveSensor):
             self.serial = serial.Serial(sensor.port, sensor.baudrate, timeout=0.05)
         except (serial.SerialException, OSError) as e:
             raise SensorFault(f"cannot open the valve sensor's port {sensor.port} ({e.strerror or e}): check the port") from None
-        self._latest: tuple[float, float] | None = None  # (raw, monotonic time)
-        self._bad = 0
+        self._latest: tuple[float, float] | None = None  # (degrees, monotonic time) of the last good reading
+        self._bad = self.refused = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True, name="valve-sensor")
         self._thread.start()
@@ -138,11 +141,21 @@ class SerialLineSensor(ValveSensor):
             buf += chunk
             *lines, buf = buf.split(b"\n")
             for line in lines:
-                raw = parse_line(line.decode(errors="replace"))
-                if raw is None:
-                    self._bad += 1
-                else:
-                    self._latest = (raw, time.monotonic())
+                self.take(parse_line(line.decode(errors="replace")), time.monotonic())
+
+    def take(self, raw: float | None, now: float) -> None:
+        """One line's reading (None: no number on it) at time ``now``: kept where it is no faster than the
+        valve turns from the last good one."""
+        if raw is None:
+            self._bad += 1
+            return
+        degrees = self.degrees(raw)
+        if self._latest is not None:
+            last, then = self._latest
+            if abs(degrees - last) > self.setup.max_turn_rate * (now - then) + JUMP_SLACK_DEG:
+                self.refused += 1
+                return
+        self._latest = (degrees, now)
 
     def degrees(self, raw: float) -> float:
         return self.scale * raw + self.offset
@@ -151,11 +164,16 @@ class SerialLineSensor(ValveSensor):
         deadline = time.monotonic() + self.setup.timeout
         while self._latest is None and time.monotonic() < deadline:
             time.sleep(0.005)
-        if self._latest is None or time.monotonic() - self._latest[1] > self.setup.timeout:
-            raise SensorFault(f"the valve sensor on {self.setup.port} sent no reading for {self.setup.timeout:g} s"
-                              + (f" ({self._bad} unreadable lines)" if self._bad else "")
-                              + ": check it prints one number per line (docs/REAL.md)")
-        return math.radians(self.degrees(self._latest[0]))
+        latest = self._latest
+        if latest is None or time.monotonic() - latest[1] > self.setup.timeout:
+            why = [f"{self._bad} unreadable lines"] if self._bad else []
+            why += [f"{self.refused} readings refused as jumps faster than max_turn_rate "
+                    f"{self.setup.max_turn_rate:g}°/s"] if self.refused else []
+            gone = "" if self._thread.is_alive() else ", and its port is gone"
+            raise SensorFault(f"the valve sensor on {self.setup.port} sent no good reading for {self.setup.timeout:g} s"
+                              + (f" ({'; '.join(why)})" if why else "") + gone
+                              + ": check its cable and that it prints one number per line (docs/REAL.md)")
+        return math.radians(latest[0])
 
     def close(self) -> None:
         self._stop.set()
@@ -242,7 +260,8 @@ class CameraSensor(ValveSensor):
             pass
 
 
-#: A camera reading may move this much (degrees) beyond what max_turn_rate allows: the reading's own noise.
+#: A reading (the camera's, the serial sensor's) may move this much (degrees) beyond what max_turn_rate allows:
+#: its own noise.
 JUMP_SLACK_DEG = 2.0
 
 

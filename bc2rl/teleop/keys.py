@@ -169,7 +169,10 @@ class TerminalKeySource(KeySource):
         return _ESCAPES.get(ch + second + third)
 
     def close(self) -> None:
-        self._termios.tcsetattr(self.fd, self._termios.TCSADRAIN, self._saved)
+        try:
+            self._termios.tcsetattr(self.fd, self._termios.TCSADRAIN, self._saved)
+        except self._termios.error:  # the terminal is gone (hung up): nothing is left to restore
+            pass
 
 
 class PynputKeySource(KeySource):
