@@ -11,7 +11,6 @@ webcam's (:func:`bc2rl.envs.markers.webcam_frame`). Rendered images, not a real 
 from __future__ import annotations
 
 import json
-import threading
 import time
 from dataclasses import replace
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from bc2rl.envs.markers import CameraModel, view_of_valve, webcam_frame
 from bc2rl.envs.robot import axle_half_length
+from bc2rl.hardware.emulator import Periodic
 from bc2rl.hardware.setup import SensorSetup, Setup, zmq_address
 
 #: How often the emulated camera renders a frame, at most (frames per second); the setup's fps caps it.
@@ -32,7 +32,7 @@ def render_model(sensor: SensorSetup) -> CameraModel:
     return replace(sensor.camera_model(), distortion=(0.0,) * 5)  # the renderer draws a pinhole image
 
 
-class FrameServer:
+class FrameServer(Periodic):
     """Renders ``arm``'s world (a :class:`bc2rl.hardware.emulated_arm.SimulatedArm` built with the
     setup's markers) and publishes each frame on the setup's ``zmq://`` address, in a thread."""
 
@@ -43,7 +43,7 @@ class FrameServer:
         self.host, self.port, self.name = zmq_address(str(sensor.camera))
         self.arm, self.model = arm, render_model(sensor)
         self.view = view_of_valve(setup.valve.axle, -axle_half_length(), sensor.layout)
-        self.period = 1.0 / min(FRAME_RATE, sensor.fps)
+        self.period, self.thread_name = 1.0 / min(FRAME_RATE, sensor.fps), "emulated-camera"
         self.frames = 0
         self._rng = np.random.default_rng(seed)
         self._context = zmq.Context()
@@ -55,8 +55,6 @@ class FrameServer:
             self._context.destroy(linger=0)
             raise ValueError(f"the emulated camera cannot serve on {sensor.camera} ({e}): give valve.sensor.camera "
                              "another port") from None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     @property
     def address(self) -> str:
@@ -68,26 +66,14 @@ class FrameServer:
             image = self.arm.world.marker_camera_image(self.model, *self.view)
         return webcam_frame(image, self._rng)
 
-    def _run(self) -> None:
+    def tick(self) -> None:
         from lerobot.cameras.zmq.image_server import encode_image
 
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            image = self.frame()
-            self._socket.send_string(json.dumps({"timestamps": {self.name: time.time()},
-                                                 "images": {self.name: encode_image(image)}}))
-            self.frames += 1
-            next_t += self.period
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
-
-    def start(self) -> "FrameServer":
-        self._thread = threading.Thread(target=self._run, daemon=True, name="emulated-camera")
-        self._thread.start()
-        return self
+        self._socket.send_string(json.dumps({"timestamps": {self.name: time.time()},
+                                             "images": {self.name: encode_image(self.frame())}}))
+        self.frames += 1
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
+        self.stop_ticking()
         self._socket.close(linger=0)
         self._context.term()

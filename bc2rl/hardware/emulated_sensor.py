@@ -16,14 +16,14 @@ import threading
 import time
 from collections.abc import Callable
 
-from bc2rl.hardware.emulator import make_link, open_pty, remove_link, termios_speed
+from bc2rl.hardware.emulator import Periodic, make_link, open_pty, remove_link, termios_speed
 from bc2rl.hardware.setup import SensorSetup
 
 #: Lines a second: the thesis's valve was read through an ADC at 100 Hz.
 LINE_RATE = 100.0
 
 
-class SerialSensorEmulator:
+class SerialSensorEmulator(Periodic):
     """The setup's serial valve sensor on a pty (``link``: a symlink to it, e.g. the setup's
     ``valve.sensor.port``), printing the raw reading of ``angle()`` (rad) ``rate`` times a second."""
 
@@ -31,13 +31,11 @@ class SerialSensorEmulator:
                  rate: float = LINE_RATE, seed: int = 0) -> None:
         (r0, a0), (r1, a1) = sensor.calibration
         self._raw_per_degree, self._r0, self._a0 = (r1 - r0) / (a1 - a0), r0, a0
-        self.angle, self.rate = angle, rate
+        self.angle, self.period, self.thread_name = angle, 1.0 / rate, "emulated-valve-sensor"
         self.rng = random.Random(seed)
         self._stopped_until = self._garbled_until = self._jumped_until = 0.0
         self._jump = 0.0  # degrees added to the readings while they jump
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._master, self._slave, self.slave_name = open_pty(termios_speed(sensor.baudrate))
         self._link = None
         try:
@@ -84,30 +82,19 @@ class SerialSensorEmulator:
             jump = self._jump if now < self._jumped_until else 0.0
         return f"A {self.raw(math.degrees(self.angle()) + jump):.2f}\n".encode()
 
-    def _run(self) -> None:
-        period, next_t = 1.0 / self.rate, time.monotonic()
-        while not self._stop.is_set():
-            line = self._line(time.monotonic())
-            if line is not None:
-                try:
-                    os.write(self._master, line)
-                except BlockingIOError:  # nobody reads and the pty's buffer is full: the line is lost, as on a wire
-                    pass
-                except OSError:  # the pty is gone (closed under us)
-                    return
-            next_t += period
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
-
-    def start(self) -> SerialSensorEmulator:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, daemon=True, name="emulated-valve-sensor")
-            self._thread.start()
-        return self
+    def tick(self) -> bool:
+        line = self._line(time.monotonic())
+        if line is not None:
+            try:
+                os.write(self._master, line)
+            except BlockingIOError:  # nobody reads and the pty's buffer is full: the line is lost, as on a wire
+                pass
+            except OSError:  # the pty is gone (closed under us)
+                return False
+        return True
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
+        self.stop_ticking()
         for fd in (self._master, self._slave):
             try:
                 os.close(fd)

@@ -388,6 +388,37 @@ _SPEEDS: dict[int, int] = {
 _ANSWERED_AT_LEVEL = {0: {Instruction.PING}, 1: {Instruction.PING, Instruction.READ}}
 
 
+class Periodic:
+    """A daemon thread calling :meth:`tick` every ``period`` s on a fixed schedule (a late tick does not
+    shift the next ones) from :meth:`start` until :meth:`stop_ticking`, or until a tick returns False."""
+
+    period = 0.1
+    thread_name = "emulated-device"
+
+    def tick(self) -> bool | None:
+        raise NotImplementedError
+
+    def _ticks(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if self.tick() is False:
+                return
+            next_t += self.period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def start(self):
+        if getattr(self, "_thread", None) is None:
+            self._stop = threading.Event()
+            self._thread = threading.Thread(target=self._ticks, daemon=True, name=self.thread_name)
+            self._thread.start()
+        return self
+
+    def stop_ticking(self, timeout: float = 2.0) -> None:
+        if getattr(self, "_thread", None) is not None:
+            self._stop.set()
+            self._thread.join(timeout=timeout)
+
+
 def open_pty(speed: int) -> tuple[int, int, str]:
     """A raw pseudo-terminal at termios ``speed``: (its master end, non-blocking; its slave end; the slave's name)."""
     master, slave = pty.openpty()
