@@ -258,6 +258,12 @@ def test_calibrate_camera_then_locate_write_the_camera_and_the_axle_into_the_set
     assert "+20." in result.output or "+19." in result.output  # the handle's angle, as the camera reads it
     axle = yaml.safe_load(path.read_text())["valve"]["axle"]
     assert 1000 * math.dist(axle, VALVE_CENTRE) < 5.0
+    # a handle marker glued 20° turned: --upright takes this pose as upright, and it then reads 0°
+    result = CliRunner().invoke(app, ["robot", "locate", str(path), "--frames", "5", "--write", "--upright"])
+    assert result.exit_code == 0, result.output
+    assert math.degrees(load_setup(path).valve.sensor.layout.handle_zero) == pytest.approx(20.0, abs=1.0)
+    result = CliRunner().invoke(app, ["robot", "locate", str(path), "--frames", "5"])
+    assert result.exit_code == 0 and ("+0.0°" in result.output or "-0.0°" in result.output), result.output
 
 
 def test_the_valve_camera_option_observes_the_valve_through_rendered_markers_and_replays():

@@ -114,7 +114,10 @@ def calibrate_camera_cmd(setup: str = typer.Argument(..., help="Setup file with 
 def locate(setup: str = typer.Argument(..., help="Setup file with a camera sensor."),
            frames: int = typer.Option(30, min=3, help="Valid frames to average."),
            write: bool = typer.Option(False, "--write", help="Write the located axle into the setup file "
-                                                              "(valve.axle; the old file kept as .bak).")) -> None:
+                                                              "(valve.axle; the old file kept as .bak)."),
+           upright: bool = typer.Option(False, "--upright", help="The handle is upright now: with --write, also "
+                                        "write valve.sensor.markers.handle_zero so that this pose reads 0° (a "
+                                        "handle marker glued turned).")) -> None:
     """Measure the valve's axle in the robot base's frame (and the handle's angle) from the base and valve
     markers, in place of a tape measure."""
     import numpy as np
@@ -153,9 +156,16 @@ def locate(setup: str = typer.Argument(..., help="Setup file with a camera senso
     spread = 1000 * np.max(np.abs(np.array(axles) - (x, z)))
     console.print(f"axle at X {x:.4f}, Z {z:.4f} m from the robot base (frames within {spread:.1f} mm of it); handle at "
                   f"{math.degrees(float(np.median(angles))):+.1f}° (0 upright, + away from the arm)")
+    # the reading is the marker's turn less handle_zero: this pose reads 0 once handle_zero takes the rest of it
+    zero = round(s.valve.sensor.layout.handle_zero + float(np.median(angles)), 4)
+    if upright and not write:
+        console.print(f"with --write: valve.sensor.markers.handle_zero: {zero} (rad), so that this pose reads 0°")
     if write:
         try:
             update_setup_file(s.path, ("valve",), {"axle": [round(float(x), 4), round(float(z), 4)]})
+            if upright:
+                update_setup_file(s.path, ("valve", "sensor", "markers"), {"handle_zero": zero})
         except SetupError as e:
             raise UserError(str(e)) from None
-        console.print(f"wrote valve.axle into {s.path} (the old file: {s.path}.bak)")
+        console.print(f"wrote valve.axle{' and valve.sensor.markers.handle_zero' if upright else ''} into {s.path} "
+                      f"(the old file: {s.path}.bak)")

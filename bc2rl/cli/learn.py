@@ -275,10 +275,8 @@ def finetune(
                                      "are the demonstrations and its architecture the networks')."),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of training."),
-    select: str = typer.Option("final", help="The model the run names (its folder opens it, `eval RUN` "
-                               "evaluates it): final (the last weights) | best (the curve's best checkpoint, "
-                               "best_model.zip, chosen on the curve's own evaluation seeds; the final weights stay "
-                               "beside it)."),
+    select: str = typer.Option("final", help="The model the run's folder names: final (its last weights) | best "
+                               "(its curve's best checkpoint, on the curve's own seeds)."),
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
