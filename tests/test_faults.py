@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from bc2rl.hardware.faults import FAULT_KINDS, Fault, FaultError, FaultInjector, load_schedule, random_schedule
 
@@ -234,3 +237,72 @@ def test_the_serial_valve_sensor_rides_out_garbage_jumps_and_short_stops_and_a_l
             sensor.close()
         with pytest.raises(FaultError, match="sensor_stop needs a serial valve sensor"):
             FaultInjector(bus, [Fault("sensor_stop", 1.0)])
+
+
+@pytest.fixture(scope="module")
+def connected(tmp_path_factory):
+    """One emulated arm and the driver connected to it, for the generated answers below."""
+    from test_hardware import _write_setup
+
+    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
+    from bc2rl.hardware.emulated_arm import EmulatedSetup
+    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
+    from bc2rl.hardware.setup import load_setup
+
+    root = tmp_path_factory.mktemp("answers")
+    setup = load_setup(_write_setup(root / "omx.yaml", str(root / "omx"), root / "cal"))
+    emu = EmulatedSetup(setup, task="reach-valve", link=str(root / "omx"))
+    emu.start()
+    emu.calibrate(setup)
+    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm))
+    robot.connect(calibrate=False)
+    yield emu, robot
+    try:
+        robot.disconnect()
+    finally:
+        emu.close()
+
+
+_answer = st.one_of(
+    st.tuples(st.just("bytes"), st.binary(max_size=40)),  # anything on the line in its place
+    st.tuples(st.just("flip"), st.integers(0, 63), st.integers(1, 255)),  # the servo's own answer, one byte damaged
+    st.tuples(st.just("cut"), st.integers(0, 63)),  # the servo's own answer, cut short
+    st.tuples(st.just("packet"), st.integers(0, 0xFD), st.integers(0, 0xFF), st.binary(max_size=12)),  # a good CRC
+)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(st.lists(_answer, min_size=1, max_size=4), st.sampled_from(["positions", "errors"]))
+def test_any_answer_on_the_bus_is_read_or_refused_in_one_line(connected, answers, read):
+    """The driver's status handling through dynamixel-sdk over the pty: the first answers to a read replaced by
+    generated ones (noise, the servo's own damaged or cut short, well-formed packets of any ID, error and
+    length); the read gives finite values or the documented one-line RobotFault, never anything else."""
+    from bc2rl.hardware.openmanipulator_x import RobotFault
+    from bc2rl.hardware.protocol import status_packet
+
+    emu, robot = connected
+    queue = list(answers)
+
+    def tamper(delay, packet):
+        if not queue:
+            return delay, packet
+        kind, *args = queue.pop(0)
+        if kind == "bytes":
+            return delay, args[0]
+        if kind == "flip":
+            i = args[0] % len(packet)
+            return delay, packet[:i] + bytes([packet[i] ^ args[1]]) + packet[i + 1:]
+        if kind == "cut":
+            return delay, packet[: args[0] % len(packet)]
+        return delay, status_packet(*args)
+
+    emu.bus.tamper = tamper
+    try:
+        got = robot.present_positions() if read == "positions" else robot.check_errors()
+    except RobotFault as e:
+        assert "\n" not in str(e) and str(e)
+    else:
+        assert got is None or all(math.isfinite(v) for v in got.values())
+    finally:
+        emu.bus.tamper = None
+        robot._drain()  # what a generated answer left on the line is not the next example's
