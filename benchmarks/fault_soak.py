@@ -47,13 +47,28 @@ def power_cycle(emu) -> None:
             emu.bus.torque_lost(servo)
 
 
-def _setup(root: Path):
+#: The serial valve sensor of ``--sensor serial``: a potentiometer read through an ADC, two calibration points.
+SERIAL_SENSOR = {"type": "serial", "calibration": [[100.0, 0.0], [700.0, 60.0]], "timeout": 0.5, "baudrate": 115200}
+#: The stops' lines, by the faults that end a session that way (the first whose words a line holds).
+STOPPED_BY = (("reports overload", ("overload",)), ("torque off", ("brownout",)), ("is gone", ("vanish",)),
+              ("valve sensor", ("sensor_stop", "sensor_garbage", "sensor_jump")),
+              ("answer", ("corrupt", "truncate", "stray", "late", "silent")))
+
+
+def stopped_by(line: str) -> tuple[str, ...]:
+    """The fault kinds a documented stop's line is the end of (none for another line)."""
+    return next((kinds for words, kinds in STOPPED_BY if words in line), ())
+
+
+def _setup(root: Path, sensor: str = "none"):
     import yaml
 
     from bc2rl.hardware.setup import load_setup
 
-    (root / "omx.yaml").write_text(yaml.safe_dump({"arm": {"port": str(root / "omx"), "calibration_dir": str(root / "cal"),
-                                                           "latency_timer_ms": 50}}))
+    data = {"arm": {"port": str(root / "omx"), "calibration_dir": str(root / "cal"), "latency_timer_ms": 50}}
+    if sensor == "serial":
+        data["valve"] = {"sensor": {**SERIAL_SENSOR, "port": str(root / "valve")}}
+    (root / "omx.yaml").write_text(yaml.safe_dump(data))
     return load_setup(root / "omx.yaml")
 
 
@@ -61,7 +76,8 @@ def _emulator(setup, root: Path):
     from bc2rl.envs.actuator import reality_options
     from bc2rl.hardware.emulated_arm import EmulatedSetup
 
-    emu = EmulatedSetup(setup, task=TASK, link=str(root / "omx"), reality=reality_options("omx"))
+    emu = EmulatedSetup(setup, task=TASK, link=str(root / "omx"), reality=reality_options("omx"),
+                        valve_link=str(root / "valve") if setup.valve.sensor.type == "serial" else None)
     emu.start()
     return emu
 
@@ -102,23 +118,28 @@ def session(setup, emu, dataset: Path, seed: int, episodes: int = SESSION_EPISOD
     return out
 
 
-def soak(minutes: float, seed: int, every: float, root: Path, episodes: int = SESSION_EPISODES) -> dict:
+def soak(minutes: float, seed: int, every: float, root: Path, episodes: int = SESSION_EPISODES,
+         sensor: str = "none") -> dict:
     from bc2rl.datasets.lerobot_io import load_arrays, open_dataset
-    from bc2rl.hardware.faults import FAULT_KINDS, FaultInjector, random_schedule
+    from bc2rl.hardware.faults import FAULT_KINDS, SENSOR_FAULTS, FaultInjector, random_schedule
 
-    setup = _setup(root)
+    setup = _setup(root, sensor)
     dataset = root / "soak"
-    schedule = random_schedule(seed, 60 * minutes, kinds=FAULT_KINDS, every=every)
+    kinds = (*FAULT_KINDS, *SENSOR_FAULTS) if sensor == "serial" else FAULT_KINDS
+    schedule = random_schedule(seed, 60 * minutes, kinds=kinds, every=every)
     planned = Counter(f.kind for f in schedule)
     emu = _emulator(setup, root)
     emu.calibrate(setup)
     vanished = []
-    injector = FaultInjector(emu.bus, schedule, seed=seed, on_vanish=lambda: vanished.append(time.monotonic())).start()
+    injector = FaultInjector(emu.bus, schedule, seed=seed, on_vanish=lambda: vanished.append(time.monotonic()),
+                             sensor=emu.sensor).start()
     injected = Counter()
     sessions, end = [], time.monotonic() + 60 * minutes
     k = 0
     while time.monotonic() < end:
+        before = Counter(injector.injected)
         sessions.append(session(setup, emu, dataset, seed + 1000 * k, episodes))
+        sessions[-1]["hit"] = sorted(kind for kind, n in (Counter(injector.injected) - before).items() if n)
         k += 1
         if vanished:  # the adapter plugged back in: the port comes back under its name, the schedule goes on
             injected.update(injector.injected)
@@ -127,7 +148,7 @@ def soak(minutes: float, seed: int, every: float, root: Path, episodes: int = SE
             emu.close()
             emu = _emulator(setup, root)
             schedule = [replace(f, at=round(f.at - elapsed, 3)) for f in schedule if f.at > elapsed and f.kind != "vanish"]
-            injector = FaultInjector(emu.bus, schedule, seed=seed + k).start()
+            injector = FaultInjector(emu.bus, schedule, seed=seed + k, sensor=emu.sensor).start()
             vanished.clear()
         elif sessions[-1]["end"] == "fault" and "power-cycle" in sessions[-1]["line"].lower():
             power_cycle(emu)  # as the line asks; after a brown-out the next session sets the servos up again itself
@@ -157,12 +178,20 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--every", type=float, default=10.0, help="Seconds between faults, on average.")
+    ap.add_argument("--sensor", default="none", choices=("none", "serial"),
+                    help="serial: the setup has a serial valve sensor, and its faults join the schedule")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        r = soak(args.minutes, args.seed, args.every, Path(tmp))
+        r = soak(args.minutes, args.seed, args.every, Path(tmp), sensor=args.sensor)
     ends = Counter(s["end"] for s in r["sessions"])
-    lines = ["| fault | injected |", "|---|---:|"]
-    lines += [f"| {kind} | {n} |" for kind, n in sorted(r["injected"].items())]
+    lines = ["| fault | injected | sessions it hit | sessions ended by its kind of stop | sessions that rode it out |",
+             "|---|---:|---:|---:|---:|"]
+    for kind, n in sorted(r["injected"].items()):
+        if not n:
+            continue
+        hit = [s for s in r["sessions"] if kind in s.get("hit", ())]
+        ended = [s for s in hit if s["end"] == "fault" and kind in stopped_by(s["line"])]
+        lines.append(f"| {kind} | {n} | {len(hit)} | {len(ended)} | {len(hit) - len(ended)} |")
     lines += ["", "| sessions | ended by a documented stop | tracebacks | episodes saved | readable in the dataset "
               "| frames read | longest clean-up (s) |", "|---:|---:|---:|---:|---:|---:|---:|",
               f"| {len(r['sessions'])} | {ends['fault']} | {ends['traceback']} | {r['saved']} | {r['readable']} "
@@ -176,9 +205,13 @@ def main() -> None:
     if r["problem"]:
         lines += ["", f"The dataset could not be read: {r['problem']}"]
     body = (f"Command: `{rerun_command('fault_soak.py', args)}`. Machine: {machine()}. The emulated omx arm, "
-            f"reach-valve, sessions of {SESSION_EPISODES} expert episodes each resuming one dataset.\n\n" + "\n".join(lines))
+            f"reach-valve{', a serial valve sensor' if args.sensor == 'serial' else ''}, sessions of {SESSION_EPISODES} "
+            "expert episodes each resuming one dataset. A session a fault hit ended by its kind of stop where its "
+            "one line is the one that kind ends in (the answers' faults and a silent servo share theirs: "
+            "\"stopped answering\"); a session that went on past it, or ended by another fault, rode it out.\n\n"
+            + "\n".join(lines))
     print(body)
-    write_section("fault_soak", body)
+    write_section("fault_soak" if args.sensor == "none" else f"fault_soak {args.sensor}", body)
 
 
 if __name__ == "__main__":
