@@ -198,16 +198,31 @@ class SimulatedArm:
         self.world.close()
 
 
-class EmulatorHands(Operator):
-    """The operator at an emulated arm, for rehearsals without a person: sets the simulated valve
-    where the prompt asks, and confirms (and judges each episode by the env's own verdict)."""
+#: How fast the emulator's hands turn the valve to where a prompt asks (deg/s): a person's quick turn, below
+#: the sensors' max_turn_rate (a reading that jumps faster is refused as a misread).
+HAND_TURN_RATE = 180.0
 
-    def __init__(self, emu: "EmulatedSetup") -> None:
-        self.emu = emu
+
+class EmulatorHands(Operator):
+    """The operator at an emulated arm, for rehearsals without a person: turns the simulated valve
+    where the prompt asks, as a hand does (at ``turn_rate`` deg/s; None: at once), and confirms (and
+    judges each episode by the env's own verdict)."""
+
+    def __init__(self, emu: "EmulatedSetup", turn_rate: float | None = HAND_TURN_RATE) -> None:
+        self.emu, self.turn_rate = emu, turn_rate
 
     def set_valve(self, angle_deg: float, reading_deg: float | None) -> bool:
-        self.emu.arm.set_valve_angle(math.radians(angle_deg))
+        start = math.degrees(self.emu.arm.valve_angle())
+        steps = 1 if self.turn_rate is None else max(1, math.ceil(abs(angle_deg - start) / self.turn_rate / HAND_TICK))
+        for k in range(1, steps + 1):
+            self.emu.arm.set_valve_angle(math.radians(start + (angle_deg - start) * k / steps))
+            if k < steps:
+                time.sleep(HAND_TICK / self.emu.arm.speed)
         return True
+
+
+#: The emulator's hands move the valve in steps this far apart (s of simulated time).
+HAND_TICK = 0.02
 
 
 class EmulatedSetup:

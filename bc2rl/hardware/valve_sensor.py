@@ -134,8 +134,8 @@ class SerialLineSensor(ValveSensor):
     def _read(self) -> None:
         buf = b""
         while not self._stop.is_set():
-            try:
-                chunk = self.serial.read(256)
+            try:  # what has arrived (at least a byte, or nothing within the read timeout): each line gets its own time
+                chunk = self.serial.read(max(1, self.serial.in_waiting))
             except Exception:  # the port went away: readings stop, and angle() reports it
                 return
             buf += chunk
