@@ -33,7 +33,8 @@ nav:
       - Experiments: guide/experiments.md
   - The real arm:
       - Overview: guide/real-arm.md
-      - Setup, emulator and sim-to-real: REAL.md
+      - Setup and sim-to-real: REAL.md
+      - The emulator: guide/emulator.md
   - Results:
       - Results: RESULTS.md
       - What the policy must observe: results/observation.md
