@@ -4,7 +4,7 @@ by the simulated arm and valve, running in real time (and, for a camera sensor, 
 
 Goal Position and Torque Enable reach the simulated joints; Present Position, Velocity, Current
 and Moving are read back from the physics; a valve encoder (setup sensor ``dynamixel``) reads the
-simulated valve. What it models and does not is in docs/REAL.md ("The emulator"). This module
+simulated valve. What it models and does not is in docs/guide/emulator.md ("What the emulator models"). This module
 knows the Dynamixel registers and the simulated world's interface, never PyBullet itself.
 """
 
@@ -28,7 +28,7 @@ from bc2rl.hardware.openmanipulator_x import ARM, REST_POSE, TICKS_PER_TURN, fro
 from bc2rl.hardware.setup import Setup
 from bc2rl.hardware.world import Operator
 
-#: A limp joint's resistance to being back-driven through its gearbox (N·m; a stand-in, docs/REAL.md).
+#: A limp joint's resistance to being back-driven through its gearbox (N·m; a stand-in, docs/guide/emulator.md).
 LIMP_FRICTION = 0.3
 #: Goal_Current's unit is 2.69 mA; ROBOTIS's gripper setting (200) gives the simulated fingers their force.
 GRIPPER_CURRENT_REF = 200
@@ -141,7 +141,7 @@ class SimulatedArm:
                     # Current-based position mode: the position controller's output is the current, capped by
                     # Goal Current; the gripper keeps its factory P and no profile, so fingers held open by the
                     # handle, far from their goal, draw the cap whether or not they jiggle (P/128 per tick, the
-                    # position mode's scaling: an assumption for this mode, docs/REAL.md).
+                    # position mode's scaling: an assumption for this mode, docs/guide/emulator.md).
                     error = to_ticks(name, pos) - (servo.get("Goal_Position") - homing)
                     cap = servo.get("Goal_Current")
                     current = -float(np.clip(servo.get("Position_P_Gain") / 128.0 * error, -cap, cap))
