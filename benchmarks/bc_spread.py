@@ -27,9 +27,12 @@ from report import REPO, machine, rerun_command, write_section
 DOC = REPO / "docs" / "results" / "bc.md"
 #: bc2rl's BC variants: the flags each adds to `cli.py bc`.
 VARIANTS = {"mse": [], "mse-sqrt": ["--class-weighting", "sqrt"], "mse-inverse": ["--class-weighting", "inverse"],
-            "nll": ["--loss", "nll", "--val-fraction", "0"]}
+            "nll": ["--loss", "nll", "--val-fraction", "0"],
+            # imitation's rate (Adam's default, 1e-3) where bc2rl's is 3e-3: is the seed's spread the step size?
+            "nll-lr": ["--loss", "nll", "--val-fraction", "0", "--lr", "1e-3"]}
 LABELS = {"mse": "MSE (the default)", "mse-sqrt": "MSE, class weighting sqrt",
-          "mse-inverse": "MSE, class weighting inverse", "nll": "NLL, no validation split"}
+          "mse-inverse": "MSE, class weighting inverse", "nll": "NLL, no validation split",
+          "nll-lr": "NLL, no validation split, learning rate 1e-3"}
 PEER = "imitation 1.0.1's BC"
 #: The issue's bound on the worst run's distance below the median, in points.
 TARGET_POINTS = 10.0
