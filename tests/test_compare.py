@@ -260,6 +260,7 @@ def test_pipeline_end_to_end_runs_its_stages_side_by_side_with_the_sequential_re
     assert all(f"done: {label} (" in text for label in ("BC→PPO", "PPO from scratch", "BC"))
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["metrics"]) == {"bc", "finetune", "ppo"}
+    assert "timesteps: 256" in (out / "config.yaml").read_text()  # its settings, for --config to repeat it
     assert summary["parallel"]["processes"] == 2 and summary["parallel"]["init_threads"] == 2
     assert json.loads((out / "finetune" / "config.json").read_text())["warm_start_report"]["bc_term"].startswith("on:")
     assert (out / "curves.png").stat().st_size > 0

@@ -20,6 +20,7 @@ def test_a_sweep_resumes_writes_its_tables_and_a_command_that_runs(tmp_path, run
     assert r.returncode == 0, r.stderr[-2000:]
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 3 and rows[:2] == first
+    assert "trials: 3" in (out / "config.yaml").read_text()  # its settings, for --config to repeat it
     assert sorted(p.name for p in (out / "trials").iterdir()) == ["trial_0", "trial_1", "trial_2"]
     best = json.loads((out / "best.json").read_text())["best"]
     assert best["curve_auc"] == max(float(row["curve_auc"]) for row in rows)

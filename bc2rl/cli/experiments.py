@@ -234,6 +234,7 @@ def compare(
 
 
 @app.command()
+@run_settings()
 def sweep(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Sweep folder (resumable: rerun with the same settings; --trials is the total)."),
@@ -285,6 +286,7 @@ def sweep(
 
 
 @app.command()
+@run_settings()
 def pipeline(
     task: str = typer.Option("reach-valve", help=TASK_HELP),
     out: Path = typer.Option(Path("runs/pipeline"), help="Run folder for every stage's output."),
