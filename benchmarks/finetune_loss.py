@@ -176,12 +176,17 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=None,
                     help=f"The 1× budget, env steps (default: finetune's own, {DEFAULT_BUDGET:,}; less for a quick look).")
     ap.add_argument("--no-write", action="store_true", help="print the tables, leave docs/results/few-demos.md as it is")
+    ap.add_argument("--finished", action="store_true", help="run nothing: the tables of the seed-runs already "
+                    "finished (a run under way, or cut off, reported so far)")
     args = ap.parse_args()
     results = {}
     for name in args.cells:
-        results[name] = [measure(CELLS[name], s, args.out / name / f"seed_{s}", args.episodes, args.budget)
-                         for s in range(args.seeds)]
-        (args.out / "results.json").write_text(json.dumps(results, indent=1))
+        seeds = [s for s in range(args.seeds) if not args.finished
+                 or all((args.out / name / f"seed_{s}" / f"heldout_{k}.npy").exists() for k in ("bc", "start", "best", "final"))]
+        results[name] = [measure(CELLS[name], s, args.out / name / f"seed_{s}", args.episodes, args.budget) for s in seeds]
+        if not args.finished:
+            (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    results = {name: rows for name, rows in results.items() if rows}
     body = (f"Command: `{rerun_command('finetune_loss.py', args)}`. Machine: {machine()}.\n\n"
             "Each seed records its own expert demonstrations (from seed 10,000 + 1,000 k), then runs `bc` and `finetune` "
             "at their defaults but what the cell names. Success on the same held-out seeds (from 1,000,000), in the "
