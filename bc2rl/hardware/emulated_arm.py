@@ -201,6 +201,8 @@ class SimulatedArm:
 #: How fast the emulator's hands turn the valve to where a prompt asks (deg/s): a person's quick turn, below
 #: the sensors' max_turn_rate (a reading that jumps faster is refused as a misread).
 HAND_TURN_RATE = 180.0
+#: ... in steps this far apart (s of simulated time).
+HAND_TICK = 0.02
 
 
 class EmulatorHands(Operator):
@@ -219,10 +221,6 @@ class EmulatorHands(Operator):
             if k < steps:
                 time.sleep(HAND_TICK / self.emu.arm.speed)
         return True
-
-
-#: The emulator's hands move the valve in steps this far apart (s of simulated time).
-HAND_TICK = 0.02
 
 
 class EmulatedSetup:

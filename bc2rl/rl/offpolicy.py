@@ -329,9 +329,10 @@ class DemoDQN(WeightAveraging, DQN):
     the Q network's weights after every online gradient step of the run's last ``average_last``
     (:class:`~bc2rl.rl.averaging.WeightAveraging`), which the Q network and its target take when
     ``learn`` ends. With ``anchor_weight`` > 0 the margin loss also holds the rows of every batch
-    without a demonstrated action (the online ones) to the greedy action of the Q network as the first online update found it (the start, after
-    any pre-training: no update comes between them), so the online TD updates must outweigh it to
-    change what the start does; the anchor is not saved with the model."""
+    without a demonstrated action (the online ones) to the greedy action of the Q network as the
+    first online update found it (the start, after any pre-training: no update comes between them),
+    so the online TD updates must outweigh it to change what the start does; the anchor is not saved
+    with the model."""
 
     def __init__(self, *args, margin: float = 0.8, margin_weight: float = 1.0, double_q: bool = True,
                  average_last: float = 0.0, conservative_weight: float = 0.0, anchor_weight: float = 0.0,
