@@ -129,6 +129,7 @@ def test_one_dagger_round_end_to_end(tmp_path, bc_run, monkeypatch):
     assert rows[1]["labelled_frames"] == rows[0]["labelled_frames"] + rows[1]["takeover_frames"]
     assert 0 < rows[1]["takeover_frames"] <= rows[1]["frames"]
     assert (tmp_path / "dagger" / "round_1" / "bc" / "bc_meta.json").exists()
+    assert "episodes_per_round: 2" in (tmp_path / "dagger" / "config.yaml").read_text()  # for --config to repeat it
     import bc2rl.teleop.corrections as corrections
 
     monkeypatch.setattr(dagger, "evaluate", None)  # a resumed loop measures nothing again

@@ -525,6 +525,7 @@ def train(
 
 
 @app.command()
+@run_settings()
 def dagger(
     init: Path = typer.Option(..., help="The BC run to start from (its demonstrations stay in every retraining)."),
     out: Path = typer.Option(..., help="Folder for round_<r>/corrections, round_<r>/bc, rounds.csv and rounds.json "
