@@ -265,14 +265,11 @@ FINETUNE_PANELS = {
 @run_settings()
 def finetune(
     task: str = typer.Option(..., help=TASK_HELP),
-    algo: str | None = typer.Option(None, help="ppo (the BC actor warm-starts PPO) | dqn (Discrete actions: DQN with "
-                                    "the demonstrations in every batch, DQfD's margin loss, pre-training) | sac (Box "
-                                    "actions: SAC with the demonstrations in every batch, LayerNorm critic ensemble, as "
-                                    "RLPD). Default: dqn where the reward is sparse, the actions Discrete and there are "
-                                    "demonstrations (--init or --dataset) and no PPO-only option is given; ppo otherwise."),
-    init: Path | None = typer.Option(None, help="BC run folder (from `cli.py bc`) whose actor starts PPO "
-                                     "(with --residual bc: the frozen base; with --algo dqn|sac: its datasets "
-                                     "are the demonstrations and its architecture the networks')."),
+    algo: str | None = typer.Option(None, help="ppo (from the BC actor) | dqn (Discrete actions, the demonstrations "
+                                    "kept) | sac (Box actions, as RLPD). Default: dqn where the reward is sparse, the "
+                                    "actions Discrete and there are demonstrations; ppo otherwise."),
+    init: Path | None = typer.Option(None, help="BC run folder (`cli.py bc`): PPO's start, --residual bc's frozen base, "
+                                     "or dqn's and sac's demonstrations and architecture."),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of training."),
     select: str = typer.Option("final", help="The model the run's folder names: final (its last weights) | best "
