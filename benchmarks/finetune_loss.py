@@ -68,6 +68,9 @@ def _cells() -> dict[str, Cell]:
     # candidates against the loss, each an option first (docs/results/few-demos.md, "Does fine-tuning keep what it has?")
     out["reach-turn-sparse-20-conservative"] = Cell("reach-turn-valve", "sparse", method=("--conservative-weight", "1.0"))
     out["reach-turn-sparse-20-anchor"] = Cell("reach-turn-valve", "sparse", method=("--anchor-weight", "1.0"))
+    # a fifth of the budget: the default path's curves peak in its first 20,000 steps (the rate's decay and the
+    # averaging scale with the run, so this is its own run, not the long one's early point)
+    out["reach-turn-sparse-20-x0.2"] = Cell("reach-turn-valve", "sparse", budget=0.2)
     return out
 
 
