@@ -100,8 +100,9 @@ def run_seed(cell: Cell, seed: int, folder: Path, default_budget: int | None = N
     if "result" not in (json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}):
         budget = [] if cell.budget == 1 and default_budget is None else [
             "--timesteps", str(int(cell.budget * (default_budget or DEFAULT_BUDGET)))]
+        again = ["--resume"] if (run / "resume" / "state.json").exists() else ["--overwrite"] if run.exists() else []
         cli("finetune", "--task", cell.task, "--init", str(bc), *_sparse(cell.reward), *budget, *cell.method,
-            "--seed", str(seed), "--out", str(run), *(["--overwrite"] if run.exists() else []))
+            "--seed", str(seed), "--out", str(run), *again)  # a run cut off goes on from its last resume point
     return {"bc": bc, "start": run / "start_model.zip", "best": run / "best_model.zip", "final": run}
 
 

@@ -70,7 +70,7 @@ class UserError(Exception):
 #: A run's settings file, in its folder: what ``--config`` takes to repeat the run.
 SETTINGS_FILE = "config.yaml"
 #: Parameters a settings file leaves out: where the run goes, whether it may replace one, the file itself.
-NOT_SETTINGS = ("config", "overwrite")
+NOT_SETTINGS = ("config", "overwrite", "resume")
 
 
 def _load_settings(ctx: typer.Context, param, value: Path | None) -> Path | None:

@@ -132,6 +132,8 @@ OFF_HELP = "(--algo dqn|sac; default: bc2rl.rl.offpolicy.OFFPOLICY_DEFAULTS)"
 OffFloat = Annotated[float | None, typer.Option(help=OFF_HELP)]
 OffInt = Annotated[int | None, typer.Option(help=OFF_HELP)]
 Overwrite = Annotated[bool, typer.Option(help="Replace an existing run folder.")]
+Resume = Annotated[bool, typer.Option("--resume", help="Go on with the killed run in --out from its last resume "
+                                      "point (one every --checkpoint-freq env steps): give its command as it was.")]
 
 
 def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: str | None, preset: str,
@@ -139,7 +141,8 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
              overwrite: bool, overrides: dict, stabilisers: dict, warm_start: dict, env_options: str | None,
              residual: dict | None = None, vec_env: str = "auto", torch_threads: int = 0,
              demo_resets: dict | None = None, jsrl: dict | None = None, algo: str = "ppo",
-             offpolicy: dict | None = None, demos: list[Path] | None = None, select: str = "final") -> None:
+             offpolicy: dict | None = None, demos: list[Path] | None = None, select: str = "final",
+             resume: bool = False) -> None:
     from bc2rl.rl.offpolicy import model_file
     from bc2rl.rl.training import START_MODEL, RunConfig, RunError, resolve_ppo, run_training
 
@@ -157,11 +160,13 @@ def _run_ppo(task: str, out: Path, timesteps: int, init: Path | None, variant: s
                     demos=[str(d) for d in demos] if demos else None, select=select)
     final = out / model_file(algo)
     try:
-        summary = run_training(cfg, out, overwrite=overwrite)
+        if resume and overwrite:
+            raise RunError("--resume goes on with the run in --out and --overwrite replaces it: pass one of them")
+        summary = run_training(cfg, out, overwrite=overwrite, resume=resume)
     except RunError as e:
         raise UserError(str(e)) from None
     except KeyboardInterrupt:
-        console.print(f"[yellow]interrupted:[/] the model so far is in {final}")
+        console.print(f"[yellow]interrupted:[/] the model so far is in {final}; --resume goes on from the last resume point")
         raise typer.Exit(130) from None
     what = f"residual PPO over {'BC' if residual['base'] == 'bc' else 'the expert'}" if residual else \
         ("BC→PPO" if init else "PPO") if algo == "ppo" else f"{algo.upper()} with demonstrations"
@@ -375,6 +380,7 @@ def finetune(
     takeover_penalty: Annotated[float | None, typer.Option(help="Corrections (RLIF): subtracted from the reward of each "
                                                            "policy step an operator took over from. " + OFF_HELP)] = None,
     overwrite: Overwrite = False,
+    resume: Resume = False,
 ) -> None:
     """Fine-tune a BC policy with PPO (warm start; the stabilisers are options), learn a residual
     correction to the expert or to a frozen BC policy (--residual), or learn off-policy with the
@@ -427,7 +433,7 @@ def finetune(
         _run_ppo(task, out, timesteps, init, variant, preset, n_envs or 1, seed, eval_freq, eval_episodes,
                  stochastic_eval, checkpoint_freq, overwrite, {}, dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
                  env_kwargs, vec_env=vec_env, torch_threads=torch_threads, algo=algo, offpolicy=overrides,
-                 demos=dataset, select=select)
+                 demos=dataset, select=select, resume=resume)
         return
 
     given = {"critic_warmup_steps": critic_warmup, "actor_lr_ramp_steps": actor_lr_ramp, "bc_reg_weight": bc_reg_weight,
@@ -454,7 +460,8 @@ def finetune(
                                        n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
              stabilisers, warm_start, env_kwargs,
              residual=spec, vec_env=vec_env, torch_threads=torch_threads,
-             demo_resets=explore if demo_resets else None, jsrl=explore if jsrl else None, select=select)
+             demo_resets=explore if demo_resets else None, jsrl=explore if jsrl else None, select=select,
+             resume=resume)
 
 
 def _exploration_options(demo_resets: bool, jsrl: bool, stages, threshold, window, share, horizon) -> dict | None:
@@ -510,6 +517,7 @@ def train(
     average_last: Annotated[float | None, typer.Option(help="The final model is the average of the policy's weights "
                                                        "over this last share of the run (default: 0, off).")] = None,
     overwrite: Overwrite = False,
+    resume: Resume = False,
 ) -> None:
     """PPO from scratch, with the same architecture and hyper-parameters as finetune."""
     from bc2rl.rl.training import NO_STABILISERS, NO_WARM_START_PREP
@@ -518,7 +526,7 @@ def train(
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
              dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
-             env_kwargs, vec_env=vec_env, torch_threads=torch_threads)
+             env_kwargs, vec_env=vec_env, torch_threads=torch_threads, resume=resume)
 
 
 @app.command()

@@ -42,7 +42,9 @@ class WeightAveraging:
         raise NotImplementedError
 
     def learn(self, *args: Any, **kwargs: Any):
-        self._average, self.averaged_updates, self._averaging = None, 0, True
+        # a resumed run goes on with the mean its resume point kept (bc2rl.rl.resume)
+        self._average, self.averaged_updates = getattr(self, "_restored_average", None) or (None, 0)
+        self._restored_average, self._averaging = None, True
         try:
             return super().learn(*args, **kwargs)
         finally:  # an interrupted run keeps what it averaged too
@@ -72,4 +74,4 @@ class WeightAveraging:
         self._average = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_average"]
+        return [*super()._excluded_save_params(), "_average", "_restored_average"]

@@ -349,12 +349,17 @@ class DemoDQN(WeightAveraging, DQN):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_anchor"]
 
+    def take_anchor(self) -> None:
+        """Hold the online rows to the Q network as it is now (the first online update takes it; a resumed
+        run, from its start model)."""
+        import copy
+
+        self._anchor = copy.deepcopy(self.q_net).eval().requires_grad_(False)
+
     def _anchor_actions(self, observations: th.Tensor) -> th.Tensor:
         """The start's greedy actions on ``observations`` (the anchor taken on the first online update)."""
         if self._anchor is None:
-            import copy
-
-            self._anchor = copy.deepcopy(self.q_net).eval().requires_grad_(False)
+            self.take_anchor()
         with th.no_grad():
             return self._anchor(observations).argmax(dim=1, keepdim=True)
 

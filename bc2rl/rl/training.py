@@ -45,6 +45,8 @@ from bc2rl.rl.offpolicy import (ALGOS, FROM_BC, SELECTS, OffPolicyError, attach_
                                  selected_model, starts_from_bc)
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
+from bc2rl.rl.resume import (RESUME_SEED_OFFSET, ResumeError, ResumePoints, check_resumable, keep_log, load_point,
+                             write_curve)
 
 #: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
 #: (docs/RESULTS.md). ``n_steps`` is per env. ``learning_rate_end``: the rate decays linearly to it by
@@ -173,15 +175,37 @@ class CurveCallback(EvalCallback):
         self.curve_path = Path(curve_path)
         self.t_start = time.perf_counter()
         self.rows: list[dict] = []
+        self._resumed: dict | None = None
 
     def _on_training_start(self) -> None:
         super()._on_training_start()
+        if self._resumed is not None:  # a resumed run: its curve so far, no second start
+            write_curve(self.curve_path, CURVE_FIELDS, self.rows)
+            self.t_start = time.perf_counter() - self._resumed["wall_time"]
+            return
         with self.curve_path.open("w", newline="") as f:
             csv.writer(f).writerow(CURVE_FIELDS)
         self.t_start = time.perf_counter()
         self._on_step()  # n_calls == 0: evaluates the initial policy
         if self.best_model_save_path is not None:  # the start (after any pre-training), beside the best and the final
             self.model.save(Path(self.best_model_save_path) / START_MODEL)
+
+    def resume_state(self) -> dict:
+        """What a resumed run's curve needs (bc2rl.rl.resume)."""
+        return {"rows": self.rows, "best_mean_reward": float(self.best_mean_reward),
+                "last_mean_reward": float(self.last_mean_reward), "timesteps": [int(t) for t in self.evaluations_timesteps],
+                "results": [[float(r) for r in rs] for rs in self.evaluations_results],
+                "lengths": [[int(n) for n in ns] for ns in self.evaluations_length],
+                "successes": [[bool(x) for x in xs] for xs in self.evaluations_successes],
+                "wall_time": time.perf_counter() - self.t_start}
+
+    def resume_from(self, state: dict) -> None:
+        """Take a resume point's curve: its rows, SB3's evaluation logs and best mean return."""
+        self._resumed = state
+        self.rows = list(state["rows"])
+        self.best_mean_reward, self.last_mean_reward = state["best_mean_reward"], state["last_mean_reward"]
+        self.evaluations_timesteps, self.evaluations_results = list(state["timesteps"]), list(state["results"])
+        self.evaluations_length, self.evaluations_successes = list(state["lengths"]), list(state["successes"])
 
     def _on_step(self) -> bool:
         if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
@@ -599,8 +623,10 @@ def _build_offpolicy(cfg: RunConfig, env, params: dict, transitions, bc_policy):
     return model, report
 
 
-def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True) -> dict:
-    """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary."""
+def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progress_bar: bool = True,
+                 resume: bool = False) -> dict:
+    """Train (or fine-tune, with ``cfg.init``) and save everything into ``out``; returns a summary. With
+    ``resume``, the killed run in ``out`` (of the same settings) goes on from its last resume point."""
     from bc2rl.rl.warmstart import WarmStartError, check_compatible, check_target_entropy
 
     out = Path(out)
@@ -622,6 +648,7 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
         params, transitions, bc_policy = offpolicy_inputs(cfg)
         cfg.offpolicy = params
         return _train(cfg, out, overwrite, progress_bar, lambda env: _build_offpolicy(cfg, env, params, transitions, bc_policy),
+                      resume=resume,
                       pretrain=params["pretrain_steps"] if transitions is not None else 0)
     try:
         Stabilisers(**cfg.stabilisers)
@@ -675,17 +702,29 @@ def run_training(cfg: RunConfig, out: Path | str, overwrite: bool = False, progr
                 prepared["bc_term"] = bc_term
         return model, prepared
 
-    return _train(cfg, out, overwrite, progress_bar, build, explore=explore)
+    return _train(cfg, out, overwrite, progress_bar, build, explore=explore, resume=resume)
 
 
 def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build, pretrain: int = 0,
-           explore=None) -> dict:
+           explore=None, resume: bool = False) -> dict:
     """What every run does once its inputs are checked: the folder, the envs (the training envs with
     ``explore``'s curriculum), ``build(env) -> (model, report)``, the off-policy learners'
-    ``pretrain`` gradient steps on the demonstrations, the curve and checkpoints, training, and the
-    final model (:func:`model_file`)."""
-    prepare_out(out, overwrite)
-    env = _vec_env(cfg, cfg.n_envs, cfg.seed, explore)
+    ``pretrain`` gradient steps on the demonstrations, the curve, checkpoints and resume points,
+    training, and the final model (:func:`model_file`). With ``resume`` the run in ``out`` goes on from
+    its resume point (:mod:`bc2rl.rl.resume`)."""
+    point = None
+    if resume:
+        recorded = json.loads((out / "config.json").read_text()) if (out / "config.json").exists() else None
+        if recorded is None:
+            raise RunError(f"{out} holds no run to resume (no config.json): drop --resume to start one")
+        try:
+            point = check_resumable(out, recorded, asdict(cfg))
+        except ResumeError as e:
+            raise RunError(str(e)) from None
+    else:
+        prepare_out(out, overwrite)
+    done = point["num_timesteps"] if point else 0
+    env = _vec_env(cfg, cfg.n_envs, cfg.seed + (RESUME_SEED_OFFSET + done if point else 0), explore)
     eval_env = _eval_vec_env(cfg)
     # the run's torch threads from the networks' initialisation on (run_threads: its sums depend on
     # the count), or init_threads until training starts (the init and the warm start's preparations)
@@ -694,14 +733,22 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
     try:
         model, prepared = build(env)
         th.set_num_threads(training_threads)
+        if point is not None:
+            keep_log(out, point)
         model.set_logger(Logger(None, [make_output_format("csv", str(out)),
                                        make_output_format("tensorboard", str(out / "tensorboard"))]))
-        if pretrain:
+        if pretrain and point is None:
             t_pre = time.perf_counter()
             prepared.update(model.pretrain(pretrain), pretrain_seconds=round(time.perf_counter() - t_pre, 1))
-        config = {**asdict(cfg), "warm_start_report": prepared}
-        if explore is not None:
-            config["exploration"] = explore.report()
+        elif pretrain:
+            model.act_from_start = True  # pre-trained before the resume point
+        if point is None:
+            config = {**asdict(cfg), "warm_start_report": prepared}
+            if explore is not None:
+                config["exploration"] = explore.report()
+        else:
+            config = {k: v for k, v in recorded.items() if k != "result"}
+            config["resumed_at"] = [*config.get("resumed_at", []), done]
         (out / "config.json").write_text(json.dumps(config, indent=1))
         # SB3 warns when the evaluation env is a DummyVecEnv and training's a SubprocVecEnv; that is
         # on purpose here (evaluation replays fixed seeds in one process), so the warning only misleads.
@@ -711,7 +758,12 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
                               log_path=str(out), deterministic=cfg.eval_deterministic, verbose=0)
         checkpoints = CheckpointCallback(max(1, cfg.checkpoint_freq // cfg.n_envs), str(out / "checkpoints"),
                                          name_prefix=cfg.algo)
-        callbacks = [curve, checkpoints]
+        if point is not None:
+            if getattr(model, "anchor_weight", 0) > 0:  # the anchor is the start, not the resume point
+                model.set_parameters(str(out / START_MODEL), exact_match=True, device=model.device)
+                model.take_anchor()
+            load_point(model, out, point, curve, [checkpoints])
+        callbacks = [curve, checkpoints, ResumePoints(out, cfg.checkpoint_freq, curve)]
         schedule = None
         if explore is not None:
             schedule = StageSchedule(curriculum_of(explore.options))
@@ -721,7 +773,8 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
         validate = th.distributions.Distribution._validate_args
         th.distributions.Distribution.set_default_validate_args(False)  # SB3 builds valid ones: 19 % of a forward pass
         try:
-            model.learn(cfg.timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
+            model.learn(cfg.timesteps - done, callback=CallbackList(callbacks), progress_bar=progress_bar,
+                        reset_num_timesteps=point is None)
         except KeyboardInterrupt:
             interrupted = True
         finally:
