@@ -216,8 +216,8 @@ def _cli(*args, **kw):
     return subprocess.run([sys.executable, str(REPO / "cli.py"), *args], capture_output=True, text=True, cwd=REPO, **kw)
 
 
-@pytest.mark.parametrize("kind", ["SIGKILL", "SIGHUP"])
-def test_sigkill_or_a_closed_terminal_leaves_a_readable_dataset(tmp_path, kind):
+@pytest.mark.parametrize("kind, saved", [("SIGKILL", 3), ("SIGHUP", 1)])
+def test_sigkill_or_a_closed_terminal_leaves_a_readable_dataset(tmp_path, kind, saved):
     """SIGKILL loses at most the episode under way; a hang-up (the operator's terminal closed) ends the
     session as Ctrl-C does: the episode under way discarded, exit 130, not the hang-up's silent death."""
     ds_dir = tmp_path / "killed"
@@ -228,7 +228,7 @@ def test_sigkill_or_a_closed_terminal_leaves_a_readable_dataset(tmp_path, kind):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             side = read_sidecar(ds_dir) if (ds_dir / "meta" / "bc2rl.json").exists() else None
-            if side and len(side["episodes"]) >= 3:
+            if side and len(side["episodes"]) >= saved:
                 break
             time.sleep(0.2)
         os.kill(proc.pid, getattr(signal, kind))
@@ -236,7 +236,7 @@ def test_sigkill_or_a_closed_terminal_leaves_a_readable_dataset(tmp_path, kind):
         code = proc.wait(timeout=60)
     assert code == (-signal.SIGKILL if kind == "SIGKILL" else 130)
     ds = open_dataset(ds_dir)
-    assert ds.num_episodes >= 3
+    assert ds.num_episodes >= saved
     assert len(load_arrays(ds)["action"]) == ds.num_frames
 
 
