@@ -119,9 +119,15 @@ def test_every_command_in_the_docs_names_what_exists(checked, capsys):
             check_cli(wrong)
     with capsys.disabled():
         kinds: dict[str, int] = {}
-        for _, _, how in checked:
-            kinds[how.split(":")[0]] = kinds.get(how.split(":")[0], 0) + 1
-        print(f"\ndocs commands: {len(checked)} lines checked ({', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))})")
+        pages: dict[str, dict[str, int]] = {}
+        for page, _, how in checked:
+            kind = how.split(":")[0]
+            kinds[kind] = kinds.get(kind, 0) + 1
+            pages.setdefault(page, {})[kind] = pages.setdefault(page, {}).get(kind, 0) + 1
+        print(f"\ndocs commands: {len(checked)} lines checked ({', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))}); "
+              "the README's tour also runs (test_the_readme_tour_runs_with_small_budgets)")
+        for page, counts in pages.items():  # what was checked where, page by page: nothing skipped silently
+            print(f"  {page}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
 
 
 def test_the_readme_tour_runs_with_small_budgets(tmp_path):
