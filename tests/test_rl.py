@@ -346,8 +346,11 @@ def test_finetune_and_train_cli_end_to_end(bc_run, tmp_path, run_cli):
     assert ft.returncode == 0, ft.stderr[-3000:]
     # test_ctrl_c_saves_the_model runs train in a process of its own
     tr = run_cli("train", "--task", "reach-valve", "--timesteps", "512", "--out", str(tmp_path / "ppo"),
-                 "--learning-rate-end", "0", "--average-last", "0.5", *SMALL_ARGS)
+                 "--learning-rate-end", "0", "--average-last", "0.5", "--select", "best", *SMALL_ARGS)
     assert tr.returncode == 0, tr.stderr[-3000:]
+    from bc2rl.rl.models import load_model
+
+    assert load_model(tmp_path / "ppo", "reach-valve").file.name == "best_model.zip"  # train names its best too
     for run in ("ft", "ppo"):
         folder = tmp_path / run
         for name in ("ppo.zip", "best_model.zip"):

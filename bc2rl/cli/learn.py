@@ -132,6 +132,8 @@ OFF_HELP = "(--algo dqn|sac; default: bc2rl.rl.offpolicy.OFFPOLICY_DEFAULTS)"
 OffFloat = Annotated[float | None, typer.Option(help=OFF_HELP)]
 OffInt = Annotated[int | None, typer.Option(help=OFF_HELP)]
 Overwrite = Annotated[bool, typer.Option(help="Replace an existing run folder.")]
+Select = Annotated[str, typer.Option(help="The model the run's folder names: final (its last weights) | best (its "
+                                     "curve's best checkpoint, on the curve's own seeds).")]
 Resume = Annotated[bool, typer.Option("--resume", help="Go on with the killed run in --out from its last resume "
                                       "point (one every --checkpoint-freq env steps): give its command as it was.")]
 
@@ -277,8 +279,7 @@ def finetune(
                                      "or dqn's and sac's demonstrations and architecture."),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of training."),
-    select: str = typer.Option("final", help="The model the run's folder names: final (its last weights) | best "
-                               "(its curve's best checkpoint, on the curve's own seeds)."),
+    select: Select = "final",
     variant: str | None = typer.Option(None, help=VARIANT_HELP + " (default: the BC run's env options)"),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
@@ -491,6 +492,7 @@ def train(
     task: str = typer.Option(..., help=TASK_HELP),
     out: Path = typer.Option(..., help="Run folder."),
     timesteps: int = typer.Option(100_000, help="Env steps of PPO."),
+    select: Select = "final",
     variant: str = typer.Option("thesis", help=VARIANT_HELP),
     env_kwargs: str | None = typer.Option(None, help=ENV_KWARGS_HELP),
     preset: str = typer.Option("default", help="Hyper-parameters: default | thesis."),
@@ -526,7 +528,7 @@ def train(
              checkpoint_freq, overwrite, _ppo_overrides(learning_rate, gamma, ent_coef, clip_range, clip_range_end, clip_decay_steps,
                                        n_epochs, batch_size, n_steps, gae_lambda, learning_rate_end, average_last),
              dict(NO_STABILISERS), dict(NO_WARM_START_PREP),
-             env_kwargs, vec_env=vec_env, torch_threads=torch_threads, resume=resume)
+             env_kwargs, vec_env=vec_env, torch_threads=torch_threads, resume=resume, select=select)
 
 
 @app.command()
