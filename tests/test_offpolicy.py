@@ -367,6 +367,7 @@ def test_a_crashed_run_resumes_from_its_last_point_and_goes_on_the_same_way_ever
     assert r.returncode == 0, r.stderr[-3000:]
     config = json.loads((out / "config.json").read_text())
     assert config["resumed_at"] == [400] and config["result"]["env_steps"] == 600
+    assert not (out / "resume").exists()  # a finished run keeps no resume point
     rows = (out / "curve.csv").read_text().splitlines()[1:]
     assert [int(x.split(",")[0]) for x in rows] == [0, 100, 200, 300, 400, 500, 600]  # the killed run's 450 dropped
     assert (out / "progress_until_400.csv").exists()  # the killed run's log kept beside the resumed one's

@@ -45,7 +45,7 @@ from bc2rl.rl.offpolicy import (ALGOS, FROM_BC, SELECTS, OffPolicyError, attach_
                                  selected_model, starts_from_bc)
 from bc2rl.rl.ppo import Stabilisers, StepDecay, WarmStartPPO
 from bc2rl.rl.residual import ResidualError, ResidualObservation, ResidualPolicy, ResidualSpec, base_size
-from bc2rl.rl.resume import (RESUME_SEED_OFFSET, ResumeError, ResumePoints, check_resumable, keep_log, load_point,
+from bc2rl.rl.resume import (RESUME_DIR, RESUME_SEED_OFFSET, ResumeError, ResumePoints, check_resumable, keep_log, load_point,
                              write_curve)
 
 #: Hyper-parameter presets. ``thesis``: the thesis's PPO settings; ``default``: what measures best here
@@ -795,8 +795,9 @@ def _train(cfg: RunConfig, out: Path, overwrite: bool, progress_bar: bool, build
             summary["selected"] = selected_model(out, config).name
         config["result"] = {k: v for k, v in summary.items() if k != "curve"}
         (out / "config.json").write_text(json.dumps(config, indent=1))
-        if interrupted:
+        if interrupted:  # its resume point stays: --resume goes on from it
             raise KeyboardInterrupt
+        shutil.rmtree(out / RESUME_DIR, ignore_errors=True)  # a finished run has nothing to resume
         return summary
     finally:
         th.set_num_threads(threads)
