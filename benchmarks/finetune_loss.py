@@ -1,7 +1,8 @@
 """Does fine-tuning keep what it has? The whole default path, as a user runs it, over seeds that each
 record their own demonstrations: its start, its best checkpoint and its final model on held-out seeds.
 
-    python benchmarks/finetune_loss.py --cells reach-turn-sparse-20 --seeds 5 --out runs/finetune_loss
+    python benchmarks/finetune_loss.py --cells reach-turn-sparse-20-x1 --seeds 5 --out runs/finetune_loss
+    python benchmarks/finetune_loss.py --cells reach-turn-sparse-20-x1 --seeds 5 --out runs/finetune_loss --finished
 
 For each cell (a task, its reward, a demonstration set, a budget and a method) and seed k, this runs
 ``record`` (expert demonstrations from seed 10,000 + 1,000 k, the seed's own draw:
@@ -11,7 +12,12 @@ what the cell names, then replays on the same held-out seeds (from 1,000,000) BC
 (``best_model.zip``) and its final model. Each pair is compared episode by episode (paired bootstrap
 interval, McNemar's exact test: :mod:`late_gap`), against the targets: the final model at least its
 start − 2 points, and within 3 points of its best checkpoint. Everything is kept under ``--out``; an
-interrupted run resumes where it stopped.
+interrupted run resumes where it stopped (a ``finetune`` cut off, from its last resume point), and
+``--finished`` writes the tables of the seed-runs finished so far without running anything.
+
+A seed-run of the default path takes about 15 minutes alone on this 2-core machine: the whole matrix
+(13 cells × 5 seeds, the 2× cells twice as long) is about 20 hours, so it runs across sessions, the
+default path and its candidates first.
 """
 
 from __future__ import annotations
