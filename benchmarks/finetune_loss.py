@@ -16,7 +16,7 @@ interrupted run resumes where it stopped (a ``finetune`` cut off, from its last 
 ``--finished`` writes the tables of the seed-runs finished so far without running anything.
 
 A seed-run of the default path takes about 15 minutes alone on this 2-core machine: the whole matrix
-(13 cells × 5 seeds, the 2× cells twice as long) is about 20 hours, so it runs across sessions, the
+(16 cells × 5 seeds, the 2× cells twice as long) is about 23 hours, so it runs across sessions, the
 default path and its candidates first.
 """
 
