@@ -66,8 +66,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="reach-turn-valve")
     ap.add_argument("--updates", type=int, default=300)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1],
+                    help="torch thread counts to time each learner at (the first: one core per run, as a compare's "
+                         "jobs train; a finetune on a 2-core machine trains DQN on 2)")
     args = ap.parse_args()
-    torch.set_num_threads(1)  # one core per run, as a compare's jobs train
     tmp = Path(tempfile.mkdtemp(prefix="update_cost_"))
     root, options = tmp / "demos", {**get_task(args.task).env_kwargs("random"), "reward_mode": "sparse"}
     rows = []
@@ -76,18 +78,24 @@ def main() -> None:
         record(env, ExpertCommands(env, seed=0), DatasetWriter(root, args.task, env, options), 5)
         env.close()
         for name, algo, overrides, extra in LEARNERS:
-            seconds = time_updates(args.task, algo, overrides, {**options, **extra}, root, args.updates)
+            seconds = []
+            for threads in args.threads:
+                torch.set_num_threads(threads)
+                seconds.append(time_updates(args.task, algo, overrides, {**options, **extra}, root, args.updates))
+                print(f"{name}, {threads} thread(s): {1000 * seconds[-1]:.1f} ms per update")
             rows.append((name, seconds))
-            print(f"{name}: {1000 * seconds:.1f} ms per update")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    dqn = rows[0][1]
-    lines = [f"Command: `{rerun_command('update_cost.py', args)}`. Machine: {machine()}, one torch thread.", "",
+    dqn = rows[0][1][0]
+    first = "one torch thread" if args.threads[0] == 1 else f"{args.threads[0]} torch threads"
+    lines = [f"Command: `{rerun_command('update_cost.py', args)}`. Machine: {machine()}.", "",
              f"{args.task}, random variant, sparse reward: {args.updates} gradient steps of each learner's own `train` "
              "after its buffer holds `learning_starts` env steps (BC's network architecture, half of every batch from 5 "
-             "expert demonstrations).", "",
-             "| learner | ms per update | × DQN's | 50,000 updates, min |", "|---|---:|---:|---:|"]
-    lines += [f"| {name} | {1000 * s:.1f} | {s / dqn:.1f} | {RUN_UPDATES * s / 60:.0f} |" for name, s in rows]
+             f"expert demonstrations). × DQN's and the 50,000 updates at {first}.", "",
+             "| learner | " + " | ".join(f"ms per update, {t} thread{'s' if t > 1 else ''}" for t in args.threads)
+             + " | × DQN's | 50,000 updates, min |", "|---|" + "---:|" * (len(args.threads) + 2)]
+    lines += [f"| {name} | " + " | ".join(f"{1000 * x:.1f}" for x in s) + f" | {s[0] / dqn:.1f} | {RUN_UPDATES * s[0] / 60:.0f} |"
+              for name, s in rows]
     write_section("update_cost", "## Off-policy update cost (`benchmarks/update_cost.py`)\n\n" + "\n".join(lines))
 
 
