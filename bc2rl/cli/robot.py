@@ -247,7 +247,8 @@ def emulate(setup: str = typer.Option(None, help="Setup file to emulate (default
                                              "as a USB adapter's latency timer does (an FTDI's default: 16 ms)."),
             faults: str | None = typer.Option(None, help="Inject faults: a JSON list of them, or random:SEED:SECONDS"
                                               "[:EVERY] (corrupt, truncate, stray and late answers, a silent servo, "
-                                              "an overload, a brown-out, the port vanishing: docs/guide/emulator.md, "
+                                              "an overload, a brown-out, the port vanishing; a serial valve sensor "
+                                              "stopping, sending garbage or jumping: docs/guide/emulator.md, "
                                               "\"Faults\")."),
             fault_seed: int = typer.Option(0, help="Which answers a fault's rate hits."),
             ) -> None:
