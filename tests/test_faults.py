@@ -306,3 +306,31 @@ def test_any_answer_on_the_bus_is_read_or_refused_in_one_line(connected, answers
     finally:
         emu.bus.tamper = None
         robot._drain()  # what a generated answer left on the line is not the next example's
+
+
+def test_the_emulated_setup_serves_its_serial_valve_sensor_and_its_hands_turn_the_valve_as_a_hand_does(tmp_path):
+    import math
+
+    import yaml
+    from test_hardware import _write_setup
+
+    from bc2rl.hardware.emulated_arm import HAND_TURN_RATE, EmulatedSetup, EmulatorHands
+    from bc2rl.hardware.setup import load_setup
+    from bc2rl.hardware.valve_sensor import SerialLineSensor
+
+    path = _write_setup(tmp_path / "omx.yaml", str(tmp_path / "omx"), tmp_path / "cal")
+    data = yaml.safe_load(path.read_text())
+    data["valve"] = {"sensor": {"type": "serial", "port": str(tmp_path / "valve"), "baudrate": 115200,
+                                "calibration": [[100, 0], [700, 60]], "timeout": 0.3}}
+    path.write_text(yaml.safe_dump(data))
+    setup = load_setup(path)
+    with EmulatedSetup(setup, task="reach-valve", link=str(tmp_path / "omx"), valve_link=str(tmp_path / "valve")) as emu:
+        sensor = SerialLineSensor(setup.valve.sensor)
+        try:
+            t0 = time.perf_counter()
+            EmulatorHands(emu).set_valve(45.0, None)  # turned at a hand's pace, every reading followed
+            assert time.perf_counter() - t0 >= 0.9 * 45.0 / HAND_TURN_RATE
+            _wait_for(lambda: abs(math.degrees(sensor.angle()) - 45.0) < 0.05)
+            assert sensor.refused == 0 and sensor._bad == 0
+        finally:
+            sensor.close()
