@@ -31,9 +31,8 @@ def test_a_random_schedule_is_seeded_and_a_bad_one_refused_in_one_line(tmp_path)
     assert set(FAULT_KINDS) >= {"corrupt", "truncate", "stray", "late", "silent", "overload", "brownout", "vanish"}
 
 
-@pytest.fixture
-def arm(tmp_path):
-    """An emulated arm and the driver connected to it."""
+def _connected(root):
+    """An emulated arm in ``root`` and the driver connected to it, until the generator is closed."""
     from test_hardware import _write_setup
 
     from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
@@ -41,8 +40,8 @@ def arm(tmp_path):
     from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
     from bc2rl.hardware.setup import load_setup
 
-    setup = load_setup(_write_setup(tmp_path / "omx.yaml", str(tmp_path / "omx"), tmp_path / "cal"))
-    emu = EmulatedSetup(setup, task="reach-valve", link=str(tmp_path / "omx"))
+    setup = load_setup(_write_setup(root / "omx.yaml", str(root / "omx"), root / "cal"))
+    emu = EmulatedSetup(setup, task="reach-valve", link=str(root / "omx"))
     emu.start()
     emu.calibrate(setup)
     robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm))
@@ -52,6 +51,12 @@ def arm(tmp_path):
         robot.disconnect()
     finally:
         emu.close()
+
+
+@pytest.fixture
+def arm(tmp_path):
+    """An emulated arm and the driver connected to it."""
+    yield from _connected(tmp_path)
 
 
 def test_corrupted_cut_stray_and_late_answers_are_read_again_without_a_word(arm):
@@ -242,25 +247,7 @@ def test_the_serial_valve_sensor_rides_out_garbage_jumps_and_short_stops_and_a_l
 @pytest.fixture(scope="module")
 def connected(tmp_path_factory):
     """One emulated arm and the driver connected to it, for the generated answers below."""
-    from test_hardware import _write_setup
-
-    from bc2rl.hardware.config_openmanipulator_x import OpenManipulatorXConfig
-    from bc2rl.hardware.emulated_arm import EmulatedSetup
-    from bc2rl.hardware.openmanipulator_x import OpenManipulatorX
-    from bc2rl.hardware.setup import load_setup
-
-    root = tmp_path_factory.mktemp("answers")
-    setup = load_setup(_write_setup(root / "omx.yaml", str(root / "omx"), root / "cal"))
-    emu = EmulatedSetup(setup, task="reach-valve", link=str(root / "omx"))
-    emu.start()
-    emu.calibrate(setup)
-    robot = OpenManipulatorX(OpenManipulatorXConfig.from_setup(setup.arm))
-    robot.connect(calibrate=False)
-    yield emu, robot
-    try:
-        robot.disconnect()
-    finally:
-        emu.close()
+    yield from _connected(tmp_path_factory.mktemp("answers"))
 
 
 _answer = st.one_of(
