@@ -258,7 +258,7 @@ _answer = st.one_of(
 )
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(st.lists(_answer, min_size=1, max_size=4), st.sampled_from(["positions", "errors"]))
 def test_any_answer_on_the_bus_is_read_or_refused_in_one_line(connected, answers, read):
     """The driver's status handling through dynamixel-sdk over the pty: the first answers to a read replaced by

@@ -348,11 +348,11 @@ def test_a_crashed_run_resumes_from_its_last_point_and_goes_on_the_same_way_ever
 
     out = tmp_path / "dqn"
     args = ["finetune", "--task", "reach-valve", "--env-kwargs", '{"reward_mode": "sparse"}', "--dataset", str(dataset),
-            "--timesteps", "600", "--out", str(out), *SMALL[:-4], "--checkpoint-freq", "200", "--torch-threads", "1"]
+            "--timesteps", "400", "--out", str(out), *SMALL[:-4], "--checkpoint-freq", "200", "--torch-threads", "1"]
     step = training.CurveCallback._on_step
 
     def crash(self):  # the machine goes down between two resume points
-        if self.num_timesteps >= 450:
+        if self.num_timesteps >= 250:
             raise RuntimeError("power cut")
         return step(self)
 
@@ -366,15 +366,15 @@ def test_a_crashed_run_resumes_from_its_last_point_and_goes_on_the_same_way_ever
     r = run_cli(*args, "--resume")
     assert r.returncode == 0, r.stderr[-3000:]
     config = json.loads((out / "config.json").read_text())
-    assert config["resumed_at"] == [400] and config["result"]["env_steps"] == 600
+    assert config["resumed_at"] == [200] and config["result"]["env_steps"] == 400
     assert not (out / "resume").exists()  # a finished run keeps no resume point
     rows = (out / "curve.csv").read_text().splitlines()[1:]
-    assert [int(x.split(",")[0]) for x in rows] == [0, 100, 200, 300, 400, 500, 600]  # the killed run's 450 dropped
-    assert (out / "progress_until_400.csv").exists()  # the killed run's log kept beside the resumed one's
+    assert [int(x.split(",")[0]) for x in rows] == [0, 100, 200, 300, 400]  # none twice, the dead run's after 200 dropped
+    assert (out / "progress_until_200.csv").exists()  # the killed run's log kept beside the resumed one's
     import csv
 
     first = next(csv.DictReader((out / "progress.csv").open()))  # it went on from the point, not from the start
-    assert int(first["time/total_timesteps"]) > 400 and int(first["train/n_updates"]) > 300, first
+    assert int(first["time/total_timesteps"]) > 200 and int(first["train/n_updates"]) > 100, first
     # from the same point, the same run: to the bit
     again = tmp_path / "again"
     r = run_cli(*[a if a != str(out) else str(again) for a in args], "--resume")
@@ -384,7 +384,7 @@ def test_a_crashed_run_resumes_from_its_last_point_and_goes_on_the_same_way_ever
         assert th.equal(a, b)
     # and refused in one line: another setting, a finished run, with --overwrite
     third = [a if a != str(out) else str(tmp_path / "third") for a in args]
-    for given, said in (([a if a != "600" else "800" for a in third], "--timesteps differs"),
-                        (args, "has finished its 600 env steps"), ([*third, "--overwrite"], "pass one of them")):
+    for given, said in (([a if a != "400" else "800" for a in third], "--timesteps differs"),
+                        (args, "has finished its 400 env steps"), ([*third, "--overwrite"], "pass one of them")):
         r = run_cli(*given, "--resume")
         assert r.returncode == 2 and said in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -139,9 +139,10 @@ def _section(key: str, data: Any, cls) -> dict:
     if not isinstance(data, dict):
         raise _fail(key, f"is a {type(data).__name__}", "write a mapping of keys to values")
     known = {f.name for f in fields(cls)} - {"path"}
-    unknown = sorted(set(data) - known)
+    unknown = sorted(set(data) - known, key=str)
     if unknown:
-        raise _fail(f"{key}.{unknown[0]}", "is not a setup key", f"use one of {', '.join(sorted(known))}")
+        name = unknown[0] if isinstance(unknown[0], str) and unknown[0].isprintable() else repr(unknown[0])
+        raise _fail(f"{key}.{name}", "is not a setup key", f"use one of {', '.join(sorted(known))}")
     return dict(data)
 
 
