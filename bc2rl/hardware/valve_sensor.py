@@ -152,7 +152,7 @@ class SerialLineSensor(ValveSensor):
         degrees = self.degrees(raw)
         if self._latest is not None:
             last, then = self._latest
-            if abs(degrees - last) > self.setup.max_turn_rate * (now - then) + JUMP_SLACK_DEG:
+            if faster_than_the_valve(self.setup, abs(degrees - last), now - then):
                 self.refused += 1
                 return
         self._latest = (degrees, now)
@@ -233,7 +233,7 @@ class CameraSensor(ValveSensor):
                 # the marker's angle wraps at ±180°, the valve does not: the turn nearest the last good reading
                 angle = self._good[0] + math.remainder(angle - self._good[0], 2 * math.pi)
                 jump, dt = abs(math.degrees(angle - self._good[0])), now - self._good[1]
-                if jump > self.setup.max_turn_rate * dt + JUMP_SLACK_DEG:
+                if faster_than_the_valve(self.setup, jump, dt):
                     self.refused += 1
                     self._problem = (f"a jump of {jump:.0f}° in {1000 * dt:.0f} ms, faster than the valve turns "
                                      f"(max_turn_rate {self.setup.max_turn_rate:g}°/s): a marker misread")
@@ -263,6 +263,12 @@ class CameraSensor(ValveSensor):
 #: A reading (the camera's, the serial sensor's) may move this much (degrees) beyond what max_turn_rate allows:
 #: its own noise.
 JUMP_SLACK_DEG = 2.0
+
+
+def faster_than_the_valve(sensor: SensorSetup, moved_deg: float, seconds: float) -> bool:
+    """Whether a reading ``moved_deg`` from the last good one ``seconds`` before is faster than the valve turns
+    (the setup's ``max_turn_rate``, with the reading's own noise): a misread, refused."""
+    return moved_deg > sensor.max_turn_rate * seconds + JUMP_SLACK_DEG
 
 
 def open_camera(sensor: SensorSetup):
